@@ -9,6 +9,8 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	# torch first, pinned, so nothing can pull a CUDA build.
 	$(PY) -m pip install -q torch==2.13.0
+	# The contrib build (same cv2 plus the classic trackers) cannot sit beside the plain one.
+	$(PY) -m pip uninstall -y -q opencv-python-headless 2>/dev/null || true
 	$(PY) -m pip install -q -e ".[dev]"
 	touch $(STAMP)
 
