@@ -1,10 +1,30 @@
-"""The `sbmvtrack` command line. Each command's work lives in its own module, imported on demand."""
+"""The `sbmvtrack` command line. Each command's work lives in its own module, imported on demand.
+
+Every command runs inside one error boundary (:func:`run_command`):
+
+- a known error (a bad config key, a missing file, a malformed annotation, ...) prints one line,
+  ``error: ...``, naming the file, line, key or path, and exits with status 2;
+- an OSError (disk full, read-only folder, permission, a folder where a file is needed) prints the
+  path and the reason, and exits with status 2;
+- anything else is a bug: one line with the exception and the path of a log file holding the
+  traceback, exit status 1. ``--debug`` (or ``SBMVTRACK_DEBUG=1``) shows the traceback instead.
+
+Ctrl-C exits with status 130. Warnings are printed as one ``warning: ...`` line each.
+"""
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import importlib
+import os
+import re
 import sys
+import tempfile
+import traceback
+import warnings
+from collections.abc import Callable
+from pathlib import Path
 
 # command -> "module:function"; the function takes the parsed argparse.Namespace and returns an exit code.
 COMMANDS = {
@@ -19,8 +39,53 @@ COMMANDS = {
     "demo": "sbmvtrack.demo:cmd_demo",
 }
 
+# Errors whose message is the whole story (module:class); only modules already imported can have
+# raised one, so none is imported to check.
+KNOWN_ERRORS = (
+    "sbmvtrack.config:ConfigError",
+    "sbmvtrack.paths:PathsError",
+    "sbmvtrack.preflight:PreflightError",
+    "sbmvtrack.data.datasets.base:DatasetLayoutError",
+    "sbmvtrack.data.datasets.base:AnnotationError",
+    "sbmvtrack.data.images:BadImageRateError",
+    "sbmvtrack.data.images:ImageReadError",
+    "sbmvtrack.training.checkpoint:CheckpointError",
+    "sbmvtrack.training.trainer:TrainingError",
+    "sbmvtrack.evaluation.runner:RunnerError",
+    "sbmvtrack.evaluation.results:ResultFileError",
+    "sbmvtrack.evaluation.report:EvalError",
+    "sbmvtrack.evaluation.energy_report:EnergyReportError",
+    "sbmvtrack.tracking.video:TrackSourceError",
+)
+LOG_DIR_VAR = "SBMVTRACK_LOG_DIR"
+DEBUG_VAR = "SBMVTRACK_DEBUG"
+MAX_MESSAGE = 600  # characters of one error line; the log file (on --debug, the traceback) has the rest
+
 BENCHMARKS = ["uav123", "uav123_10fps", "uav20l", "uavdt", "visdrone2018", "visdrone2019", "uavtrack112",
               "uavtrack112_l", "synthetic", "lasot", "got10k"]
+
+
+def _number(kind: type, lo: float, inclusive: bool) -> Callable[[str], float]:
+    """An argparse type: a ``kind`` number >= lo (inclusive) or > lo."""
+    bound = f">= {lo:g}" if inclusive else f"> {lo:g}"
+
+    def parse(text: str) -> float:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, "
+                                             f"got '{text}'") from None
+        if not (value >= lo if inclusive else value > lo) or value != value:  # value != value: NaN
+            raise argparse.ArgumentTypeError(f"must be {bound}, got {text}")
+        return value
+
+    parse.__name__ = f"{kind.__name__} {bound}"
+    return parse
+
+
+positive_int = _number(int, 1, True)
+count = _number(int, 0, True)
+positive_float = _number(float, 0, False)
 
 
 def _add_profile(sub: argparse._SubParsersAction) -> None:
@@ -29,11 +94,11 @@ def _add_profile(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint", default=None)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--runs", type=int, default=10, help="timed forward passes (model-only latency)")
-    p.add_argument("--tracking-frames", type=int, default=None,
+    p.add_argument("--runs", type=count, default=10, help="timed forward passes (model-only latency)")
+    p.add_argument("--tracking-frames", type=count, default=None,
                    help="time end-to-end tracking (crop + forward + decode) over this many frames "
                         "(default: as many as --runs; 0: off)")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--device", default="cpu")
 
 
@@ -45,12 +110,14 @@ def _add_data(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--root", required=True)
     v.add_argument("--split", default=None, help="training sets: which split (e.g. train, test, a names file)")
     v.add_argument("--json", action="store_true")
+    v.add_argument("--quick", action="store_true",
+                   help="check only the first and last frame of each video (default: every frame's file)")
     s = dsub.add_parser("synth", help="generate the synthetic UAV benchmark")
     s.add_argument("out")
-    s.add_argument("--train", type=int, default=None, help="training sequences (GOT-10k layout)")
-    s.add_argument("--test", type=int, default=None, help="test sequences (UAV123 layout)")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--frames", type=int, default=None, help="frames per test sequence")
+    s.add_argument("--train", type=count, default=None, help="training sequences (GOT-10k layout)")
+    s.add_argument("--test", type=count, default=None, help="test sequences (UAV123 layout)")
+    s.add_argument("--seed", type=count, default=0)
+    s.add_argument("--frames", type=_number(int, 2, True), default=None, help="frames per test sequence")
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
@@ -69,11 +136,11 @@ def _add_test(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dataset", required=True, choices=BENCHMARKS)
     p.add_argument("--root", required=True)
     p.add_argument("--output", default=None)
-    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--workers", type=positive_int, default=1)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--int-boxes", action="store_true", help="write int-truncated boxes (OSTrack family)")
     p.add_argument("--sequences", nargs="*", default=None, help="only these sequences")
-    p.add_argument("--threads", type=int, default=None, help="torch threads per worker")
+    p.add_argument("--threads", type=positive_int, default=None, help="torch threads per worker")
     p.add_argument("--device", default="auto", help="'auto' (cuda when available), 'cpu', 'cuda', 'cuda:N'")
 
 
@@ -111,34 +178,153 @@ def _add_track(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", default=None, help="config (default: the one stored in the checkpoint)")
     p.add_argument("--out", default=None, help="annotated video (.mp4)")
     p.add_argument("--results", default=None, help="boxes, one x,y,w,h line per frame")
-    p.add_argument("--threads", type=int, default=None)
-    p.add_argument("--fps", type=float, default=None, help="output video frame rate (default: the source's, or 30)")
+    p.add_argument("--threads", type=positive_int, default=None)
+    p.add_argument("--fps", type=positive_float, default=None,
+                   help="output video frame rate (default: the source's, or 30)")
     p.add_argument("--device", default="cpu")
 
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="synthetic data -> train tiny -> test -> eval -> report")
     p.add_argument("--output", default="runs/demo")
-    p.add_argument("--train-minutes", type=float, default=None)
+    p.add_argument("--train-minutes", type=positive_float, default=None)
     p.add_argument("--smoke", action="store_true", help="a seconds-long run at a tiny setting (tests)")
     p.add_argument("--config", default=None, help="config to train (default configs/sbmvtrack_tiny.yaml)")
     p.add_argument("--readme", default=None, help="rewrite this README's demo section from the measured summary")
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line usage errors (subcommand parsers are made of the same class)."""
+
+    def error(self, message: str) -> None:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _debug_flag(parser: argparse.ArgumentParser, default: object) -> None:
+    parser.add_argument("--debug", action="store_true", default=default,
+                        help="show the Python traceback of an error (also: SBMVTRACK_DEBUG=1)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="sbmvtrack", description=__doc__)
+    parser = Parser(prog="sbmvtrack", description=__doc__.split("\n\n")[0])
+    _debug_flag(parser, False)
     sub = parser.add_subparsers(dest="command", required=True)
     for add in (_add_profile, _add_data, _add_train, _add_test, _add_eval, _add_energy, _add_track, _add_demo):
         add(sub)
+    for choice in {id(p): p for p in sub.choices.values()}.values():
+        # SUPPRESS: a subcommand's default must not hide `sbmvtrack --debug CMD`
+        targets = [choice] + [p for a in choice._actions if isinstance(a, argparse._SubParsersAction)
+                              for p in a.choices.values()]
+        for target in targets:
+            _debug_flag(target, argparse.SUPPRESS)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+# A value that starts with '-' (`--init -5,10,30,30`, `--fps -5`) is read by argparse as an unknown
+# option, whose message ("expected one argument") hides the real problem; `--opt=-5` is what was meant.
+_NEGATIVE = re.compile(r"^-[\d.]")
+
+
+def _join_negative_values(argv: list[str]) -> list[str]:
+    out: list[str] = []
+    for token in argv:
+        if out and _NEGATIVE.match(token) and out[-1].startswith("--") and "=" not in out[-1]:
+            out[-1] = f"{out[-1]}={token}"
+        else:
+            out.append(token)
+    return out
+
+
+def _command(args: argparse.Namespace) -> Callable[[argparse.Namespace], int]:
     key = args.command if args.command != "data" else f"data {args.data_command}"
     module_name, func_name = COMMANDS[key].split(":")
-    func = getattr(importlib.import_module(module_name), func_name)
-    return int(func(args) or 0)
+    return getattr(importlib.import_module(module_name), func_name)
+
+
+def _known_errors() -> tuple[type[BaseException], ...]:
+    found = []
+    for entry in KNOWN_ERRORS:
+        module_name, cls_name = entry.split(":")
+        module = sys.modules.get(module_name)
+        if module is not None and hasattr(module, cls_name):
+            found.append(getattr(module, cls_name))
+    return tuple(found)
+
+
+def one_line(message: str) -> str:
+    """The message of an error as one line; a DataLoader worker's re-raised error keeps only its own text."""
+    if "Original Traceback" in message:  # torch.utils.data re-raises a worker's error with its traceback
+        last = [line for line in message.splitlines() if line.strip()][-1]
+        message = last.split(": ", 1)[1] if re.match(r"^[\w.]+: ", last) else last
+    message = " ".join(message.split())
+    return message if len(message) <= MAX_MESSAGE else message[: MAX_MESSAGE - 3] + "..."
+
+
+def _log_dir() -> Path:
+    return Path(os.environ.get(LOG_DIR_VAR) or Path(tempfile.gettempdir()) / "sbmvtrack-logs")
+
+
+def write_crash_log(argv: list[str], err: BaseException) -> Path | None:
+    """The traceback of an unexpected error in a new log file; None when no log can be written."""
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    try:
+        folder = _log_dir()
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / f"crash-{stamp}-{os.getpid()}.log"
+        with open(path, "w", encoding="utf-8") as f:
+            f.write(f"sbmvtrack {' '.join(argv)}\npython {sys.version.split()[0]}, cwd {os.getcwd()}\n\n")
+            f.write("".join(traceback.format_exception(type(err), err, err.__traceback__)))
+    except OSError:
+        return None
+    return path
+
+
+def _show_warning(message: Warning | str, category: type, filename: str, lineno: int, file=None,
+                  line: str | None = None) -> None:
+    print(f"warning: {one_line(str(message))}", file=sys.stderr if file is None else file)
+
+
+def run_command(func: Callable[[argparse.Namespace], int], args: argparse.Namespace, argv: list[str]) -> int:
+    """Run one command inside the error boundary (see the module docstring)."""
+    from sbmvtrack.fileio import describe_os_error
+
+    debug = getattr(args, "debug", False) or os.environ.get(DEBUG_VAR, "") not in ("", "0")
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        try:
+            return int(func(args) or 0)
+        except KeyboardInterrupt:
+            if debug:
+                raise
+            print("interrupted", file=sys.stderr)
+            return 130
+        except BrokenPipeError:  # `sbmvtrack ... | head`: the reader left, nothing to report
+            sys.stdout = open(os.devnull, "w")  # keeps the interpreter's flush at exit quiet
+            return 1
+        except Exception as err:
+            if debug:
+                raise
+            if isinstance(err, _known_errors()):
+                print(f"error: {one_line(str(err))}", file=sys.stderr)
+                return 2
+            if isinstance(err, OSError):
+                print(f"error: {one_line(describe_os_error(err))}", file=sys.stderr)
+                return 2
+            if isinstance(err, MemoryError) or type(err).__name__ == "OutOfMemoryError":
+                print(f"error: out of memory ({one_line(str(err)) or type(err).__name__}); try a smaller "
+                      "batch, fewer workers or a smaller config", file=sys.stderr)
+                return 2
+            log = write_crash_log(argv, err)
+            where = f"the traceback is in {log}" if log else "no log file could be written"
+            print(f"error: unexpected {type(err).__name__}: {one_line(str(err))} (a bug in sbmvtrack; {where}; "
+                  "--debug prints it)", file=sys.stderr)
+            return 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = _join_negative_values(list(sys.argv[1:] if argv is None else argv))
+    args = build_parser().parse_args(argv)
+    return run_command(_command(args), args, argv)
 
 
 if __name__ == "__main__":

@@ -2,17 +2,26 @@
 
 A config is a tree of dataclasses. YAML files are read with ``yaml.safe_load`` and every key must
 exist in the dataclass tree: an unknown key fails with its full dotted name and the file it came
-from. ``--set a.b.c=value`` overrides any key (the value is parsed as YAML). The resolved config is
-written next to every run so that a run can be repeated from its own directory.
+from. ``--set a.b.c=value`` overrides any key (the value is parsed as YAML; list items by index,
+``model.embed_dims.2=64``). The resolved config is written next to every run so that a run can be
+repeated from its own directory.
+
+Values are checked when a config is loaded, not when they are first used: every field may carry a
+rule (``checked(default, rule)``, written beside the field) giving its range or choices, and a bad
+value fails naming the key, the value and the file or the ``--set`` that gave it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib
+import math
 import os
+import re
 import types
 import typing
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import MISSING, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +35,106 @@ __all__ = ["Config", "ConfigError", "load_config", "save_config", "write_text_at
 class ConfigError(ValueError):
     """A config file or override is malformed; the message names the key and the file."""
 
+    def __init__(self, message: str, key: str | None = None, body: str | None = None) -> None:
+        super().__init__(message)
+        self.key = key  # dotted key of the bad value ('model.embed_dims[1]'), when there is one
+        self.body = body  # the message without its source: "key 'train.epochs' must be >= 1, got -1"
+
+
+# ----------------------------------------------------------------------------------------------
+# Value rules: rule(value, section) -> why the value is bad, or None. Sections hold the rule of a
+# field in its metadata (see ``checked``), so the range of every key sits next to its default.
+# ----------------------------------------------------------------------------------------------
+
+Rule = Callable[[Any, Any], "str | None"]
+
+
+def checked(default: Any = MISSING, rule: Rule | None = None, *, factory: Callable[[], Any] | None = None) -> Any:
+    """A dataclass field whose value ``rule`` checks when a config is loaded."""
+    kwargs: dict[str, Any] = {"default_factory": factory} if factory is not None else {"default": default}
+    return field(metadata={"rule": rule}, **kwargs)
+
+
+def _number_rule(ok: Callable[[float], bool], text: str) -> Rule:
+    def rule(value: Any, _section: Any) -> str | None:
+        return None if math.isfinite(value) and ok(value) else f"must be {text}"
+
+    return rule
+
+
+def at_least(lo: float) -> Rule:
+    return _number_rule(lambda v: v >= lo, f">= {lo}")
+
+
+def above(lo: float) -> Rule:
+    return _number_rule(lambda v: v > lo, f"> {lo}")
+
+
+def between(lo: float, hi: float) -> Rule:
+    return _number_rule(lambda v: lo <= v <= hi, f"between {lo} and {hi}")
+
+
+def optional(rule: Rule) -> Rule:
+    return lambda value, section: None if value is None else rule(value, section)
+
+
+def one_of(*choices: str) -> Rule:
+    return lambda value, _section: None if value in choices else f"must be one of {', '.join(choices)}"
+
+
+def one_of_names(module: str, name: str, *extra: str) -> Rule:
+    """Like ``one_of``, with the choices read from ``module.name`` (kept where the code uses them)."""
+
+    def rule(value: Any, section: Any) -> str | None:
+        return one_of(*extra, *getattr(importlib.import_module(module), name))(value, section)
+
+    return rule
+
+
+def list_of(count: int | None, item: Rule, what: str) -> Rule:
+    def rule(value: Any, section: Any) -> str | None:
+        if count is not None and len(value) != count:
+            return f"must hold {count} {what}"
+        bad = [i for i, v in enumerate(value) if item(v, section)]
+        return f"must hold {what}; item {bad[0]} is not" if bad else None
+
+    return rule
+
+
+def _multiple_of(n: int, lo: int) -> Rule:
+    return lambda value, _s: None if value >= lo and value % n == 0 else f"must be a multiple of {n}, at least {lo}"
+
+
+def _heads_divide_widths(value: int, model: Any) -> str | None:
+    if value < 1:
+        return "must be >= 1"
+    dims = model.embed_dims
+    if len(dims) == 4 and (dims[2] % value or dims[3] % value):  # the attention stages split e2 and e3
+        return f"must divide the attention widths model.embed_dims[2:] = {dims[2:]}"
+    return None
+
+
+def _twice_the_template(value: int, model: Any) -> str | None:
+    if value != 2 * model.template_size:  # the RPM canvas is gapless only for s = 2t
+        return f"must be 2 x model.template_size = {2 * model.template_size}"
+    return None
+
+
+_DEVICE = re.compile(r"^(auto|cpu|mps|cuda(:\d+)?)$")
+
+
+def _device_name(value: str, _section: Any) -> str | None:
+    return None if _DEVICE.match(value) else "must be auto, cpu, cuda or cuda:N"
+
+
+def _folder_name(value: str, _section: Any) -> str | None:
+    bad = not value.strip() or value in (".", "..") or "/" in value or "\\" in value
+    return "must be a non-empty name without '/' (it names the run's folders)" if bad else None
+
+
+def _non_empty(value: str, _section: Any) -> str | None:
+    return None if value.strip() else "must not be empty"
+
 
 # ----------------------------------------------------------------------------------------------
 # Sections
@@ -35,56 +144,60 @@ class ConfigError(ValueError):
 @dataclass
 class ModelConfig:
     # E-SpikeFormer stage widths [e0, e1, e2, e3]; the stem outputs e0 // 2 channels.
-    embed_dims: list[int] = field(default_factory=lambda: [48, 96, 192, 240])
-    num_heads: int = 8
-    mlp_ratio: int = 4
-    depths: list[int] = field(default_factory=lambda: [6, 2])  # transformer blocks in stages 4 and 5
-    neuron_levels: int = 4  # D: the largest integer activation of an NI-LIF neuron
-    timesteps: int = 1  # T
-    neuron_leak: float = 0.5  # beta; irrelevant at T=1
-    template_size: int = 128
-    search_size: int = 256
-    head_channels: int = 256  # first width of the centre head; later layers halve it
+    embed_dims: list[int] = checked(factory=lambda: [48, 96, 192, 240],
+                                    rule=list_of(4, at_least(2), "4 widths >= 2"))
+    num_heads: int = checked(8, _heads_divide_widths)
+    mlp_ratio: int = checked(4, at_least(1))
+    # transformer blocks in stages 4 and 5
+    depths: list[int] = checked(factory=lambda: [6, 2], rule=list_of(2, at_least(0), "2 block counts >= 0"))
+    neuron_levels: int = checked(4, at_least(1))  # D: the largest integer activation of an NI-LIF neuron
+    timesteps: int = checked(1, at_least(1))  # T
+    neuron_leak: float = checked(0.5, between(0, 1))  # beta; irrelevant at T=1
+    template_size: int = checked(128, _multiple_of(16, 16))  # the backbone's stride is 16
+    search_size: int = checked(256, _twice_the_template)
+    head_channels: int = checked(256, _multiple_of(8, 8))  # first width of the centre head; later layers halve it
     # RPM canvas layout: 'random' draws one per sample; any fixed name pins it (see models/rpm.py).
-    train_layout: str = "random"
-    eval_layout: str = "column_left"
+    train_layout: str = checked("random", one_of_names("sbmvtrack.models.rpm", "LAYOUTS", "random"))
+    eval_layout: str = checked("column_left", one_of_names("sbmvtrack.models.rpm", "LAYOUTS"))
     # Optional official E-SpikeFormer ImageNet checkpoint for backbone init (.pth, state dict in 'model').
-    pretrained: str | None = None
+    pretrained: str | None = checked(None, optional(_non_empty))
 
 
 @dataclass
 class TrackingLossConfig:
-    giou_weight: float = 2.0
-    l1_weight: float = 5.0
-    focal_alpha: float = 2.0
-    focal_beta: float = 4.0
-    heatmap_min_overlap: float = 0.7
+    giou_weight: float = checked(2.0, at_least(0))
+    l1_weight: float = checked(5.0, at_least(0))
+    focal_alpha: float = checked(2.0, at_least(0))
+    focal_beta: float = checked(4.0, at_least(0))
+    heatmap_min_overlap: float = checked(0.7, between(0.01, 0.99))
 
 
 @dataclass
 class EWSBConfig:
     # 'off' | 'unweighted' (omega = 1/L) | 'weighted' (energy weights, no saturation term) | 'full'
-    mode: str = "full"
-    weight: float = 1.0  # lambda_EWSB
-    r_tar: float = 0.12
-    lambda_budget: float = 1.0
-    lambda_sat: float = 0.5
-    tau_sat: float = 0.9
-    alpha: float = 10.0
+    mode: str = checked("full", one_of_names("sbmvtrack.losses.ewsb", "EWSB_MODES"))
+    weight: float = checked(1.0, at_least(0))  # lambda_EWSB
+    r_tar: float = checked(0.12, between(0, 1))
+    lambda_budget: float = checked(1.0, at_least(0))
+    lambda_sat: float = checked(0.5, at_least(0))
+    tau_sat: float = checked(0.9, between(0, 1))
+    alpha: float = checked(10.0, above(0))
 
 
 @dataclass
 class MVTMConfig:
     # 'off' | 'rec' | 'con' | 'both'
-    mode: str = "both"
-    weight: float = 1.0  # lambda_MVTM
-    lambda_con: float = 0.5
-    mask_ratio: float = 0.3  # Lambda ~ Poisson(int(mask_ratio * cells))
-    mask_block: int = 16  # px; one mask cell per backbone token
-    search_mask: str = "cox"  # how X is masked: 'cox' (same process as templates) or 'none'
-    tap_sigma: float = 0.25  # TAP Gaussian std as a fraction of the box w, h (not in the paper; see losses/mvtm.py)
-    proj_hidden: int = 256
-    proj_dim: int = 128
+    mode: str = checked("both", one_of_names("sbmvtrack.losses.mvtm", "MVTM_MODES"))
+    weight: float = checked(1.0, at_least(0))  # lambda_MVTM
+    lambda_con: float = checked(0.5, at_least(0))
+    mask_ratio: float = checked(0.3, between(0, 1))  # Lambda ~ Poisson(int(mask_ratio * cells))
+    mask_block: int = checked(16, at_least(1))  # px; one mask cell per backbone token
+    # how X is masked: 'cox' (same process as templates) or 'none'
+    search_mask: str = checked("cox", one_of_names("sbmvtrack.losses.mvtm", "SEARCH_MASKS"))
+    # TAP Gaussian std as a fraction of the box w, h (not in the paper; see losses/mvtm.py)
+    tap_sigma: float = checked(0.25, above(0))
+    proj_hidden: int = checked(256, at_least(1))
+    proj_dim: int = checked(128, at_least(1))
 
 
 @dataclass
@@ -96,79 +209,82 @@ class LossConfig:
 
 @dataclass
 class DatasetSpec:
-    name: str = "synthetic_train"
+    name: str = checked("synthetic_train", one_of_names("sbmvtrack.data.datasets", "DATASET_NAMES"))
     # Root folder of the dataset; null means: look it up in the user's paths file (see sbmvtrack/paths.py).
-    root: str | None = None
+    root: str | None = checked(None, optional(_non_empty))
     split: str | None = None
-    ratio: float = 1.0
+    ratio: float = checked(1.0, above(0))
     # TrackingNet only: which TRAIN_k chunks to read.
-    chunks: list[int] | None = None
+    chunks: list[int] | None = checked(None, optional(list_of(None, at_least(0), "chunk numbers >= 0")))
 
 
 @dataclass
 class DataConfig:
     datasets: list[DatasetSpec] = field(default_factory=list)
-    pairs_per_epoch: int = 60000
-    max_gap: int = 200
-    template_factor: float = 2.0
-    search_factor: float = 4.0
-    scale_jitter: float = 0.25
-    center_jitter: float = 3.0  # offset = sqrt(w h) * center_jitter * (U(0,1) - 0.5)
-    gray_prob: float = 0.05
-    flip_prob: float = 0.5
-    brightness: float = 0.2
-    max_pad_fraction: float = 0.9
-    num_workers: int = 2
-    max_bad_image_rate: float = 0.05
+    pairs_per_epoch: int = checked(60000, at_least(1))
+    max_gap: int = checked(200, at_least(1))
+    template_factor: float = checked(2.0, above(0))
+    search_factor: float = checked(4.0, above(0))
+    scale_jitter: float = checked(0.25, at_least(0))
+    center_jitter: float = checked(3.0, at_least(0))  # offset = sqrt(w h) * center_jitter * (U(0,1) - 0.5)
+    gray_prob: float = checked(0.05, between(0, 1))
+    flip_prob: float = checked(0.5, between(0, 1))
+    brightness: float = checked(0.2, between(0, 1))
+    max_pad_fraction: float = checked(0.9, between(0, 1))
+    num_workers: int = checked(2, at_least(0))
+    max_bad_image_rate: float = checked(0.05, between(0, 1))
 
 
 @dataclass
 class TrainConfig:
-    batch_size: int = 16  # global batch, whatever the number of processes
-    epochs: int = 300
-    lr_head: float = 6e-4
-    lr_backbone: float = 6e-5
-    weight_decay: float = 1e-4
-    warmup_epochs: float = 5.0
-    lr_drop_epoch: int = 240
-    lr_gamma: float = 0.1
-    grad_clip: float = 0.1
-    amp: str = "off"  # 'off' | 'bf16' | 'fp16'
-    seed: int = 42
-    device: str = "auto"  # 'auto' | 'cpu' | 'cuda' | 'cuda:N'
-    ckpt_every_epochs: int = 1  # 0: no epoch-interval checkpoints
-    ckpt_every_minutes: float = 30.0  # 0: no time-interval checkpoints
-    keep_checkpoints: int = 3  # newest training checkpoints kept in <run>/checkpoints (0: all)
-    log_every: int = 10
-    max_nan_steps: int = 20
-    max_steps: int | None = None  # stop after this many optimizer steps (smoke runs, tests)
-    max_minutes: float | None = None  # end the run (final checkpoint + model_final.pt) after this much training time
+    batch_size: int = checked(16, at_least(1))  # global batch, whatever the number of processes
+    epochs: int = checked(300, at_least(1))
+    lr_head: float = checked(6e-4, at_least(0))
+    lr_backbone: float = checked(6e-5, at_least(0))
+    weight_decay: float = checked(1e-4, at_least(0))
+    warmup_epochs: float = checked(5.0, at_least(0))
+    lr_drop_epoch: int = checked(240, at_least(0))
+    lr_gamma: float = checked(0.1, above(0))
+    grad_clip: float = checked(0.1, at_least(0))  # 0: no clipping
+    amp: str = checked("off", one_of("off", "bf16", "fp16"))  # 'off' | 'bf16' | 'fp16'
+    seed: int = checked(42, at_least(0))
+    device: str = checked("auto", _device_name)  # 'auto' | 'cpu' | 'cuda' | 'cuda:N'
+    ckpt_every_epochs: int = checked(1, at_least(0))  # 0: no epoch-interval checkpoints
+    ckpt_every_minutes: float = checked(30.0, at_least(0))  # 0: no time-interval checkpoints
+    keep_checkpoints: int = checked(3, at_least(0))  # newest training checkpoints kept in <run>/checkpoints (0: all)
+    log_every: int = checked(10, at_least(1))
+    max_nan_steps: int = checked(20, at_least(1))
+    # stop after this many optimizer steps (smoke runs, tests)
+    max_steps: int | None = checked(None, optional(at_least(1)))
+    # end the run (final checkpoint + model_final.pt) after this much training time
+    max_minutes: float | None = checked(None, optional(above(0)))
     tensorboard: bool = False
     ddp_find_unused_parameters: bool = False  # only needed if some parameter gets no gradient in a step
 
 
 @dataclass
 class TrackerConfig:
-    template_factor: float = 2.0
-    search_factor: float = 4.0
-    update_interval: int = 25
-    update_threshold: float = 0.7
-    min_box_size: float = 2.0  # px; OSTrack's 10 px floor inflates tiny UAV targets (see tracking/online.py)
+    template_factor: float = checked(2.0, above(0))
+    search_factor: float = checked(4.0, above(0))
+    update_interval: int = checked(25, at_least(1))
+    update_threshold: float = checked(0.7, at_least(0))  # > 1: never
+    # px; OSTrack's 10 px floor inflates tiny UAV targets (see tracking/online.py)
+    min_box_size: float = checked(2.0, at_least(0))
     hann_window: bool = True
     # Fraction of the predicted (log) size change applied per frame: 1.0 takes the predicted size as is
     # (OSTrack, the paper); below 1 damps scale changes (SiamFC-style), 0 keeps the initial size.
-    size_update_rate: float = 1.0
+    size_update_rate: float = checked(1.0, between(0, 1))
 
 
 @dataclass
 class EnergyConfig:
-    e_mac_pj: float = 4.6
-    e_ac_pj: float = 0.9
+    e_mac_pj: float = checked(4.6, at_least(0))
+    e_ac_pj: float = checked(0.9, at_least(0))
 
 
 @dataclass
 class Config:
-    name: str = "sbmvtrack"
+    name: str = checked("sbmvtrack", _folder_name)
     model: ModelConfig = field(default_factory=ModelConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     data: DataConfig = field(default_factory=DataConfig)
@@ -186,7 +302,11 @@ def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
-def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
+def _bad(source: str, key: str, reason: str) -> ConfigError:
+    return ConfigError(f"{source}: key '{key}' {reason}", key, f"key '{key}' {reason}")
+
+
+def _coerce(value: Any, tp: Any, key: str, source: str, validate: bool = True) -> Any:
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         args = typing.get_args(tp)
@@ -197,22 +317,22 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
             if arg is type(None):
                 continue
             try:
-                return _coerce(value, arg, key, source)
+                return _coerce(value, arg, key, source, validate)
             except ConfigError as err:
-                errors.append(str(err))
-        raise ConfigError(errors[0] if errors else f"{source}: key '{key}' has a bad value {value!r}")
+                errors.append(err)
+        raise errors[0] if errors else _bad(source, key, f"has a bad value {value!r}")
     if dataclasses.is_dataclass(tp):
-        return from_dict(tp, value, source, key)
+        return from_dict(tp, value, source, key, validate)
     if origin is list:
         if not isinstance(value, list):
-            raise ConfigError(f"{source}: key '{key}' must be a list, got {value!r}")
+            raise _bad(source, key, f"must be a list, got {value!r}")
         (item_tp,) = typing.get_args(tp)
-        return [_coerce(v, item_tp, f"{key}[{i}]", source) for i, v in enumerate(value)]
+        return [_coerce(v, item_tp, f"{key}[{i}]", source, validate) for i, v in enumerate(value)]
     if origin is dict:
         if not isinstance(value, dict):
-            raise ConfigError(f"{source}: key '{key}' must be a mapping, got {value!r}")
+            raise _bad(source, key, f"must be a mapping, got {value!r}")
         _, val_tp = typing.get_args(tp)
-        return {str(k): _coerce(v, val_tp, f"{key}.{k}", source) for k, v in value.items()}
+        return {str(k): _coerce(v, val_tp, f"{key}.{k}", source, validate) for k, v in value.items()}
     if tp is float:
         if isinstance(value, str):  # YAML 1.1 reads 1e-3 (no dot) as a string
             try:
@@ -220,42 +340,57 @@ def _coerce(value: Any, tp: Any, key: str, source: str) -> Any:
             except ValueError:
                 pass
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{source}: key '{key}' must be a number, got {value!r}")
+            raise _bad(source, key, f"must be a number, got {value!r}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{source}: key '{key}' must be an integer, got {value!r}")
+            raise _bad(source, key, f"must be an integer, got {value!r}")
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{source}: key '{key}' must be true or false, got {value!r}")
+            raise _bad(source, key, f"must be true or false, got {value!r}")
         return value
     if tp is str:
         if isinstance(value, bool):  # YAML 1.1 reads a bare off/on as a bool: mode: off means "off"
             return "on" if value else "off"
         if not isinstance(value, str):
-            raise ConfigError(f"{source}: key '{key}' must be a string, got {value!r}")
+            raise _bad(source, key, f"must be a string, got {value!r}")
         return value
-    raise ConfigError(f"{source}: key '{key}' has unsupported type {_type_name(tp)}")
+    raise _bad(source, key, f"has unsupported type {_type_name(tp)}")
 
 
-def from_dict(cls: type, data: Any, source: str = "<dict>", prefix: str = "") -> Any:
-    """Build dataclass ``cls`` from ``data``, failing on any unknown key (named in full)."""
+def check_rules(obj: Any, source: str = "<dict>", prefix: str = "") -> None:
+    """Apply the rule of every field of section ``obj`` (nested sections check themselves)."""
+    for f in dataclasses.fields(obj):
+        rule = f.metadata.get("rule")
+        value = getattr(obj, f.name)
+        why = rule(value, obj) if rule is not None else None
+        if why:
+            raise _bad(source, f"{prefix}.{f.name}" if prefix else f.name, f"{why}, got {value!r}")
+
+
+def from_dict(cls: type, data: Any, source: str = "<dict>", prefix: str = "", validate: bool = True) -> Any:
+    """Build dataclass ``cls`` from ``data``, failing on any unknown key (named in full) and, with
+    ``validate``, on any value its field's rule refuses."""
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{source}: key '{prefix or '<root>'}' must be a mapping, got {data!r}")
+        raise _bad(source, prefix or "<root>", f"must be a mapping, got {data!r}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     for key in data:
         if key not in names:
             full = f"{prefix}.{key}" if prefix else str(key)
-            raise ConfigError(f"{source}: unknown key '{full}' (allowed here: {', '.join(sorted(names))})")
+            body = f"unknown key '{full}' (allowed here: {', '.join(sorted(names))})"
+            raise ConfigError(f"{source}: {body}", full, body)
     kwargs = {}
     for name, value in data.items():
         full = f"{prefix}.{name}" if prefix else name
-        kwargs[name] = _coerce(value, hints[name], full, source)
-    return cls(**kwargs)
+        kwargs[name] = _coerce(value, hints[name], full, source, validate)
+    obj = cls(**kwargs)
+    if validate:
+        check_rules(obj, source, prefix)
+    return obj
 
 
 def to_dict(cfg: Any) -> dict:
@@ -263,27 +398,61 @@ def to_dict(cfg: Any) -> dict:
 
 
 def _set_dotted(tree: dict, dotted: str, value: Any, source: str) -> None:
+    """Set ``a.b.2.c`` in the plain tree; a path through a value, or past the end of a list, fails."""
     parts = dotted.split(".")
-    node = tree
-    for part in parts[:-1]:
-        if part.isdigit() and isinstance(node, list):
-            node = node[int(part)]
-            continue
-        if not isinstance(node, dict):
-            raise ConfigError(f"{source}: cannot set '{dotted}': '{part}' is not a section")
-        node = node.setdefault(part, {})
-    last = parts[-1]
-    if isinstance(node, list) and last.isdigit():
-        node[int(last)] = value
-    else:
-        node[last] = value
+    if not all(p.strip() for p in parts):
+        raise ConfigError(f"{source}: '{dotted}' is not a dotted key such as train.batch_size")
+    node: Any = tree
+    for depth, part in enumerate(parts):
+        here = ".".join(parts[:depth])
+        last = depth == len(parts) - 1
+        if isinstance(node, list):
+            if not part.isdigit():
+                raise ConfigError(f"{source}: '{here}' is a list; '{part}' is not an index (0 to {len(node) - 1})")
+            index = int(part)
+            if index >= len(node):
+                hint = f"; give the whole list instead: --set '{here}=[...]'" if not node else ""
+                raise ConfigError(f"{source}: '{here}' has {len(node)} item(s), so there is no '{here}.{index}'{hint}")
+            if last:
+                node[index] = value
+                return
+            node = node[index]
+        elif isinstance(node, dict):
+            if last:
+                node[part] = value
+                return
+            node = node.setdefault(part, {})  # an unknown key fails in from_dict, with the allowed ones
+        else:
+            raise ConfigError(f"{source}: '{here}' holds the value {node!r}, not a section or a list, so "
+                              f"'{dotted}' does not exist")
 
 
 def parse_override(text: str) -> tuple[str, Any]:
     if "=" not in text:
         raise ConfigError(f"--set '{text}': expected key=value")
     key, raw = text.split("=", 1)
-    return key.strip(), yaml.safe_load(raw) if raw.strip() else None
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError as err:
+        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise ConfigError(f"--set {text}: the value is not valid YAML ({problem})") from None
+    return key.strip(), value
+
+
+def _dotted(key: str) -> str:
+    return re.sub(r"\[(\d+)\]", r".\1", key)  # 'model.embed_dims[1]' -> 'model.embed_dims.1'
+
+
+def _override_of(key: str | None, overrides: list[str]) -> str | None:
+    """The last ``--set`` that wrote ``key``, a section above it or an item below it."""
+    if key is None:
+        return None
+    key = _dotted(key)
+    for text in reversed(overrides):
+        set_key = text.split("=", 1)[0].strip()
+        if key == set_key or key.startswith(set_key + ".") or set_key.startswith(key + "."):
+            return text
+    return None
 
 
 def load_config(path: str | os.PathLike | None = None, overrides: list[str] | None = None) -> Config:
@@ -293,10 +462,17 @@ def load_config(path: str | os.PathLike | None = None, overrides: list[str] | No
     if path is not None:
         source = str(path)
         tree = _merge(tree, _read_config_file(Path(path), []))
-    for text in overrides or []:
+    overrides = list(overrides or [])
+    for text in overrides:
         key, value = parse_override(text)
         _set_dotted(tree, key, value, f"--set {text}")
-    return from_dict(Config, tree, source if not overrides else f"{source} + --set")
+    try:
+        return from_dict(Config, tree, source if not overrides else f"{source} + --set")
+    except ConfigError as err:
+        text = _override_of(err.key, overrides)
+        if text is None or err.body is None:
+            raise
+        raise ConfigError(f"--set {text}: {err.body}", err.key, err.body) from None
 
 
 # A config file may start from another one: ``base: ../sbmvtrack.yaml`` (relative to the file that
@@ -326,7 +502,7 @@ def _read_config_file(path: Path, chain: list[Path]) -> dict:
     user = dict(user or {})
     base = user.pop(BASE_KEY, None)
     # Validate the file on its own first so that an unknown key names the file, then merge.
-    from_dict(Config, user, str(path))
+    from_dict(Config, user, str(path), validate=False)  # values are checked once merged
     if base is None:
         return user
     if not isinstance(base, str) or not base.strip():

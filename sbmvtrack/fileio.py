@@ -1,23 +1,32 @@
 """Atomic file writes: a temp file in the target folder, fsync, then ``os.replace``.
 
 Every result, config, plot and checkpoint goes through :func:`atomic_open`, so a reader (or a resumed
-run) sees either the old file or the complete new one, never a half-written file.
+run) sees either the old file or the complete new one, never a half-written file. A write that fails
+(a full disk, a read-only folder) raises ``OSError`` carrying the target's path, also when the writer
+is a library that hides the OS error behind its own (``torch.save`` reports a full disk as
+``RuntimeError: ... unexpected pos``).
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def default_file_mode() -> int:
+    """The mode ``open()`` gives a new file here (0666 less the umask); ``mkstemp`` gives 0600."""
+    return 0o666 & ~_umask()
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -34,6 +43,33 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+class _RecordingFile:
+    """A file proxy that remembers the OSError of a failed write, for writers that swallow it."""
+
+    def __init__(self, file: IO, path: Path) -> None:
+        self._file = file
+        self.path = path  # the target the temp file will replace
+        self.os_error: OSError | None = None
+
+    def write(self, data: Any) -> int:
+        try:
+            return self._file.write(data)
+        except OSError as err:
+            self.os_error = err
+            raise
+
+    def __getattr__(self, name: str) -> Any:  # everything else is the file's own
+        return getattr(self._file, name)
+
+
+def _naming(err: OSError, path: Path, tmp: str | None) -> OSError:
+    """``err`` naming the target ``path``: a failed write or fsync names no file, and the temp file's
+    name means nothing to a user."""
+    if err.errno is None or (err.filename is not None and err.filename != tmp):
+        return err
+    return OSError(err.errno, err.strerror, str(path))
+
+
 @contextmanager
 def atomic_open(path: str | os.PathLike, mode: str = "w") -> Iterator[IO]:
     """Open a temp file beside ``path`` ('w' text or 'wb' binary); it replaces ``path`` on success."""
@@ -41,18 +77,27 @@ def atomic_open(path: str | os.PathLike, mode: str = "w") -> Iterator[IO]:
         raise ValueError(f"atomic_open: mode must be 'w' or 'wb', got {mode!r}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp = None
+    recorder = None
     try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; outputs get the usual mode
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        os.chmod(tmp, default_file_mode())  # mkstemp makes 0600 files; outputs get the usual mode
         with os.fdopen(fd, mode, **({"encoding": "utf-8"} if mode == "w" else {})) as f:
-            yield f
+            recorder = _RecordingFile(f, path)
+            yield recorder
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
+    except BaseException as err:
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
-        raise
+        cause = err if isinstance(err, OSError) else recorder.os_error if recorder is not None else None
+        if cause is None:  # not an I/O failure
+            raise
+        named = _naming(cause, path, tmp)
+        if named is err:
+            raise
+        raise named from err
     _fsync_dir(path.parent)
 
 
@@ -64,3 +109,36 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
     with atomic_open(path, "wb") as f:
         f.write(data)
+
+
+# What a user should read for the OS errors a run meets most (the errno name stays for searching).
+_REASONS = {
+    errno.ENOSPC: "the disk is full",
+    errno.EDQUOT: "the disk quota is exceeded",
+    errno.EROFS: "the file system is read-only",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "operation not permitted",
+    errno.EISDIR: "is a folder, not a file",
+    errno.ENOTDIR: "a part of the path is a file, not a folder",
+    errno.ENOENT: "no such file or folder",
+    errno.EEXIST: "already exists",
+    errno.ENAMETOOLONG: "the file name is too long",
+    errno.EMFILE: "too many open files",
+    errno.EIO: "input/output error (a failing disk or network file system)",
+}
+
+
+def os_error_reason(err: OSError) -> str:
+    """What went wrong, in words, with the errno name: 'the disk is full (no space left on device) (ENOSPC)'."""
+    reason = _REASONS.get(err.errno) or err.strerror or str(err)
+    if err.errno is not None and err.errno in errno.errorcode:
+        reason = f"{reason} ({errno.errorcode[err.errno]})"
+    return reason
+
+
+def describe_os_error(err: OSError) -> str:
+    """'PATH: reason (ENAME)' for an OSError; the path is left out when the error names none."""
+    if err.errno is None:  # OSError("message") of our own: the message says it all
+        return str(err)
+    names = [str(n) for n in (err.filename, err.filename2) if n is not None]
+    return f"{' -> '.join(names)}: {os_error_reason(err)}" if names else os_error_reason(err)

@@ -143,6 +143,9 @@ def _print_human(report: dict) -> None:
 
 
 def cmd_profile(args) -> int:
+    from .preflight import check_device
+
+    check_device(args.device)  # errors reach the command line's error boundary
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.checkpoint:

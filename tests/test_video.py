@@ -145,10 +145,10 @@ def test_unreadable_source_is_a_clear_error(setup, tmp_path, capsys, kind):
         source, expect = tmp_path / "empty", "no .jpg/.jpeg/.png/.bmp frames"
         source.mkdir()
     else:
-        source = tmp_path / "broken"
+        source = tmp_path / "broken"  # a broken later frame is a warning (tests/test_bad_input.py)
         source.mkdir()
-        cv2.imwrite(str(source / "1.png"), _frame(0))
-        (source / "2.png").write_bytes(b"not a png")
+        (source / "1.png").write_bytes(b"not a png")
+        cv2.imwrite(str(source / "2.png"), _frame(1))
         expect = "cannot read frame image"
     res = tmp_path / "boxes.txt"
     assert main(["track", str(source), "--init", _init_arg(), "--checkpoint", str(ckpt), "--results",

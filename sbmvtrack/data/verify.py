@@ -1,8 +1,10 @@
 """`sbmvtrack data verify NAME --root PATH [--split S] [--json]`: check a dataset's layout and annotations.
 
 Reports the sequences and frames found, missing files (table entries without annotation, frame
-folders, frames), annotation rows marking an absent target (NaN or w, h <= 0) and malformed files
-(with file and line). Exit status: 0 when clean, 1 when files are missing or annotations are
+folders, frames), broken frames (empty, truncated or not an image, found from each file's first and
+last bytes; ``--quick`` checks only the first and last frame of each video), annotation rows marking
+an absent target (NaN or w, h <= 0), annotations whose row count differs from the frame count, and
+malformed files (with file and line). Exit status: 0 when clean, 1 when files are missing or annotations are
 malformed, 2 when the root does not have the dataset's layout at all.
 """
 
@@ -17,24 +19,31 @@ import numpy as np
 from .datasets import DatasetLayoutError, SequenceDataset, build_dataset
 from .datasets.base import AnnotationError
 from .datasets.textfiles import FrameCountError
+from .images import frame_problem
 
 BENCHMARKS = {"uav123", "uav123_10fps", "uav20l", "uavdt", "visdrone2018", "visdrone2019", "uavtrack112",
               "uavtrack112_l", "synthetic"}
 MAX_LISTED = 20
 
 
-def _frames_missing(ds: SequenceDataset, frames: list[str]) -> list[str]:
-    # Video readers build frame lists from folder listings, so probing the ends is enough;
-    # image datasets name every file in their annotation, so each one is checked.
-    probe = frames if not ds.is_video else frames[:1] + frames[-1:]
-    return [f for f in probe if not os.path.isfile(f)]
+def _frame_problems(ds: SequenceDataset, frames: list[str], quick: bool) -> tuple[list[str], list[str]]:
+    """(missing frames, 'path: problem' of broken ones); ``quick`` probes only a video's two ends."""
+    probe = frames if not (quick and ds.is_video) else frames[:1] + frames[-1:]
+    missing, broken = [], []
+    for path in probe:
+        why = frame_problem(path) if os.path.isfile(path) else "missing"
+        if why == "missing":
+            missing.append(path)
+        elif why:
+            broken.append(f"{path}: {why}")
+    return missing, broken
 
 
-def verify_dataset(ds: SequenceDataset, benchmark: bool) -> dict:
+def verify_dataset(ds: SequenceDataset, benchmark: bool, quick: bool = False) -> dict:
     """Walk every sequence of ``ds`` and collect the report (see the module docstring)."""
     report = {"dataset": ds.name, "root": str(ds.root), "sequences": 0, "frames": 0, "visible_frames": 0,
               "absent_rows": 0, "missing_files": list(ds.missing_entries()), "missing_frames": 0,
-              "first_frame_invalid": [], "errors": []}
+              "broken_frames": [], "first_frame_invalid": [], "errors": []}
     for name in ds.sequence_names():
         try:
             seq = ds.get_sequence(name)
@@ -51,10 +60,13 @@ def verify_dataset(ds: SequenceDataset, benchmark: bool) -> dict:
         finite = np.isfinite(seq.boxes).all(axis=1)
         with np.errstate(invalid="ignore"):
             report["absent_rows"] += int((~finite | (seq.boxes[:, 2] <= 0) | (seq.boxes[:, 3] <= 0)).sum())
-        report["missing_files"].extend(_frames_missing(ds, seq.frames))
+        missing, broken = _frame_problems(ds, seq.frames, quick)
+        report["missing_files"].extend(missing)
+        report["broken_frames"].extend(broken)
         if benchmark and len(seq) and not seq.visible[0]:
             report["first_frame_invalid"].append(name)
-    report["ok"] = not (report["missing_files"] or report["errors"] or report["first_frame_invalid"])
+    report["ok"] = not (report["missing_files"] or report["broken_frames"] or report["errors"]
+                        or report["first_frame_invalid"])
     return report
 
 
@@ -68,6 +80,10 @@ def _print_report(r: dict) -> None:
             print(f"    {path}")
     if r["missing_frames"]:
         print(f"  missing frames: {r['missing_frames']}")
+    if r["broken_frames"]:
+        print(f"  broken frames: {len(r['broken_frames'])}")
+        for line in r["broken_frames"][:MAX_LISTED]:
+            print(f"    {line}")
     if r["first_frame_invalid"]:
         print(f"  sequences without a valid first-frame (init) box: {', '.join(r['first_frame_invalid'])}")
     if r["errors"]:
@@ -86,7 +102,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
         else:
             print(f"error: {err}")
         return 2
-    report = verify_dataset(ds, args.name.lower() in BENCHMARKS)
+    report = verify_dataset(ds, args.name.lower() in BENCHMARKS, getattr(args, "quick", False))
     if args.json:
         print(json.dumps(report, indent=1))
     else:

@@ -434,6 +434,12 @@ def cmd_energy(args: argparse.Namespace) -> int:
     if (args.dataset is None) != (args.root is None):
         print("error: --dataset and --root go together", file=sys.stderr)
         return 2
+    from sbmvtrack.preflight import check_output_dir, check_output_file
+
+    if args.plots:
+        check_output_dir(args.plots, "--plots")
+    if getattr(args, "output", None):
+        check_output_file(args.output, "--output")
     dirs = [Path(p).resolve() for p in args.results]
     try:
         runs = [analyze_run(d, n) for d, n in zip(dirs, _run_names(dirs), strict=True)]

@@ -186,10 +186,13 @@ def _select(names: list[str], wanted: list[str] | None) -> list[str]:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from sbmvtrack.data.datasets import build_dataset
+    from sbmvtrack.preflight import check_output_dir
 
     uav_tag = args.dataset in UAV_TAG_DATASETS
     label = convention_label(args.convention, uav_tag)
     dirs = [Path(p).resolve() for p in args.results]
+    if args.plots:
+        check_output_dir(args.plots, "--plots")  # before the (long) scoring
     try:
         dataset = build_dataset(args.dataset, args.root)
         sequences = [dataset.get_sequence(n) for n in _select(dataset.sequence_names(), args.sequences)]

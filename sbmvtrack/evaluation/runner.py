@@ -29,6 +29,10 @@ after the folder). Everything is written atomically (temp file + ``os.replace``)
 
 A sequence counts as finished when all three of its files exist; finished sequences are skipped,
 so an interrupted run resumes where it stopped, and stale temp files of a killed run are removed.
+
+Before the first frame the device, the output folder and every selected sequence (annotation rows
+against frames) are checked. Worker processes (``--workers N``) die with the command: killed with
+SIGKILL, it leaves no worker running and writing (see :mod:`sbmvtrack.lifetime`).
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -49,10 +54,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from sbmvtrack.config import Config, ConfigError, from_dict, load_config, to_dict
+from sbmvtrack.config import Config, from_dict, load_config, to_dict
 from sbmvtrack.data.datasets.base import Sequence
 from sbmvtrack.data.images import read_image_rgb
 from sbmvtrack.evaluation.results import read_json, write_boxes, write_json, write_times
+from sbmvtrack.lifetime import die_with_parent
 from sbmvtrack.tracking.online import OnlineTracker
 
 RUN_INFO = "run_info.json"
@@ -189,11 +195,16 @@ def run_benchmark(spec: RunSpec, names: list[str], workers: int = 1, on_frame: F
             run_sequences(spec, pending, on_frame, progress)
         else:
             # spawn: a forked copy of a process that already ran torch threads can deadlock.
-            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            # die_with_parent: a SIGKILLed command leaves no worker tracking on (and writing results)
+            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                                     initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
                 futures = [pool.submit(_worker, spec, n) for n in pending]
                 try:
                     for fut in as_completed(futures):
                         progress(*fut.result())
+                except BrokenProcessPool as err:
+                    raise RunnerError(f"a worker process died (killed, or out of memory?) while tracking; the "
+                                      f"finished sequences in {spec.out_dir} are kept and a rerun resumes") from err
                 except BaseException:
                     pool.shutdown(wait=True, cancel_futures=True)
                     raise
@@ -255,28 +266,33 @@ def _device(name: str) -> str:
     return name
 
 
+def _check_sequences(dataset, names: list[str]) -> None:
+    """Read every selected sequence's annotation before the first frame: a malformed file, or rows
+    that do not match the frames, fails now rather than after hours of tracking."""
+    for name in names:
+        dataset.get_sequence(name)
+
+
 def cmd_test(args: argparse.Namespace) -> int:
     from sbmvtrack.data.datasets import build_dataset
-    from sbmvtrack.data.datasets.base import AnnotationError, DatasetLayoutError
-    from sbmvtrack.training.checkpoint import CheckpointError, load_inference_model, resolve_checkpoint
+    from sbmvtrack.preflight import check_device, check_output_dir
+    from sbmvtrack.training.checkpoint import load_inference_model, resolve_checkpoint
 
-    try:
-        cfg = load_config(args.config, args.set)
-        checkpoint = str(resolve_checkpoint(args.checkpoint).resolve())
-        device = _device(args.device)
-        model, cfg = load_inference_model(checkpoint, cfg, map_location=device)
-        names = _select(build_dataset(args.dataset, args.root).sequence_names(), args.sequences, args.dataset)
-        out_dir = Path(args.output or Path("results") / args.dataset / cfg.name).resolve()
-        threads = args.threads or (max(1, (os.cpu_count() or 1) // max(1, args.workers))
-                                   if args.workers > 1 else None)
-        spec = RunSpec(checkpoint, to_dict(cfg), args.dataset, str(Path(args.root).resolve()), str(out_dir),
-                       args.int_boxes, device, threads)
-        prepare_output(spec, model)
-        del model
-        fps = run_benchmark(spec, names, args.workers)
-    except (ConfigError, CheckpointError, RunnerError, DatasetLayoutError, AnnotationError, OSError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    device = _device(check_device(args.device))
+    cfg = load_config(args.config, args.set)
+    out_dir = Path(args.output or Path("results") / args.dataset / cfg.name).resolve()
+    check_output_dir(out_dir, "--output" if args.output else "output folder")
+    dataset = build_dataset(args.dataset, args.root)
+    names = _select(dataset.sequence_names(), args.sequences, args.dataset)
+    _check_sequences(dataset, [n for n in names if not is_finished(out_dir, n)])
+    checkpoint = str(resolve_checkpoint(args.checkpoint).resolve())
+    model, cfg = load_inference_model(checkpoint, cfg, map_location=device)
+    threads = args.threads or (max(1, (os.cpu_count() or 1) // max(1, args.workers)) if args.workers > 1 else None)
+    spec = RunSpec(checkpoint, to_dict(cfg), args.dataset, str(Path(args.root).resolve()), str(out_dir),
+                   args.int_boxes, device, threads)
+    prepare_output(spec, model)
+    del model
+    fps = run_benchmark(spec, names, args.workers)
     skipped = len(names) - len(fps)
     mean_fps = f", mean {np.mean(list(fps.values())):.1f} fps" if fps else ""
     print(f"{len(fps)} sequences tracked, {skipped} already finished{mean_fps}; results in {out_dir}")

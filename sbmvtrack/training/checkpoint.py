@@ -17,6 +17,7 @@ one, never a truncated one. Temp names start with ``.`` and end in ``.tmp``; dis
 from __future__ import annotations
 
 import os
+import pickle
 import random
 import re
 import warnings
@@ -97,15 +98,39 @@ def prune_checkpoints(run_dir: str | os.PathLike, keep: int) -> None:
         p.unlink(missing_ok=True)
 
 
+def _refusal(path: Path, err: Exception) -> str:
+    """Why a weights-only load refused ``path``, without torch's advice to turn the check off."""
+    found = re.search(r"GLOBAL ([\w.]+)", str(err))
+    names = f" (it asks for {found.group(1)})" if found else ""
+    return (f"{path}: refused: the file holds pickled code or objects other than weights{names}, so it was not "
+            "loaded; only use checkpoints written by sbmvtrack or from a source you trust")
+
+
+def _first_line(err: Exception) -> str:
+    lines = [line for line in str(err).splitlines() if line.strip() and "weights_only" not in line]
+    return lines[0].split(". This is an internal")[0] if lines else type(err).__name__
+
+
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
     """Read a checkpoint with ``weights_only=True``; a bad file fails naming it."""
     path = Path(path)
     if not path.is_file():
-        raise CheckpointError(f"checkpoint not found: {path}")
+        raise CheckpointError(f"checkpoint not found: {path}" if not path.exists() else
+                              f"{path}: is not a file (a checkpoint .pt file or a run folder is needed)")
     try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Detected pickle protocol")  # a plain pickle; refused below
+            state = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as err:
+        if "Weights only load failed" in str(err):
+            raise CheckpointError(_refusal(path, err)) from err
+        raise CheckpointError(f"{path}: cannot read checkpoint (not a torch file, or damaged: "
+                              f"{_first_line(err)})") from err
+    except OSError:
+        raise
     except Exception as err:  # torch raises several types for a damaged or foreign file
-        raise CheckpointError(f"{path}: cannot read checkpoint ({type(err).__name__}: {err})") from err
+        raise CheckpointError(f"{path}: cannot read checkpoint (not a torch file, or damaged: "
+                              f"{type(err).__name__}: {_first_line(err)})") from err
     if not isinstance(state, dict) or "model" not in state:
         raise CheckpointError(f"{path}: not an sbmvtrack checkpoint (no 'model' entry)")
     return state
@@ -215,19 +240,54 @@ def load_inference_model(checkpoint_path: str | os.PathLike, cfg: Config | None 
         except ConfigError as err:
             raise CheckpointError(str(err)) from err
     model = build_model(cfg.model)
-    try:
-        result = model.load_state_dict(state["model"], strict=False)
-    except RuntimeError as err:  # shape mismatches
-        raise CheckpointError(f"{path}: weights do not match the network of this config: {err}") from err
-    if result.missing_keys or result.unexpected_keys:
-        raise CheckpointError(
-            f"{path}: weights do not match the network of this config: missing keys "
-            f"{_short(result.missing_keys)}, unexpected keys {_short(result.unexpected_keys)}")
+    problem = weights_mismatch(model.state_dict(), state["model"])
+    if problem:
+        raise CheckpointError(f"{path}: weights do not match the network of this config ({problem})"
+                              f"{config_difference(state.get('config'), cfg)}")
+    model.load_state_dict(state["model"])
     model.to(map_location)
     model.eval()
     return model, cfg
 
 
-def _short(keys: list[str], n: int = 5) -> str:
-    more = f" (+{len(keys) - n} more)" if len(keys) > n else ""
-    return "[" + ", ".join(keys[:n]) + "]" + more
+def weights_mismatch(expected: dict, found: dict) -> str:
+    """'' when ``found`` has exactly the keys and shapes of ``expected``, else a one-line count."""
+    missing = [k for k in expected if k not in found]
+    unexpected = [k for k in found if k not in expected]
+    shaped = [k for k in expected if k in found and hasattr(found[k], "shape")
+              and tuple(found[k].shape) != tuple(expected[k].shape)]
+    if not (missing or unexpected or shaped):
+        return ""
+    parts = [f"{len(shaped)} of {len(expected)} tensors differ in shape"] if shaped else []
+    if shaped:
+        k = shaped[0]
+        parts[0] += f", e.g. {k}: {tuple(found[k].shape)} in the file, {tuple(expected[k].shape)} here"
+    if missing:
+        parts.append(f"{len(missing)} missing, e.g. {missing[0]}")
+    if unexpected:
+        parts.append(f"{len(unexpected)} unexpected, e.g. {unexpected[0]}")
+    return "; ".join(parts)
+
+
+def _flat(tree: dict, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def config_difference(stored: Any, cfg: Config) -> str:
+    """'; it was trained with model.x=A, the config given has B (k model keys differ)', or '' if unknown."""
+    if not isinstance(stored, dict) or not isinstance(stored.get("model"), dict):
+        return "; the file stores no config to compare with"
+    old, new = _flat(stored["model"], "model."), _flat(to_dict(cfg)["model"], "model.")
+    differing = [k for k in new if k in old and old[k] != new[k]]
+    if not differing:
+        return ""
+    k = differing[0]
+    more = f"; {len(differing)} model keys differ" if len(differing) > 1 else ""
+    return (f"; it was trained with {k}={old[k]!r}, the config given has {k}={new[k]!r}{more}: use the config it "
+            "was trained with")

@@ -279,6 +279,7 @@ class Trainer:
         self.last_log: dict | None = None
         self._stop_signal = False
         self.resumed_from: Path | None = None
+        self.last_checkpoint: Path | None = None  # the newest one this run wrote or resumed from
         self._prepare_run_dir(resume)
 
     # -- setup ---------------------------------------------------------------------------------
@@ -322,6 +323,11 @@ class Trainer:
         if changed and self.info.is_main:
             print(f"warning: resuming {path.name} with a config that differs in: {', '.join(changed)}",
                   file=sys.stderr)
+        for name, module in (("model", self.model), ("objective", self.objective)):
+            problem = ckpt.weights_mismatch(module.state_dict(), state.get(name) or {})
+            if problem:  # one line, not torch's line per tensor
+                raise ckpt.CheckpointError(f"{path}: its {name} does not fit this config ({problem})"
+                                           f"{ckpt.config_difference(state.get('config'), self.cfg)}")
         try:
             self.model.load_state_dict(state["model"])
             self.objective.load_state_dict(state["objective"])
@@ -351,7 +357,7 @@ class Trainer:
             seed_everything(rank_seed(self.tc.seed + self.step, self.info.rank))
             if hasattr(self.objective, "set_seed"):
                 self.objective.set_seed(rank_seed(self.tc.seed + self.step, self.info.rank))
-        self.resumed_from = path
+        self.resumed_from = self.last_checkpoint = path
 
     # -- one step ------------------------------------------------------------------------------
 
@@ -414,6 +420,7 @@ class Trainer:
             }
             path = ckpt.save_atomic(state, ckpt.checkpoint_path(self.run_dir, position["epoch"], self.step))
             ckpt.prune_checkpoints(self.run_dir, self.tc.keep_checkpoints)
+            self.last_checkpoint = path
         self._last_ckpt = time.monotonic()
         self._last_ckpt_step = self.step
         return path
@@ -533,7 +540,8 @@ class Trainer:
             "nan_steps": self.nan_total, "interrupted": self._stop_requested and self.step < self.total_steps,
             "stop_reason": self._stop_reason(),
             "first_log": self.first_log, "last_log": self.last_log,
-            "checkpoint": str(ckpt.latest_checkpoint(self.run_dir)),
+            # not latest_checkpoint(): a newer file may be one that --resume skipped as unreadable
+            "checkpoint": str(self.last_checkpoint) if self.last_checkpoint else None,
             "resumed_from": str(self.resumed_from) if self.resumed_from else None,
         }
         if self.device.type == "cuda":
@@ -583,18 +591,23 @@ def train(cfg: Config, run_dir: str | Path, *, resume: bool = False, paths_file:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    """``sbmvtrack train CONFIG [--output DIR] [--resume] [--set k=v ...] [--paths FILE]``."""
+    """``sbmvtrack train CONFIG [--output DIR] [--resume] [--set k=v ...] [--paths FILE]``.
+
+    The config, the device and the run folder are checked before anything is built; other errors
+    (a bad dataset root, a broken checkpoint, a full disk) reach the command line's error boundary.
+    """
+    from sbmvtrack.preflight import check_device, check_output_dir
+
     try:
         cfg = load_config(args.config, args.set)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     run_dir = Path(args.output) if args.output else Path("runs") / cfg.name
+    check_device(cfg.train.device, "train.device")
+    check_output_dir(run_dir, "--output" if args.output else "run folder")
     try:
         train(cfg, run_dir, resume=args.resume, paths_file=args.paths)
-    except (TrainingError, ConfigError, ckpt.CheckpointError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
     except KeyboardInterrupt:
         print(f"interrupted; the newest checkpoint in {run_dir / ckpt.CHECKPOINT_DIR} is whole", file=sys.stderr)
         return 130

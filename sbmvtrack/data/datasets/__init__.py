@@ -69,11 +69,16 @@ DATASET_NAMES: list[str] = list(_BUILDERS)
 
 
 def build_dataset(name: str, root: str | Path, split: str | None = None, **kw) -> SequenceDataset:
-    """Open dataset ``name`` at ``root``; a wrong layout raises :class:`DatasetLayoutError`."""
+    """Open dataset ``name`` at ``root``; a wrong layout, or a root without one sequence of the
+    dataset (e.g. ``uav123`` on another benchmark's folder), raises :class:`DatasetLayoutError`."""
     key = name.lower()
     if key not in _BUILDERS:
         raise ValueError(f"unknown dataset '{name}' (known: {', '.join(DATASET_NAMES)})")
-    return _BUILDERS[key](root, split=split, **kw)
+    ds = _BUILDERS[key](root, split=split, **kw)
+    if not ds.sequence_names():
+        raise DatasetLayoutError(f"{name}: no sequence of {name} under {root}; is this the root of another "
+                                 "dataset? (check --dataset and --root)")
+    return ds
 
 
 __all__ = [

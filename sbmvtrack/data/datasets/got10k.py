@@ -60,10 +60,9 @@ class GOT10k(SequenceDataset):
         frames = list_images(folder)
         if len(boxes) == 1 and len(frames) > 1:  # test split: only the first frame is annotated
             boxes = np.vstack([boxes, np.full((len(frames) - 1, 4), np.nan)])
-        if len(frames) < len(boxes):
+        if len(frames) != len(boxes):  # one row per frame (the test split's single row is expanded above)
             raise FrameCountError(f"{folder}: {len(frames)} images, but {gt} has {len(boxes)} rows",
                                   len(boxes), len(frames))
-        frames = frames[: len(boxes)]
         visible = valid_boxes(boxes)
         for fname, rule in (("absence.label", lambda v: v == 0), ("cover.label", lambda v: v > 0)):
             path = folder / fname

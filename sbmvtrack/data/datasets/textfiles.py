@@ -104,13 +104,14 @@ def frame_number(path: str | Path) -> int | None:
 
 
 def match_frames(folder: str | Path, count: int, annotation: str | Path) -> list[str]:
-    """The first ``count`` numerically sorted images of ``folder``; a shortfall is an error."""
+    """The numerically sorted images of ``folder``, which must be one per annotation row: a frame more
+    or less is an error (dropping or inventing frames would shift every box after the gap)."""
     frames = list_images(folder)
-    if len(frames) < count:
+    if len(frames) != count:
         raise FrameCountError(
             f"{folder}: {len(frames)} images, but {annotation} has {count} rows", count, len(frames)
         )
-    return frames[:count]
+    return frames
 
 
 def valid_boxes(boxes: np.ndarray) -> np.ndarray:

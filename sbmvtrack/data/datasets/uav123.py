@@ -82,6 +82,11 @@ class UAV123Layout(SequenceDataset):
                 f"({end - start + 1} frames)"
             )
         frames = self._frames(self.data_dir / folder, start, end, gt)
+        if entries[name] is None:  # no table: the folder is this one sequence, frame for row
+            found = len(list_images(self.data_dir / folder))
+            if found != len(boxes):
+                raise FrameCountError(f"{self.data_dir / folder}: {found} images, but {gt} has {len(boxes)} rows",
+                                      len(boxes), found)
         attributes = {}
         att = self.anno_dir / "att" / f"{name}.txt"
         if att.is_file():

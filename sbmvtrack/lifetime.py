@@ -1,0 +1,52 @@
+"""Worker processes that die with their parent.
+
+A pool worker outlives a parent killed with SIGKILL (or by the OOM killer): nothing tells it to stop,
+so it keeps its memory and goes on writing results. :func:`die_with_parent` arms two guards in the
+worker: on Linux the kernel's parent-death signal (``prctl(PR_SET_PDEATHSIG, SIGKILL)``, prctl(2)),
+and everywhere a daemon thread that polls ``os.getppid()`` and exits once the parent is gone (the
+process is then re-parented, so its parent id changes).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import signal
+import sys
+import threading
+
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+POLL_SECONDS = 1.0
+
+_armed_for: int | None = None  # the parent pid this process already watches
+
+
+def _set_parent_death_signal() -> bool:
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        return libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _watch(parent: int) -> None:
+    event = threading.Event()
+    while not event.wait(POLL_SECONDS):
+        if os.getppid() != parent:
+            os._exit(1)  # no cleanup: atomic writes leave only temp files, which a resumed run removes
+
+
+def die_with_parent(parent: int | None = None) -> None:
+    """Make this (worker) process exit when ``parent`` (default: its current parent) exits. Idempotent."""
+    global _armed_for
+    parent = os.getppid() if parent is None else parent
+    if _armed_for == parent:
+        return
+    _armed_for = parent
+    _set_parent_death_signal()
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+    threading.Thread(target=_watch, args=(parent,), name="die-with-parent", daemon=True).start()
