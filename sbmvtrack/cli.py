@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import importlib
+import math
 import os
 import re
 import sys
@@ -75,7 +76,7 @@ def _number(kind: type, lo: float, inclusive: bool) -> Callable[[str], float]:
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, "
                                              f"got '{text}'") from None
-        if not (value >= lo if inclusive else value > lo) or value != value:  # value != value: NaN
+        if not math.isfinite(value) or not (value >= lo if inclusive else value > lo):
             raise argparse.ArgumentTypeError(f"must be {bound}, got {text}")
         return value
 
@@ -324,7 +325,7 @@ def run_command(func: Callable[[argparse.Namespace], int], args: argparse.Namesp
 def main(argv: list[str] | None = None) -> int:
     argv = _join_negative_values(list(sys.argv[1:] if argv is None else argv))
     args = build_parser().parse_args(argv)
-    return run_command(_command(args), args, argv)
+    return run_command(lambda a: _command(a)(a), args, argv)  # the import, too, inside the boundary
 
 
 if __name__ == "__main__":

@@ -630,3 +630,19 @@ def test_sigkill_of_test_with_two_workers_leaves_no_live_worker(world, tmp_path)
     # An orphan would still run after 5 s, or have written its sequence's files.
     assert not [p for p in workers if _alive(p)] and not {f for f in files_under(out) - before
                                                           if not f.startswith(".")}
+
+
+def test_an_error_raised_in_a_dataloader_worker_is_one_line(capsys):
+    from sbmvtrack.cli import run_command
+    from sbmvtrack.data.images import BadImageRateError
+
+    class Broken(torch.utils.data.Dataset):
+        def __len__(self):
+            return 4
+
+        def __getitem__(self, i):
+            raise BadImageRateError("20 of 20 images could not be read; last: /data/x.jpg (truncated JPEG)")
+
+    loader = torch.utils.data.DataLoader(Broken(), num_workers=1)  # torch re-raises it with the worker's traceback
+    line = error_line(capsys, run_command(lambda args: next(iter(loader)), None, []))
+    assert line == "error: 20 of 20 images could not be read; last: /data/x.jpg (truncated JPEG)"

@@ -18,7 +18,8 @@ def synth(tmp_path):
 
 def verify(capsys, *args: str) -> tuple[int, str]:
     rc = main(["data", "verify", *args])
-    return rc, capsys.readouterr().out
+    out, err = capsys.readouterr()  # the report on stdout, an error on stderr
+    return rc, out + err
 
 
 def test_good_fixtures_pass(synth, capsys):

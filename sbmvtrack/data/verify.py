@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 
 import numpy as np
 
@@ -100,7 +101,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
         if getattr(args, "json", False):
             print(json.dumps({"dataset": args.name, "root": args.root, "ok": False, "layout_error": str(err)}))
         else:
-            print(f"error: {err}")
+            print(f"error: {err}", file=sys.stderr)
         return 2
     report = verify_dataset(ds, args.name.lower() in BENCHMARKS, getattr(args, "quick", False))
     if args.json:

@@ -276,16 +276,19 @@ def _check_sequences(dataset, names: list[str]) -> None:
 def cmd_test(args: argparse.Namespace) -> int:
     from sbmvtrack.data.datasets import build_dataset
     from sbmvtrack.preflight import check_device, check_output_dir
-    from sbmvtrack.training.checkpoint import load_inference_model, resolve_checkpoint
+    from sbmvtrack.training.checkpoint import CheckpointError, load_inference_model, resolve_checkpoint
 
     device = _device(check_device(args.device))
     cfg = load_config(args.config, args.set)
     out_dir = Path(args.output or Path("results") / args.dataset / cfg.name).resolve()
     check_output_dir(out_dir, "--output" if args.output else "output folder")
+    checkpoint = resolve_checkpoint(args.checkpoint).resolve()
+    if not checkpoint.is_file():  # before reading the benchmark; load_inference_model says the rest
+        raise CheckpointError(f"checkpoint not found: {checkpoint}")
+    checkpoint = str(checkpoint)
     dataset = build_dataset(args.dataset, args.root)
     names = _select(dataset.sequence_names(), args.sequences, args.dataset)
     _check_sequences(dataset, [n for n in names if not is_finished(out_dir, n)])
-    checkpoint = str(resolve_checkpoint(args.checkpoint).resolve())
     model, cfg = load_inference_model(checkpoint, cfg, map_location=device)
     threads = args.threads or (max(1, (os.cpu_count() or 1) // max(1, args.workers)) if args.workers > 1 else None)
     spec = RunSpec(checkpoint, to_dict(cfg), args.dataset, str(Path(args.root).resolve()), str(out_dir),

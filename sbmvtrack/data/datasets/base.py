@@ -57,7 +57,8 @@ class SequenceDataset(ABC):
     def __init__(self, root: str | Path) -> None:
         self.root = Path(root)
         if not self.root.is_dir():
-            raise DatasetLayoutError(f"{self.name}: dataset root does not exist: {self.root}")
+            what = "is not a folder" if self.root.exists() else "does not exist"
+            raise DatasetLayoutError(f"{self.name}: dataset root {what}: {self.root}")
 
     @abstractmethod
     def sequence_names(self) -> list[str]:

@@ -27,6 +27,9 @@ class FrameCountError(AnnotationError):
         self.expected = expected
         self.found = found
 
+    def __reduce__(self) -> tuple:  # raised in a worker process, re-raised in its parent
+        return type(self), (str(self), self.expected, self.found)
+
 
 def split_values(line: str) -> list[str]:
     return [t for t in _SEPARATORS.split(line.strip()) if t]
