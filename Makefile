@@ -3,7 +3,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sbmvtrack-installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo readme-demo test lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -14,7 +14,12 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e ".[dev]"
 	touch $(STAMP)
 
+# Writes only under runs/demo/ (the report is runs/demo/report/summary.md).
 demo: $(STAMP)
+	$(VENV)/bin/sbmvtrack demo --output runs/demo
+
+# Maintainers: run the demo and publish its measured table into README.md (and docs/demo/success.png).
+readme-demo: $(STAMP)
 	$(VENV)/bin/sbmvtrack demo --output runs/demo --readme README.md
 
 test: $(STAMP)

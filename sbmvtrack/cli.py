@@ -119,10 +119,10 @@ def _add_track(sub: argparse._SubParsersAction) -> None:
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="synthetic data -> train tiny -> test -> eval -> report")
     p.add_argument("--output", default="runs/demo")
-    p.add_argument("--train-minutes", type=float, default=None)
     p.add_argument("--smoke", action="store_true", help="a seconds-long run at a tiny setting (tests)")
     p.add_argument("--config", default=None, help="config to train (default configs/sbmvtrack_tiny.yaml)")
-    p.add_argument("--readme", default=None, help="rewrite this README's demo section from the measured summary")
+    p.add_argument("--readme", default=None,
+                   help="maintainers: also publish the measured summary into this README's demo section")
 
 
 def build_parser() -> argparse.ArgumentParser:

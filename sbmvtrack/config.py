@@ -50,6 +50,9 @@ class ModelConfig:
     eval_layout: str = "column_left"
     # Optional official E-SpikeFormer ImageNet checkpoint for backbone init (.pth, state dict in 'model').
     pretrained: str | None = None
+    # From-scratch training only: calibrate every BatchNorm on one batch so that each NI-LIF neuron fires
+    # at a mean spike value of ~0.15 at step 0 (models/firing_init.py); never applied over `pretrained`.
+    firing_init: bool = True
 
 
 @dataclass
@@ -59,6 +62,14 @@ class TrackingLossConfig:
     focal_alpha: float = 2.0
     focal_beta: float = 4.0
     heatmap_min_overlap: float = 0.7
+    # Where GIoU and L1 read the predicted box: 'peak' = at the argmax of the predicted score map (OSTrack,
+    # the paper); 'target' = at the ground-truth centre cell (CenterNet), so that early in training the
+    # size branch is not pulled towards the large boxes that best overlap a target from a wrong cell.
+    regress_at: str = "peak"
+
+    def __post_init__(self) -> None:
+        if self.regress_at not in ("peak", "target"):
+            raise ConfigError(f"loss.tracking.regress_at must be 'peak' or 'target', got {self.regress_at!r}")
 
 
 @dataclass
@@ -115,7 +126,9 @@ class DataConfig:
     scale_jitter: float = 0.25
     center_jitter: float = 3.0  # offset = sqrt(w h) * center_jitter * (U(0,1) - 0.5)
     gray_prob: float = 0.05
-    flip_prob: float = 0.5
+    flip_prob: float = 0.5  # one horizontal flip drawn for all three views
+    # then one more flip per view (OSTrack: 0.5), so templates and search are mirrored independently
+    view_flip_prob: float = 0.5
     brightness: float = 0.2
     max_pad_fraction: float = 0.9
     num_workers: int = 2

@@ -20,7 +20,7 @@ from torch import nn
 from .accounting import SpikeRecorder, layer_table, stage_of
 from .config import Config, load_config
 from .energy import average_firing_rate, estimate_energy
-from .models import build_model
+from .models import build_model, firing_init
 
 
 def probe_inputs(cfg: Config, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -37,6 +37,14 @@ def probe_inputs(cfg: Config, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor
 
     t, s = cfg.model.template_size, cfg.model.search_size
     return scene(t), scene(t), scene(s)
+
+
+def stage_firing_rates(rates: dict[str, float]) -> dict[str, float]:
+    """Mean normalized firing rate of the neurons of each stage (stage1..stage5, head)."""
+    groups: dict[str, list[float]] = {}
+    for name, rate in rates.items():
+        groups.setdefault(stage_of(name), []).append(rate)
+    return {stage: sum(v) / len(v) for stage, v in groups.items()}
 
 
 def count_parameters(module: nn.Module) -> int:
@@ -111,6 +119,7 @@ def profile_model(cfg: Config, model: nn.Module, runs: int = 10, device: str = "
         "e_mac_pj": est.e_mac_pj,
         "e_ac_pj": est.e_ac_pj,
         "avg_firing_rate": average_firing_rate(rates),
+        "stage_firing_rates": stage_firing_rates(rates),
         "firing_rate_scale": "normalized 0..1 (mean of S = spikes / D)",
         "layers": [{"name": l.name, "fed_by": l.fed_by, "macs": l.macs, "firing_rate": l.firing_rate,
                     "energy_mj": l.energy_mj} for l in est.layers],
@@ -152,6 +161,8 @@ def cmd_profile(args) -> int:
     else:
         cfg = load_config(args.config, args.set)
         model = build_model(cfg.model)
+        if firing_init.applies(cfg.model):  # a random-init model, as training would start it
+            firing_init.init_firing_band(model, probe_inputs(cfg, seed=1))
     report = profile_model(cfg, model, runs=args.runs, device=args.device)
     frames = getattr(args, "tracking_frames", 0)
     frames = args.runs if frames is None else frames  # default: as cheap as the model-only timing

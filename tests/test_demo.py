@@ -15,16 +15,23 @@ def test_demo_smoke_run_writes_the_whole_report(tmp_path):
         assert (report / name).is_file(), name
     assert list(report.glob("*_tracked.mp4")), "annotated video missing"
     metrics = json.loads((report / "metrics.json").read_text())
-    assert set(metrics["trackers"]) == {"sbmvtrack_tiny", "sbmvtrack_tiny_scale_1.0", "static_baseline"}
+    assert set(metrics["trackers"]) == {"sbmvtrack_tiny", "sbmvtrack_tiny_paper_inference", "opencv_kcf",
+                                        "static_baseline"}
+    for entry in metrics["trackers"].values():
+        assert {"success_auc", "precision", "norm_precision"} <= set(entry)
+    demo = json.loads((report / "demo.json").read_text())
+    assert demo["size_rate"] in (1.0, 0.5, 0.25, 0.1) and set(demo["val_sweep"]) == {"1.0", "0.5", "0.25", "0.1"}
+    assert demo["size_rate"] == result["size_rate"]
+    assert set(demo["size_bias"]) == {"training_pairs", "gt_crops_test"}
     assert metrics["convention"] == "ostrack"
     energy = json.loads((report / "energy.json").read_text())
     run = energy["datasets"]["synthetic"]["runs"]["sbmvtrack_tiny"]
     assert 0 < run["energy_mj"] < run["dense_ann_mj"]
     summary = (report / "summary.md").read_text()
-    assert "static baseline" in summary and "Quality bar" in summary
+    assert "static baseline" in summary and "OpenCV KCF" in summary and "Validation sweep" in summary
     assert result["success_auc"] == pytest.approx(metrics["trackers"]["sbmvtrack_tiny"]["success_auc"])
     text = readme.read_text()
-    assert "old" not in text and "Quality bar" in text and text.endswith("rest\n")
+    assert "old" not in text and "Validation sweep" in text and text.endswith("rest\n")
     assert (tmp_path / "docs" / "demo" / "success.png").is_file()
 
 

@@ -129,6 +129,7 @@ def pair_settings(data_cfg: DataConfig, template_size: int, search_size: int) ->
         center_jitter=data_cfg.center_jitter,
         gray_prob=data_cfg.gray_prob,
         flip_prob=data_cfg.flip_prob,
+        view_flip_prob=data_cfg.view_flip_prob,
         brightness=data_cfg.brightness,
         max_pad_fraction=data_cfg.max_pad_fraction,
     )

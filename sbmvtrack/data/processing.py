@@ -113,7 +113,8 @@ class PairSettings:
     scale_jitter: float = 0.25  # search box w, h *= exp(N(0, 1) * scale_jitter), per axis
     center_jitter: float = 3.0  # centre += sqrt(w'h') * center_jitter * (U(0, 1) - 0.5), per axis
     gray_prob: float = 0.05  # shared by the three views
-    flip_prob: float = 0.5  # drawn once for the three views, and once more per crop
+    flip_prob: float = 0.5  # drawn once for the three views
+    view_flip_prob: float = 0.5  # and once more per crop
     brightness: float = 0.2  # per crop, pixels *= U(1 - b, 1 + b)
     max_pad_fraction: float = 0.9  # a view with more padding than this rejects the sample
 
@@ -188,7 +189,7 @@ def build_training_sample(
         crop = crop_square(image, anchor, factor, size)
         crop_box = box_to_crop(box, crop.center, crop.resize_factor, size)
         brightness = rng.uniform(max(0.0, 1.0 - s.brightness), 1.0 + s.brightness)
-        flip = shared_flip != (rng.random() < s.flip_prob)  # shared flip, then the per-crop one
+        flip = shared_flip != (rng.random() < s.view_flip_prob)  # shared flip, then the per-crop one
         if not _view_ok(crop_box, crop.pad_mask, size, s.max_pad_fraction):
             return None
         pad = crop.pad_mask

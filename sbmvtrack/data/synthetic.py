@@ -15,6 +15,7 @@
         anno/UAV123/synth_001.txt              x,y,w,h per frame, NaN,NaN,NaN,NaN where absent
         anno/UAV123/att/synth_001.txt          the 12 UAV123 attribute flags (SV,ARC,LR,FM,FOC,POC,
                                                OV,BC,IV,VC,CM,SOB), computed from the sequence
+    OUT/val/                                 (with n_val > 0) the same layout as test/, other sequences
 
 Content: 320x240 to 640x360 frames of an aerial-like textured ground (fields, roads, roofs, trees)
 seen by a panning camera; a small textured target (8-60 px, saturated colours and bold patterns,
@@ -52,6 +53,10 @@ JPEG_QUALITY = 82
 MIN_SIDE, MAX_SIDE = 8.0, 60.0
 MANIFEST = "synthetic.json"
 VISIBLE_MIN = 0.15  # a target with less of itself visible is absent
+# Each split renders from its own random stream (numpy SeedSequence spawn key [seed, stream, index]), so
+# train, val and test never share a sequence; the test stream is the one the benchmark always had.
+SPLIT_STREAMS = {"train": 0, "test": 1, "val": 2}
+EVAL_SPLITS = ("val", "test")  # UAV123 layout, evaluated with the test split's generator settings
 UAV123_ATTRIBUTES = ["SV", "ARC", "LR", "FM", "FOC", "POC", "OV", "BC", "IV", "VC", "CM", "SOB"]
 
 # BGR ground colours (grass, crops, soil, sand, asphalt, concrete), pulled towards grey: an aerial
@@ -484,7 +489,7 @@ def apply_gain(frame: np.ndarray, gain: float | np.ndarray) -> np.ndarray:
 
 @dataclass
 class SequenceTask:
-    split: str  # 'train' | 'test'
+    split: str  # 'train' | 'val' | 'test'
     index: int
     seed: int
     frames: int
@@ -523,11 +528,11 @@ def _clip_box(box: tuple[int, int, int, int], size: tuple[int, int]) -> np.ndarr
 
 def render_sequence(task: SequenceTask) -> dict:
     """Render one sequence's frames to ``task.frame_paths``; return its ground truth and flags."""
-    rng = np.random.default_rng([task.seed, 0 if task.split == "train" else 1, task.index])
+    rng = np.random.default_rng([task.seed, SPLIT_STREAMS[task.split], task.index])
     n = task.frames
     size = tuple(int(v) for v in FRAME_SIZES[int(rng.integers(len(FRAME_SIZES)))])
     style = draw_style(rng)
-    clean = min(30, n // 4) if task.split == "test" else min(10, n // 5)
+    clean = min(10, n // 5) if task.split == "train" else min(30, n // 4)
     pad = int(min(600, style.camera_speed * n * 0.4)) + 8
     ground = make_ground(rng, size[1] + pad, size[0] + pad, style.clutter)
     cam = camera_path(rng, n, style.camera_speed, pad)
@@ -612,8 +617,8 @@ def train_name(index: int) -> str:
 
 
 def _make_task(out: Path, split: str, index: int, seed: int, frames: int) -> SequenceTask:
-    if split == "test":
-        folder = out / "test" / "data_seq" / "UAV123" / test_name(index)
+    if split in EVAL_SPLITS:
+        folder = out / split / "data_seq" / "UAV123" / test_name(index)
         paths = [str(folder / f"{k + 1:06d}.jpg") for k in range(frames)]
     else:
         folder = out / "train" / train_name(index)
@@ -622,8 +627,8 @@ def _make_task(out: Path, split: str, index: int, seed: int, frames: int) -> Seq
     return SequenceTask(split, index, seed, frames, paths)
 
 
-def write_test_annotations(out: Path, index: int, result: dict) -> None:
-    anno = out / "test" / "anno" / "UAV123"
+def write_test_annotations(out: Path, split: str, index: int, result: dict) -> None:
+    anno = out / split / "anno" / "UAV123"
     name = test_name(index)
     write_text_atomic(anno / f"{name}.txt", _box_lines(result["truth"].box, "%d"))
     flags = ",".join(str(int(result["attributes"][k])) for k in UAV123_ATTRIBUTES)
@@ -650,8 +655,8 @@ def write_train_annotations(out: Path, index: int, result: dict) -> None:
 def _run_task(args: tuple[str, SequenceTask]) -> tuple[str, int, dict]:
     out, task = args
     result = render_sequence(task)
-    if task.split == "test":
-        write_test_annotations(Path(out), task.index, result)
+    if task.split in EVAL_SPLITS:
+        write_test_annotations(Path(out), task.split, task.index, result)
     else:
         write_train_annotations(Path(out), task.index, result)
     return task.split, task.index, {"size": list(result["size"]), "frames": task.frames,
@@ -661,7 +666,7 @@ def _run_task(args: tuple[str, SequenceTask]) -> tuple[str, int, dict]:
 
 def _prepare_out(out: Path) -> None:
     """Make ``out`` ready; only a previous synthetic set (with its manifest) is ever replaced."""
-    existing = [p for p in (out / "train", out / "test") if p.exists() and any(p.iterdir())]
+    existing = [p for p in (out / "train", *(out / s for s in EVAL_SPLITS)) if p.exists() and any(p.iterdir())]
     if existing and not (out / MANIFEST).is_file():
         raise FileExistsError(f"{out} already holds {existing[0].name}/ and is not a synthetic set "
                               f"(no {MANIFEST}); choose an empty or new folder")
@@ -672,18 +677,21 @@ def _prepare_out(out: Path) -> None:
 
 def generate_synthetic(out: Path, n_train: int = DEFAULT_TRAIN, n_test: int = DEFAULT_TEST, seed: int = 0,
                        frames: int | None = None, train_frames: int = TRAIN_FRAMES,
-                       workers: int | None = None) -> dict:
+                       workers: int | None = None, n_val: int = 0) -> dict:
     """Write the synthetic benchmark under ``out`` (layout in the module docstring); return its manifest.
 
     ``frames`` is the length of each test sequence (default 250); training sequences have
-    ``train_frames`` frames. ``workers`` processes render sequences in parallel (default: up to 2).
+    ``train_frames`` frames. ``n_val`` validation sequences (``OUT/val``, UAV123 layout) are drawn with
+    the test split's settings from a random stream of their own, for choosing tracker settings.
+    ``workers`` processes render sequences in parallel (default: up to 2).
     """
     out = Path(out)
     test_frames = frames or DEFAULT_TEST_FRAMES
-    if n_train < 0 or n_test < 0 or test_frames < 2 or train_frames < 2:
-        raise ValueError("need n_train, n_test >= 0 and at least 2 frames per sequence")
+    if min(n_train, n_test, n_val) < 0 or test_frames < 2 or train_frames < 2:
+        raise ValueError("need n_train, n_val, n_test >= 0 and at least 2 frames per sequence")
     _prepare_out(out)
     tasks = [_make_task(out, "train", i, seed, train_frames) for i in range(n_train)]
+    tasks += [_make_task(out, "val", i, seed, test_frames) for i in range(n_val)]
     tasks += [_make_task(out, "test", i, seed, test_frames) for i in range(n_test)]
     workers = workers or min(2, os.cpu_count() or 1)
     start = time.perf_counter()
@@ -701,7 +709,9 @@ def generate_synthetic(out: Path, n_train: int = DEFAULT_TRAIN, n_test: int = DE
                   "frames": train_frames},
         "test": {"layout": "UAV123", "dataset": "synthetic", "root": str(out / "test"), "sequences": n_test,
                  "frames": test_frames},
-        "sequences": {f"{split}/{test_name(i) if split == 'test' else train_name(i)}": info
+        "val": {"layout": "UAV123", "dataset": "synthetic", "root": str(out / "val"), "sequences": n_val,
+                "frames": test_frames},
+        "sequences": {f"{split}/{train_name(i) if split == 'train' else test_name(i)}": info
                       for split, i, info in results},
     }
     write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=1) + "\n")

@@ -32,6 +32,7 @@ from torch import Tensor, nn
 
 from sbmvtrack.accounting import SpikeRecorder, layer_table, neuron_costs
 from sbmvtrack.config import LossConfig, MVTMConfig
+from sbmvtrack.models.head import decode_at
 
 from .ewsb import EWSBLoss
 from .mvtm import (
@@ -47,7 +48,7 @@ from .mvtm import (
     uses_con,
     uses_rec,
 )
-from .tracking import tracking_loss
+from .tracking import heatmap_params, tracking_loss
 
 STAT_KEYS = ("loss", "loss_track", "loss_cls", "loss_giou", "loss_l1", "loss_ewsb", "loss_budget",
              "loss_sat", "loss_mvtm", "loss_rec", "loss_con", "r_ew")
@@ -133,7 +134,7 @@ class SBMVTrackObjective(nn.Module):
         generator = self.generator
         layouts = net.sample_layouts(b, generator)
         out, rates, sat = self._clean_branch(model, net, batch, layouts)
-        track = tracking_loss(out["score_map"], out["pred_boxes"], batch["x_box"],
+        track = tracking_loss(out["score_map"], self._regressed_boxes(out, batch["x_box"]), batch["x_box"],
                               **self._tracking_kwargs())
         device = track.total.device
         zero = torch.zeros((), device=device)
@@ -149,6 +150,13 @@ class SBMVTrackObjective(nn.Module):
         # One device-to-host copy for all statistics.
         flat = torch.stack([v.detach().float().reshape(()).to(device) for v in values]).tolist()
         return loss, dict(zip(STAT_KEYS, flat, strict=True))
+
+    def _regressed_boxes(self, out: Mapping[str, Tensor], gt_xywh: Tensor) -> Tensor:
+        """The boxes GIoU and L1 train: at the predicted peak (paper) or at the target's own cell."""
+        if self.cfg.tracking.regress_at == "peak":
+            return out["pred_boxes"]
+        centre = heatmap_params(gt_xywh, out["size_map"].shape[-1]).center
+        return decode_at(out["size_map"], out["offset_map"], centre[:, 0], centre[:, 1])
 
     def _tracking_kwargs(self) -> dict:
         t = self.cfg.tracking

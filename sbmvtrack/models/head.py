@@ -68,10 +68,15 @@ class SpikingCenterHead(nn.Module):
 
 def decode_boxes(score: Tensor, size: Tensor, offset: Tensor) -> Tensor:
     """Normalized (cx, cy, w, h) at the argmax of ``score`` (B, 1, H, W)."""
-    b, _, h, w = score.shape
+    w = score.shape[-1]
     idx = score.flatten(1).argmax(1)
-    iy, ix = idx // w, idx % w
-    gather = idx.view(b, 1, 1).expand(b, 2, 1)
+    return decode_at(size, offset, idx % w, idx // w)
+
+
+def decode_at(size: Tensor, offset: Tensor, ix: Tensor, iy: Tensor) -> Tensor:
+    """Normalized (cx, cy, w, h) read from the size and offset maps (B, 2, H, W) at cells (ix, iy)."""
+    b, _, h, w = size.shape
+    gather = (iy * w + ix).view(b, 1, 1).expand(b, 2, 1)
     wh = size.flatten(2).gather(2, gather).squeeze(2)
     off = offset.flatten(2).gather(2, gather).squeeze(2)
     cx = (ix.to(off.dtype) + off[:, 0]) / w

@@ -82,15 +82,27 @@ def build_components(cfg: Config, paths_file: str | None, info: ddp.DistInfo, ba
     """The real network, objective and data pipeline of the config."""
     from sbmvtrack.data import build_train_dataset, build_train_loader
     from sbmvtrack.losses.objective import build_objective
-    from sbmvtrack.models import build_model
+    from sbmvtrack.models import build_model, firing_init
 
     model = build_model(cfg.model)
-    objective = build_objective(cfg.loss, model)
     dataset = build_train_dataset(cfg.data, cfg.model.template_size, cfg.model.search_size, cfg.train.seed,
                                   paths_file)
+    if firing_init.applies(cfg.model):  # the same pairs on every rank, so ranks stay identical
+        firing_init.init_firing_band(model, calibration_views(dataset, FIRING_INIT_PAIRS))
+        model.train()
+    objective = build_objective(cfg.loss, model)
     loader = build_train_loader(dataset, batch_per_rank, cfg.data.num_workers, cfg.train.seed, info.rank,
                                 info.world_size)
     return Components(model, objective, dataset, loader)
+
+
+FIRING_INIT_PAIRS = 16  # training pairs the firing-band initialisation calibrates on
+
+
+def calibration_views(dataset: Any, n: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(z1, z2, x) of the first ``n`` training pairs of epoch 0 (a deterministic batch)."""
+    items = [dataset[i] for i in range(min(n, len(dataset)))]
+    return tuple(torch.stack([it[k] for it in items]) for k in ("z1", "z2", "x"))
 
 
 # ----------------------------------------------------------------------------------------------

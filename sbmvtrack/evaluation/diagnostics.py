@@ -1,0 +1,107 @@
+"""One-step diagnostics of a trained network, apart from the online tracker's feedback loop.
+
+``size_bias`` is the mean of log(pred / GT) of the box width and height (0 = unbiased, +0.1 = 10.5 %
+too large), with the mean IoU of the same predictions. It is measured in two places so that a
+mismatch between training labels and inference decoding shows up as a difference between them:
+
+- ``training_pairs``: samples drawn by the training sampler (jittered search crops, augmentation), the
+  network in eval mode, the box decoded at the argmax of the raw score map, as the losses see it;
+- ``gt_crops``: test frames cropped exactly as the online tracker crops them (factor
+  ``tracker.search_factor``), but centred on the frame's ground-truth box, with the templates cut at the
+  first frame's box; the box is decoded from the Hann-windowed map, as the tracker decodes it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from sbmvtrack.config import Config
+from sbmvtrack.data.datasets.base import Sequence
+from sbmvtrack.data.images import read_image_rgb
+from sbmvtrack.data.processing import crop_square, normalize_image
+from sbmvtrack.models.head import decode_boxes
+from sbmvtrack.tracking.online import crop_box_to_image, hann_window
+
+
+@dataclass(frozen=True)
+class SizeBias:
+    log_w: float  # mean log(pred_w / gt_w)
+    log_h: float
+    iou: float  # mean IoU of the one-step predictions
+    samples: int
+
+    def to_dict(self) -> dict[str, float | int]:
+        return {"log_w": round(self.log_w, 4), "log_h": round(self.log_h, 4), "iou": round(self.iou, 4),
+                "samples": self.samples}
+
+
+def _iou_xywh(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    x1 = np.maximum(a[:, 0], b[:, 0])
+    y1 = np.maximum(a[:, 1], b[:, 1])
+    x2 = np.minimum(a[:, 0] + a[:, 2], b[:, 0] + b[:, 2])
+    y2 = np.minimum(a[:, 1] + a[:, 3], b[:, 1] + b[:, 3])
+    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    union = a[:, 2] * a[:, 3] + b[:, 2] * b[:, 3] - inter
+    return inter / np.maximum(union, 1e-12)
+
+
+def _summarize(pred: np.ndarray, gt: np.ndarray) -> SizeBias:
+    """``pred`` and ``gt`` are (n, 4) x, y, w, h boxes in one coordinate frame."""
+    ratio = np.log(np.maximum(pred[:, 2:], 1e-9) / np.maximum(gt[:, 2:], 1e-9))
+    return SizeBias(float(ratio[:, 0].mean()), float(ratio[:, 1].mean()), float(_iou_xywh(pred, gt).mean()),
+                    len(pred))
+
+
+def _cxcywh_to_xywh(b: np.ndarray) -> np.ndarray:
+    return np.concatenate([b[:, :2] - 0.5 * b[:, 2:], b[:, 2:]], axis=1)
+
+
+@torch.inference_mode()
+def bias_on_training_pairs(model: nn.Module, cfg: Config, pairs: int = 64, seed: int = 1234,
+                           batch: int = 16) -> SizeBias:
+    """Size bias on ``pairs`` samples of the config's training sampler (network in eval mode)."""
+    from sbmvtrack.data import build_train_dataset
+
+    dataset = build_train_dataset(cfg.data, cfg.model.template_size, cfg.model.search_size, seed)
+    pairs = min(pairs, len(dataset))
+    model.eval()
+    preds, gts = [], []
+    for start in range(0, pairs, batch):
+        items = [dataset[i] for i in range(start, min(pairs, start + batch))]
+        views = {k: torch.stack([it[k] for it in items]) for k in ("z1", "z2", "x")}
+        out = model(views["z1"], views["z2"], views["x"])
+        preds.append(_cxcywh_to_xywh(out["pred_boxes"].double().numpy()))
+        gts.append(torch.stack([it["x_box"] for it in items]).double().numpy())
+    return _summarize(np.concatenate(preds), np.concatenate(gts))
+
+
+@torch.inference_mode()
+def bias_on_gt_crops(model: nn.Module, cfg: Config, sequences: list[Sequence], stride: int = 10) -> SizeBias:
+    """Size bias on every ``stride``-th visible frame, search crop centred on the ground truth."""
+    model.eval()
+    t_cfg, m_cfg = cfg.tracker, cfg.model
+    preds, gts = [], []
+    for seq in sequences:
+        first = read_image_rgb(seq.frames[0])
+        z = crop_square(first, seq.boxes[0], t_cfg.template_factor, m_cfg.template_size)
+        z1 = torch.from_numpy(normalize_image(z.image)).unsqueeze(0)
+        for k in range(stride, len(seq), stride):
+            gt = seq.boxes[k]
+            if not np.isfinite(gt).all() or gt[2] <= 0 or gt[3] <= 0:
+                continue
+            crop = crop_square(read_image_rgb(seq.frames[k]), gt, t_cfg.search_factor, m_cfg.search_size)
+            x = torch.from_numpy(normalize_image(crop.image)).unsqueeze(0)
+            out = model(z1, z1, x)
+            score = out["score_map"]
+            if t_cfg.hann_window:
+                score = score * torch.from_numpy(hann_window(*score.shape[-2:])).to(score.dtype)
+            pred = decode_boxes(score, out["size_map"], out["offset_map"])[0].double().numpy()
+            preds.append(crop_box_to_image(pred, crop, m_cfg.search_size))
+            gts.append(gt)
+    if not preds:
+        raise ValueError("no visible frames to measure the size bias on")
+    return _summarize(np.stack(preds), np.stack(gts))
