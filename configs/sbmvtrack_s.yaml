@@ -21,7 +21,9 @@ loss:
 data:
   datasets:
     - {name: lasot, ratio: 1.0, split: train}
-    - {name: got10k, ratio: 1.0, split: train}
+    # GOT-10k vottrain: the 7086 training sequences OSTrack's configs train on (the VOT-excluded
+    # 1000 and the 1249 votval sequences left out); 'train' would read all 9335.
+    - {name: got10k, ratio: 1.0, split: vottrain}
     - {name: coco, ratio: 1.0, split: train2017}
     - {name: trackingnet, ratio: 1.0, chunks: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11]}
   pairs_per_epoch: 60000

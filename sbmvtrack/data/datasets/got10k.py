@@ -4,17 +4,41 @@ names) and, per sequence, ``groundtruth.txt``, ``absence.label``, ``cover.label`
 A frame is visible when it is not absent, its cover level is > 0 and w > 0, h > 0. The test split
 only annotates its first frame; the other frames get NaN boxes. ``root`` may be the folder holding
 the split folders or a split folder itself (the one holding ``list.txt``).
+
+Splits: ``train``, ``val`` and ``test`` are the official folders. ``vottrain`` (7086 sequences) and
+``votval`` (1249) are subsets of ``train`` selected as OSTrack and pytracking select them: by
+0-based position in ``train/list.txt``, from the index lists shipped in ``sbmvtrack/data/splits/``
+(see the README there for their source). The 1000 positions in neither list are the sequences the
+VOT challenge rules exclude from training.
 """
 
 from __future__ import annotations
 
 import os
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from .base import AnnotationError, DatasetLayoutError, Sequence, SequenceDataset
 from .textfiles import FrameCountError, list_images, read_boxes, read_flags, valid_boxes
+
+# split name -> index file in sbmvtrack/data/splits/ (positions into the train/list.txt).
+POSITION_SPLITS = {"vottrain": "got10k_vot_train_split.txt", "votval": "got10k_vot_val_split.txt"}
+
+
+def read_split_positions(split: str) -> list[int]:
+    """The 0-based ``list.txt`` positions of a shipped position split (``vottrain`` / ``votval``), in file order."""
+    source = resources.files("sbmvtrack.data") / "splits" / POSITION_SPLITS[split]
+    positions = []
+    for lineno, line in enumerate(source.read_text(encoding="utf-8").splitlines(), start=1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        if not text.isdigit():
+            raise AnnotationError(f"{source}:{lineno}: '{text}' is not a list.txt position")
+        positions.append(int(text))
+    return positions
 
 
 class GOT10k(SequenceDataset):
@@ -23,17 +47,22 @@ class GOT10k(SequenceDataset):
     def __init__(self, root: str | Path, split: str | None = "train") -> None:
         super().__init__(root)
         split = split or "train"
-        if (self.root / split).is_dir():
-            self.base = self.root / split
+        folder = "train" if split in POSITION_SPLITS else split
+        if (self.root / folder).is_dir():
+            self.base = self.root / folder
         elif (self.root / "list.txt").is_file():
             self.base = self.root
         else:
             raise DatasetLayoutError(
-                f"{self.name}: expected {split}/list.txt (or {split}/GOT-10k_*/groundtruth.txt) under {self.root}"
+                f"{self.name}: expected {folder}/list.txt (or {folder}/GOT-10k_*/groundtruth.txt) under {self.root}"
             )
         self._names = self._read_names()
         if not self._names:
             raise DatasetLayoutError(f"{self.name}: expected GOT-10k_*/groundtruth.txt under {self.base}")
+        self.layout = f"split folder {self.base.name}/"
+        if split in POSITION_SPLITS:
+            self._names = self._select_positions(split)
+            self.layout += f", split '{split}': {len(self._names)} positions of its list.txt (OSTrack data_specs)"
 
     def _read_names(self) -> list[str]:
         listing = self.base / "list.txt"
@@ -43,6 +72,19 @@ class GOT10k(SequenceDataset):
         return sorted(
             e.name for e in os.scandir(self.base) if e.is_dir() and (Path(e.path) / "groundtruth.txt").is_file()
         )
+
+    def _select_positions(self, split: str) -> list[str]:
+        """Positions index list.txt itself (its order), never a folder listing."""
+        listing = self.base / "list.txt"
+        if not listing.is_file():
+            raise DatasetLayoutError(f"{self.name}: split '{split}' selects by position in {listing}, which is missing")
+        positions = read_split_positions(split)
+        if max(positions) >= len(self._names):
+            raise DatasetLayoutError(
+                f"{self.name}: split '{split}' needs the full GOT-10k training list (9335 names; its positions "
+                f"go up to {max(positions)}), but {listing} has {len(self._names)}"
+            )
+        return [self._names[i] for i in positions]
 
     def sequence_names(self) -> list[str]:
         return list(self._names)
