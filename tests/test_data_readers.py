@@ -90,7 +90,9 @@ def make_lasot(root: Path) -> np.ndarray:
 
 def test_lasot(tmp_path):
     boxes = make_lasot(tmp_path)
-    ds = build_dataset("lasot", tmp_path)
+    with pytest.raises(ValueError, match=r"lasot: choose a split: 'train' .* or 'test'"):
+        build_dataset("lasot", tmp_path)  # as OSTrack: never train and test sets mixed by default
+    ds = build_dataset("lasot", tmp_path, split="all")
     assert ds.sequence_names() == ["airplane-1", "airplane-2", "bird-3"]
     seq = ds.get_sequence("airplane-2")
     assert len(seq) == 12 and Path(seq.frames[9]).name == "00000010.jpg"

@@ -641,10 +641,11 @@ def write_train_annotations(out: Path, index: int, result: dict) -> None:
     write_text_atomic(folder / "cover.label", "".join(f"{c}\n" for c in cover))
     write_text_atomic(folder / "cut_by_image.label", "".join(f"{int(c)}\n" for c in cut))
     w, h = result["size"]
+    # The real files' line order: OSTrack's GOT-10k reader takes object_class from line index 5.
     write_text_atomic(folder / "meta_info.ini", (
-        "[METAINFO]\nurl: synthetic\nbegin_time: 0\nend_time: 0\nobject_class: synthetic target\n"
-        f"motion_class: moving\nmajor_class: synthetic\nroot_class: object\nmotion_adverb: smoothly\n"
-        f"resolution: ({w}, {h})\n"))
+        "[METAINFO]\nurl: synthetic\nbegin: 00:00:00\nend: 00:00:00\nanno_fps: 10Hz\n"
+        "object_class: synthetic target\nmotion_class: moving\nmajor_class: synthetic\nroot_class: object\n"
+        f"motion_adverb: smoothly\nresolution: ({w}, {h})\n"))
 
 
 def _run_task(args: tuple[str, SequenceTask]) -> tuple[str, int, dict]:

@@ -1,9 +1,10 @@
 """`sbmvtrack data verify NAME --root PATH [--split S] [--json]`: check a dataset's layout and annotations.
 
-Reports the sequences and frames found, missing files (table entries without annotation, frame
-folders, frames), annotation rows marking an absent target (NaN or w, h <= 0) and malformed files
-(with file and line). Exit status: 0 when clean, 1 when files are missing or annotations are
-malformed, 2 when the root does not have the dataset's layout at all.
+Reports the on-disk layout found (for datasets read in several layouts, which one), the sequences
+and frames found, missing files (table entries without annotation, frame folders, frames),
+annotation rows marking an absent target (NaN or w, h <= 0) and malformed files (with file and
+line). Exit status: 0 when clean, 1 when files are missing or annotations are malformed, 2 when
+the root does not have the dataset's layout at all.
 """
 
 from __future__ import annotations
@@ -32,8 +33,8 @@ def _frames_missing(ds: SequenceDataset, frames: list[str]) -> list[str]:
 
 def verify_dataset(ds: SequenceDataset, benchmark: bool) -> dict:
     """Walk every sequence of ``ds`` and collect the report (see the module docstring)."""
-    report = {"dataset": ds.name, "root": str(ds.root), "sequences": 0, "frames": 0, "visible_frames": 0,
-              "absent_rows": 0, "missing_files": list(ds.missing_entries()), "missing_frames": 0,
+    report = {"dataset": ds.name, "root": str(ds.root), "layout": ds.layout, "sequences": 0, "frames": 0,
+              "visible_frames": 0, "absent_rows": 0, "missing_files": list(ds.missing_entries()), "missing_frames": 0,
               "first_frame_invalid": [], "errors": []}
     for name in ds.sequence_names():
         try:
@@ -60,6 +61,7 @@ def verify_dataset(ds: SequenceDataset, benchmark: bool) -> dict:
 
 def _print_report(r: dict) -> None:
     print(f"{r['dataset']} at {r['root']}")
+    print(f"  layout: {r['layout']}")
     print(f"  sequences: {r['sequences']}   frames: {r['frames']}   visible: {r['visible_frames']}   "
           f"absent-target rows: {r['absent_rows']}")
     if r["missing_files"]:

@@ -2,7 +2,8 @@
 
 ``build_dataset(name, root, split=None, **kw)`` returns a :class:`SequenceDataset`. Names:
 
-- training sets: ``lasot``, ``got10k``, ``trackingnet`` (``chunks=[...]``), ``coco``;
+- training sets: ``lasot`` (a split is required: ``train`` or ``test``), ``got10k`` (splits ``train``,
+  ``val``, ``test`` and OSTrack's ``vottrain`` / ``votval``), ``trackingnet`` (``chunks=[...]``), ``coco``;
 - benchmarks: ``uav123``, ``uav123_10fps``, ``uav20l``, ``uavdt``, ``visdrone2018`` (alias
   ``visdrone2019``), ``uavtrack112``, ``uavtrack112_l``;
 - the synthetic benchmark of ``sbmvtrack data synth OUT``: ``synthetic`` (root ``OUT/test``, UAV123
@@ -76,6 +77,16 @@ def build_dataset(name: str, root: str | Path, split: str | None = None, **kw) -
     return _BUILDERS[key](root, split=split, **kw)
 
 
+# The split `sbmvtrack test` / `eval` read where a dataset is also a training set (LaSOT: its test protocol).
+BENCHMARK_SPLITS = {"lasot": "test"}
+
+
+def build_benchmark(name: str, root: str | Path) -> SequenceDataset:
+    """Open ``name`` as a benchmark: its test split where it has several (see ``BENCHMARK_SPLITS``)."""
+    return build_dataset(name, root, split=BENCHMARK_SPLITS.get(name.lower()))
+
+
 __all__ = [
-    "DATASET_NAMES", "AnnotationError", "DatasetLayoutError", "Sequence", "SequenceDataset", "build_dataset",
+    "BENCHMARK_SPLITS", "DATASET_NAMES", "AnnotationError", "DatasetLayoutError", "Sequence", "SequenceDataset",
+    "build_benchmark", "build_dataset",
 ]

@@ -53,6 +53,8 @@ class SequenceDataset(ABC):
 
     name: str = ""
     is_video: bool = True
+    # Which on-disk layout was found under ``root`` (readers that accept several set it when they open).
+    layout: str = "standard"
 
     def __init__(self, root: str | Path) -> None:
         self.root = Path(root)

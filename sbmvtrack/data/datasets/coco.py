@@ -1,4 +1,6 @@
-"""COCO 2017 as a tracking set: ``annotations/instances_<split>2017.json`` and ``<split>2017/`` images.
+"""COCO 2017 as a tracking set: ``annotations/instances_<split>2017.json`` with the images in
+``<split>2017/`` (as the COCO zips unpack; layout ``coco``) or in ``images/<split>2017/`` (the layout
+OSTrack's and pytracking's COCO readers expect; layout ``images``).
 
 Every non-crowd object annotation is a one-frame sequence named by its annotation id; the
 training sampler uses that one image for all three views.
@@ -24,11 +26,13 @@ class COCO(SequenceDataset):
         split = split or "train"
         name = split if re.fullmatch(r"[a-z]+\d{4}", split) else f"{split}{year}"  # 'train' or 'train2017'
         self.ann_file = self.root / "annotations" / f"instances_{name}.json"
-        self.image_dir = self.root / name
         if not self.ann_file.is_file():
             raise DatasetLayoutError(f"coco: expected annotations/instances_{name}.json under {self.root}")
-        if not self.image_dir.is_dir():
-            raise DatasetLayoutError(f"coco: expected the image folder {name}/ under {self.root}")
+        found = next((d for d in (Path(name), Path("images") / name) if (self.root / d).is_dir()), None)
+        if found is None:
+            raise DatasetLayoutError(f"coco: expected the image folder {name}/ or images/{name}/ under {self.root}")
+        self.image_dir = self.root / found
+        self.layout = f"{'images' if found.parent.name else 'coco'} ({found.as_posix()}/ + {self.ann_file.name})"
         self._names: list[str] | None = None
         self._load()
 

@@ -4,8 +4,10 @@
 A frame is visible when it is neither fully occluded nor out of view and w > 0, h > 0. Splits come
 from a names file (one ``<class>-<k>`` per line): ``split='train'`` / ``'test'`` read
 ``training_set.txt`` / ``testing_set.txt`` under the root when present, else the official protocol
-(the 280 test sequences below; training is every other sequence found); any other split value is
-taken as the path of a names file.
+(the 280 test sequences below; training is every other sequence found, 1120 in the full set);
+``'all'`` reads both (to check a download); any other split value is taken as the path of a names
+file. A missing split is an error, as in OSTrack's LaSOT reader: training on the test set by
+accident is the mistake it prevents.
 """
 
 from __future__ import annotations
@@ -68,7 +70,12 @@ class LaSOT(SequenceDataset):
         return names
 
     def _apply_split(self, found: list[str], split: str | None) -> list[str]:
-        if split in (None, "", "all"):
+        if split in (None, ""):
+            raise ValueError(
+                "lasot: choose a split: 'train' (the 1120 training sequences) or 'test' (the 280 test "
+                "sequences); 'all' reads both, a path reads a names file"
+            )
+        if split == "all":
             return found
         path = self.root / SPLIT_FILES[split] if split in SPLIT_FILES else Path(split)
         if split in SPLIT_FILES and not path.is_file():  # the official protocol

@@ -4,7 +4,12 @@
   ``anno/UAV123/<seq>.txt`` (123 sub-sequences, ``NaN,NaN,NaN,NaN`` where the target is absent) and
   optional attributes ``anno/UAV123/att/<seq>.txt`` (one line of 12 comma-separated 0/1 flags).
   The sub-sequence frame ranges are the official table (uav123_tables.py).
-- UAV123@10fps: the same under ``UAV123_10fps`` (``UAV123@10fps`` also accepted), own table.
+- UAV123@10fps: the same under ``UAV123_10fps`` (``UAV123@10fps`` also accepted), own table
+  (layout ``official``). Also the layout of SiamAPN's and the other vision4robotics toolkits
+  (``toolkit/datasets/uav10fps.py``), layout ``toolkit``: one folder ``data_seq/<seq>/`` per
+  sub-sequence, already cut to its range, with ``anno/<seq>.txt`` (attributes, when present, in
+  ``anno/att/<seq>.txt``). Its frames are the first numerically sorted images of the folder, and the
+  row count is still checked against the official table. The official layout wins when both exist.
 - UAV20L: ``anno/UAV20L/<seq>.txt``, frames from ``data_seq/UAV123/``.
 - synthetic: ``data_seq/UAV123/<seq>/`` and ``anno/UAV123/<seq>.txt``; every annotation file is a
   sequence over its whole folder (no table).
@@ -15,7 +20,15 @@ from __future__ import annotations
 from pathlib import Path
 
 from .base import AnnotationError, DatasetLayoutError, Sequence, SequenceDataset
-from .textfiles import FrameCountError, frame_number, list_images, read_boxes, read_flags, valid_boxes
+from .textfiles import (
+    FrameCountError,
+    frame_number,
+    list_images,
+    match_frames,
+    read_boxes,
+    read_flags,
+    valid_boxes,
+)
 from .uav123_tables import UAV20L_TABLE, UAV123_10FPS_TABLE, UAV123_ATTRIBUTES, UAV123_TABLE
 
 
@@ -33,17 +46,37 @@ class UAV123Layout(SequenceDataset):
     data_subdirs: tuple[str, ...] = ("UAV123",)
     anno_subdirs: tuple[str, ...] = ("UAV123",)
     table: dict[str, tuple[str, int, int]] | None = UAV123_TABLE
+    # Whether the toolkit layout (data_seq/<seq>/ + anno/<seq>.txt, one folder per sub-sequence) is read.
+    accepts_toolkit_layout = False
 
     def __init__(self, root: str | Path) -> None:
         super().__init__(root)
         self.anno_dir = self._pick("anno", self.anno_subdirs)
         self.data_dir = self._pick("data_seq", self.data_subdirs)
+        self.toolkit_layout = False
+        if self.anno_dir is not None and any(self.anno_dir.glob("*.txt")) and self.data_dir is not None:
+            self.layout = (f"official (data_seq/{self.data_dir.name}/<folder>/ + "
+                           f"anno/{self.anno_dir.name}/<seq>.txt)")
+        elif self.accepts_toolkit_layout and self._toolkit_layout_found():
+            self.anno_dir, self.data_dir = self.root / "anno", self.root / "data_seq"
+            self.toolkit_layout = True
+            self.layout = "toolkit (data_seq/<seq>/ + anno/<seq>.txt)"
+        else:
+            self._raise_layout_error()
+
+    def _toolkit_layout_found(self) -> bool:
+        """data_seq/ plus at least one anno/<seq>.txt named after an entry of the table."""
+        anno = self.root / "anno"
+        return (self.root / "data_seq").is_dir() and any((anno / f"{n}.txt").is_file() for n in self.table or {})
+
+    def _raise_layout_error(self) -> None:
         if self.anno_dir is None or not any(self.anno_dir.glob("*.txt")):
-            raise DatasetLayoutError(f"{self.name}: expected anno/{self.anno_subdirs[0]}/*.txt under {self.root}")
-        if self.data_dir is None:
-            raise DatasetLayoutError(
-                f"{self.name}: expected data_seq/{self.data_subdirs[0]}/<folder>/ under {self.root}"
-            )
+            message = f"{self.name}: expected anno/{self.anno_subdirs[0]}/*.txt under {self.root}"
+        else:
+            message = f"{self.name}: expected data_seq/{self.data_subdirs[0]}/<folder>/ under {self.root}"
+        if self.accepts_toolkit_layout:
+            message += " (or the toolkit layout: data_seq/<seq>/ + anno/<seq>.txt)"
+        raise DatasetLayoutError(message)
 
     def _pick(self, top: str, subdirs: tuple[str, ...]) -> Path | None:
         for sub in subdirs:
@@ -64,7 +97,7 @@ class UAV123Layout(SequenceDataset):
         for name, entry in self._entries().items():
             if not (self.anno_dir / f"{name}.txt").is_file():
                 missing.append(str(self.anno_dir / f"{name}.txt"))
-            folder = entry[0] if entry else name
+            folder = entry[0] if entry and not self.toolkit_layout else name
             if not (self.data_dir / folder).is_dir():
                 missing.append(str(self.data_dir / folder) + "/")
         return sorted(set(missing))
@@ -81,7 +114,10 @@ class UAV123Layout(SequenceDataset):
                 f"{gt}: {len(boxes)} rows, but the official range of {name} is frames {start}-{end} "
                 f"({end - start + 1} frames)"
             )
-        frames = self._frames(self.data_dir / folder, start, end, gt)
+        if self.toolkit_layout:  # the folder holds this sub-sequence only
+            frames = match_frames(self.data_dir / name, len(boxes), gt)
+        else:
+            frames = self._frames(self.data_dir / folder, start, end, gt)
         attributes = {}
         att = self.anno_dir / "att" / f"{name}.txt"
         if att.is_file():
@@ -110,6 +146,7 @@ class UAV123_10fps(UAV123Layout):  # noqa: N801 - the benchmark's own name
     data_subdirs = ("UAV123_10fps", "UAV123@10fps")
     anno_subdirs = ("UAV123_10fps", "UAV123@10fps")
     table = UAV123_10FPS_TABLE
+    accepts_toolkit_layout = True
 
 
 class UAV20L(UAV123Layout):

@@ -1,7 +1,14 @@
-"""UAVDT (single-object part): frames ``UAV-benchmark-S/<seq>/img%06d.jpg`` (50 sequences) and
-ground truth ``anno/<seq>_gt.txt`` (comma-separated integers, from the SOT toolkit; its
-``UAV-benchmark-SOT_v1.0/anno/`` folder is accepted as is). The re-arranged layout
-``sequences/<seq>/`` + ``anno/<seq>_gt.txt`` is also read. Attributes: ``anno/att/<seq>_att.txt``.
+"""UAVDT (single-object part): 50 sequences of ``img%06d.jpg`` frames with ground truth
+``anno/<seq>_gt.txt`` (comma-separated integers; it ships with the SOT toolkit, whose
+``UAV-benchmark-SOT_v1.0/anno/`` folder is accepted as is). Attributes: ``anno/att/<seq>_att.txt``.
+
+Three frame layouts are detected, in this order:
+
+- ``official``: ``UAV-benchmark-S/<seq>/``, as the dataset unpacks;
+- ``sequences``: ``sequences/<seq>/``, the re-arrangement the OSTrack-family UAV trackers read
+  (e.g. ORTrack's ``uavdtdataset.py``);
+- ``toolkit``: ``data_seq/<seq>/``, the layout of the vision4robotics UAV-tracking toolkits
+  (e.g. PRL-Track's ``toolkit/datasets/uavdt.py``).
 """
 
 from __future__ import annotations
@@ -15,6 +22,9 @@ from .uav123 import read_attribute_file
 # The 9 flags of the SOT toolkit's *_att.txt files, in file order.
 UAVDT_ATTRIBUTES = ["BC", "CM", "OM", "SO", "IV", "OB", "SV", "LT", "LO"]
 
+# layout name -> frame folder under the root (checked in this order).
+FRAME_LAYOUTS = {"official": "UAV-benchmark-S", "sequences": "sequences", "toolkit": "data_seq"}
+
 
 class UAVDT(SequenceDataset):
     name = "uavdt"
@@ -27,11 +37,15 @@ class UAVDT(SequenceDataset):
         )
         if self.anno_dir is None:
             raise DatasetLayoutError(f"uavdt: expected anno/<seq>_gt.txt (from the SOT toolkit) under {self.root}")
-        self.frame_dir = next(
-            (self.root / d for d in ("UAV-benchmark-S", "sequences") if (self.root / d).is_dir()), None
-        )
-        if self.frame_dir is None:
-            raise DatasetLayoutError(f"uavdt: expected UAV-benchmark-S/<seq>/ or sequences/<seq>/ under {self.root}")
+        found = next(((k, d) for k, d in FRAME_LAYOUTS.items() if (self.root / d).is_dir()), None)
+        if found is None:
+            raise DatasetLayoutError(
+                f"uavdt: expected the frame folders UAV-benchmark-S/<seq>/, sequences/<seq>/ or data_seq/<seq>/ "
+                f"under {self.root}"
+            )
+        kind, folder = found
+        self.frame_dir = self.root / folder
+        self.layout = f"{kind} ({folder}/<seq>/ + {self.anno_dir.relative_to(self.root)}/<seq>_gt.txt)"
         self._names = sorted(p.name[: -len("_gt.txt")] for p in self.anno_dir.glob("*_gt.txt"))
 
     def sequence_names(self) -> list[str]:

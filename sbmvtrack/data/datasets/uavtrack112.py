@@ -12,10 +12,11 @@ from pathlib import Path
 from .base import AnnotationError, DatasetLayoutError, Sequence, SequenceDataset, missing_frame_folders
 from .textfiles import match_frames, read_boxes, read_flags, valid_boxes
 
-# Keys for the 13 flags of att/<seq>.txt. We found no public statement of their file order; these
-# are the benchmark's attribute abbreviations in alphabetical order, NOT verified against the
-# official att files (check yours before reporting per-attribute results; the flag count is checked).
-UAVTRACK112_ATTRIBUTES = ["ARC", "BC", "CM", "FM", "FOC", "IV", "LI", "LR", "OV", "POC", "SOB", "SV", "VC"]
+# The 13 flags of att/<seq>.txt, in file order, as the benchmark's own README states it
+# (vision4robotics/SiamAPN, UAVTrack112/README.md): Fast Motion, Low Resolution, Long-term Tracking,
+# Aspect Ratio Change, Scale Variation, Partial Occlusion, Full Occlusion, Camera Motion, Out-of-View,
+# Illumination Variation, Low Illumination, Viewpoint Change, Similar Object.
+UAVTRACK112_ATTRIBUTES = ["FM", "LR", "LT", "ARC", "SV", "POC", "FOC", "CM", "OV", "IV", "LI", "VC", "SOB"]
 
 
 class UAVTrack112(SequenceDataset):
