@@ -72,6 +72,8 @@ def _add_test(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--int-boxes", action="store_true", help="write int-truncated boxes (OSTrack family)")
+    p.add_argument("--result-names", default="plain", choices=["plain", "pytracking"],
+                   help="result file names: <seq>.txt, or pytracking's / OSTrack's (uav_<seq>.txt on UAV123)")
     p.add_argument("--sequences", nargs="*", default=None, help="only these sequences")
     p.add_argument("--threads", type=int, default=None, help="torch threads per worker")
     p.add_argument("--device", default="auto", help="'auto' (cuda when available), 'cpu', 'cuda', 'cuda:N'")

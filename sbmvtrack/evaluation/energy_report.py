@@ -40,7 +40,7 @@ import numpy as np
 from sbmvtrack.accounting import LayerCost, stage_of
 from sbmvtrack.config import Config, ConfigError, from_dict
 from sbmvtrack.energy import FORMULA, EnergyEstimate, average_firing_rate, estimate_energy
-from sbmvtrack.evaluation.results import ResultFileError, read_json, write_json
+from sbmvtrack.evaluation.results import ResultFileError, read_json, result_stem, write_json
 
 RATE_SCALE = ("normalized 0..1: r = mean(S), S in {0, 1/D, ..., 1} (SpikeTrack's hooks report D*r, 0..D); "
               "averaged over the tracked frames of each sequence, then over sequences with equal weight")
@@ -228,7 +228,7 @@ def analyze_run(results_dir: str | Path, name: str | None = None) -> RunEnergy:
 
 def add_accuracy(run: RunEnergy, dataset: str | None, root: str | None, convention: str = "ostrack") -> None:
     """Set ``run.success_auc`` from ``--dataset/--root``, else from the run's own dataset root if present."""
-    from sbmvtrack.data.datasets import DATASET_NAMES, build_dataset
+    from sbmvtrack.data.datasets import DATASET_NAMES, build_benchmark
     from sbmvtrack.evaluation.report import UAV_TAG_DATASETS, evaluate_results_dir
 
     if run.dataset not in DATASET_NAMES:
@@ -241,9 +241,10 @@ def add_accuracy(run: RunEnergy, dataset: str | None, root: str | None, conventi
     if root is None or not Path(root).is_dir():
         run.accuracy_note = "no dataset root available (pass --dataset and --root): no accuracy"
         return
-    ds = build_dataset(run.dataset, root)
-    wanted = {s.name for s in run.sequences}
-    sequences = [ds.get_sequence(n) for n in ds.sequence_names() if n in wanted]
+    ds = build_benchmark(run.dataset, root)
+    wanted = {s.name for s in run.sequences}  # file stems: plain or pytracking names
+    sequences = [ds.get_sequence(n) for n in ds.sequence_names()
+                 if n in wanted or result_stem(run.dataset, n, "pytracking") in wanted]
     if len(sequences) != len(wanted):
         missing = sorted(wanted - {s.name for s in sequences})
         raise EnergyReportError(f"{root}: dataset '{run.dataset}' has no sequence(s) {', '.join(missing[:5])}")

@@ -1,9 +1,11 @@
 """`sbmvtrack eval`: OPE comparison of one or more result folders on a benchmark.
 
 Each RESULTS_DIR holds one ``<seq>.txt`` box file per sequence (ours from ``sbmvtrack test``, or any
-other tracker's, comma / tab / space separated); the tracker's name is the folder's name. Output: a
-comparison table (success AUC, precision @20 px, normalized precision @0.2, all 0-100), optional
-per-attribute tables, PNG plots, or with ``--json`` a single JSON object::
+other tracker's, comma / tab / space separated); the tracker's name is the folder's name. The
+names pytracking and OSTrack write are read too (``uav_<seq>.txt`` on UAV123 and UAV123@10fps, see
+:mod:`sbmvtrack.evaluation.results`); a folder holding both names for one sequence is an error.
+Output: a comparison table (success AUC, precision @20 px, normalized precision @0.2, all 0-100),
+optional per-attribute tables, PNG plots, or with ``--json`` a single JSON object::
 
     {"dataset": str, "convention": str, "uav_tag": bool, "sequences": int,
      "trackers": {name: {"results_dir": str, "success_auc": float, "precision": float,
@@ -32,7 +34,7 @@ from pathlib import Path
 from sbmvtrack.data.datasets.base import AnnotationError, DatasetLayoutError, Sequence
 from sbmvtrack.evaluation import plots
 from sbmvtrack.evaluation.metrics import SequenceScores, Summary, evaluate_sequence, summarize
-from sbmvtrack.evaluation.results import ResultFileError, read_boxes
+from sbmvtrack.evaluation.results import ResultFileError, find_box_file, read_boxes
 
 UAV_TAG_DATASETS = frozenset({"uav123", "uav123_10fps"})
 
@@ -57,15 +59,13 @@ def evaluate_results_dir(
     results_dir: str | Path, sequences: list[Sequence], convention: str, uav_tag: bool = False,
     name: str | None = None,
 ) -> TrackerEvaluation:
-    """Score every sequence's ``<seq>.txt`` in ``results_dir``; a missing or short file is an error."""
+    """Score every sequence's box file in ``results_dir``; a missing, doubled or short file is an error."""
     results_dir = Path(results_dir)
     if not results_dir.is_dir():
         raise ResultFileError(f"results folder not found: {results_dir}")
     scores = {}
     for seq in sequences:
-        path = results_dir / f"{seq.name}.txt"
-        if not path.is_file():
-            raise ResultFileError(f"{results_dir}: missing result file {path.name} for sequence '{seq.name}'")
+        path = find_box_file(results_dir, seq.dataset, seq.name)
         pred = read_boxes(path, expected_len=len(seq))
         scores[seq.name] = evaluate_sequence(pred, seq.boxes, convention, uav_tag, name=seq.name)
     return TrackerEvaluation(name or results_dir.name, results_dir, scores, summarize(list(scores.values())))
@@ -185,13 +185,13 @@ def _select(names: list[str], wanted: list[str] | None) -> list[str]:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from sbmvtrack.data.datasets import build_dataset
+    from sbmvtrack.data.datasets import build_benchmark
 
     uav_tag = args.dataset in UAV_TAG_DATASETS
     label = convention_label(args.convention, uav_tag)
     dirs = [Path(p).resolve() for p in args.results]
     try:
-        dataset = build_dataset(args.dataset, args.root)
+        dataset = build_benchmark(args.dataset, args.root)
         sequences = [dataset.get_sequence(n) for n in _select(dataset.sequence_names(), args.sequences)]
         evals = [evaluate_results_dir(d, sequences, args.convention, uav_tag, name)
                  for d, name in zip(dirs, _tracker_names(dirs), strict=True)]

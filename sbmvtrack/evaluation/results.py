@@ -1,8 +1,15 @@
-"""Result files of a benchmark run: boxes, per-frame times, JSON side files.
+"""Result files of a benchmark run: boxes, per-frame times, JSON side files, and their names.
 
 Every writer goes through a temp file in the target folder and ``os.replace``, so a reader (or a
 resumed run) never sees a half-written file. Box files hold one ``x,y,w,h`` line per frame; the
 reader also accepts the tab-, space- and semicolon-separated files other toolkits write (and ``", "``).
+
+File names: ``plain`` names a sequence's box file ``<seq>.txt`` (pysot-toolkit, the vision4robotics
+UAV toolkits). ``pytracking`` uses the sequence names of pytracking's and OSTrack's dataset readers,
+which put a prefix before some benchmarks' names (``PYTRACKING_PREFIXES``): UAV123 is ``uav_<seq>``
+(pytracking and OSTrack ``uavdataset.py``), and so is UAV123@10fps in the OSTrack-family readers
+that add it (``uav123_10fpsdataset.py``). UAV20L, UAVDT, VisDrone, UAVTrack112, LaSOT and GOT-10k
+have no prefix there, so both styles give the same names for them.
 """
 
 from __future__ import annotations
@@ -22,6 +29,31 @@ _SEPARATORS = re.compile(r"[,;\s]+")
 
 class ResultFileError(ValueError):
     """A result file is missing or malformed; the message names the file (and the line)."""
+
+
+RESULT_NAME_STYLES = ("plain", "pytracking")
+PYTRACKING_PREFIXES = {"uav123": "uav_", "uav123_10fps": "uav_"}
+
+
+def result_stem(dataset: str, sequence: str, style: str = "plain") -> str:
+    """The file stem of a sequence's results: ``bike1`` (plain) or ``uav_bike1`` (pytracking, UAV123)."""
+    if style not in RESULT_NAME_STYLES:
+        raise ValueError(f"unknown result-name style '{style}' (known: {', '.join(RESULT_NAME_STYLES)})")
+    prefix = PYTRACKING_PREFIXES.get(dataset.lower(), "") if style == "pytracking" else ""
+    return prefix + sequence
+
+
+def find_box_file(results_dir: str | os.PathLike, dataset: str, sequence: str) -> Path:
+    """The box file of ``sequence`` under either name style; both present, or neither, is an error."""
+    results_dir = Path(results_dir)
+    names = dict.fromkeys(f"{result_stem(dataset, sequence, s)}.txt" for s in RESULT_NAME_STYLES)
+    present = [results_dir / n for n in names if (results_dir / n).is_file()]
+    if len(present) > 1:
+        raise ResultFileError(f"{results_dir}: both {' and '.join(p.name for p in present)} exist for sequence "
+                              f"'{sequence}'; keep the one that holds this tracker's results")
+    if not present:
+        raise ResultFileError(f"{results_dir}: missing result file {' or '.join(names)} for sequence '{sequence}'")
+    return present[0]
 
 
 def format_boxes(boxes: np.ndarray, int_boxes: bool = False) -> str:

@@ -10,14 +10,15 @@ after the folder). Everything is written atomically (temp file + ``os.replace``)
        "checkpoint": str, "checkpoint_sha256": str,
        "config": {...},              # the resolved config (sbmvtrack.config.to_dict)
        "int_boxes": bool,
+       "result_names": "plain" | "pytracking",
        "rate_scale": "normalized",   # firing rates are mean(S) in 0..1 (D * rate gives SpikeTrack's 0..D)
        "neuron_levels": D, "timesteps": T,
        "layer_table": [{"name": str, "fed_by": str | null, "macs": int, "kind": str}, ...]}
 
   ``layer_table`` is :func:`sbmvtrack.accounting.layer_table` of the model: dense MACs per frame of
   every synaptic layer and the NI-LIF neuron feeding it (``fed_by`` null: the stem, charged as MAC).
-  A folder whose ``run_info.json`` names another checkpoint (by hash), config, dataset or box format
-  is refused rather than mixed.
+  A folder whose ``run_info.json`` names another checkpoint (by hash), config, dataset, box format or
+  result-name style is refused rather than mixed.
 - per sequence ``<seq>``:
   - ``<seq>_rates.json``: ``{"frames": N, "rates": {neuron: rate}, "template_updates": k}`` where
     ``rate`` is the mean over the N tracked frames (every frame but the first, which only builds
@@ -26,6 +27,10 @@ after the folder). Everything is written atomically (temp file + ``os.replace``)
     (frame decoding from disk excluded);
   - ``<seq>.txt``: one ``x,y,w,h`` line per frame (floats, or int-truncated with ``--int-boxes``);
     the first line is the initial GT box. Written last: it marks the sequence as finished.
+
+  With ``--result-names pytracking`` all three carry pytracking's / OSTrack's sequence name
+  (``uav_<seq>`` on UAV123 and UAV123@10fps, see :mod:`sbmvtrack.evaluation.results`), so their
+  analysis scripts read the folder unchanged; ``result_names`` is recorded in ``run_info.json``.
 
 A sequence counts as finished when all three of its files exist; finished sequences are skipped,
 so an interrupted run resumes where it stopped, and stale temp files of a killed run are removed.
@@ -52,13 +57,15 @@ from tqdm import tqdm
 from sbmvtrack.config import Config, ConfigError, from_dict, load_config, to_dict
 from sbmvtrack.data.datasets.base import Sequence
 from sbmvtrack.data.images import read_image_rgb
-from sbmvtrack.evaluation.results import read_json, write_boxes, write_json, write_times
+from sbmvtrack.evaluation.results import read_json, result_stem, write_boxes, write_json, write_times
 from sbmvtrack.tracking.online import OnlineTracker
 
 RUN_INFO = "run_info.json"
 RUN_FORMAT = "sbmvtrack-test"
 # Keys of run_info.json that must agree for a resumed run to reuse a folder.
-_IDENTITY_KEYS = ("dataset", "checkpoint_sha256", "config", "int_boxes")
+_IDENTITY_KEYS = ("dataset", "checkpoint_sha256", "config", "int_boxes", "result_names")
+# Value of an identity key in a run_info.json written before the key existed.
+_IDENTITY_DEFAULTS = {"result_names": "plain"}
 
 FrameHook = Callable[[str, int], None]
 
@@ -79,6 +86,11 @@ class RunSpec:
     int_boxes: bool = False
     device: str = "cpu"
     threads: int | None = None
+    result_names: str = "plain"
+
+    def stem(self, name: str) -> str:
+        """File stem of sequence ``name``'s results under this run's name style."""
+        return result_stem(self.dataset, name, self.result_names)
 
 
 def sequence_files(out_dir: str | Path, name: str) -> tuple[Path, Path, Path]:
@@ -152,14 +164,14 @@ def _load(spec: RunSpec) -> tuple[OnlineTracker, Config]:
 def run_sequences(spec: RunSpec, names: list[str], on_frame: FrameHook | None = None,
                   progress: Callable[[str, float], None] | None = None) -> None:
     """Run ``names`` in this process, writing each sequence's files as soon as it finishes."""
-    from sbmvtrack.data.datasets import build_dataset
+    from sbmvtrack.data.datasets import build_benchmark
 
     tracker, _ = _load(spec)
-    dataset = build_dataset(spec.dataset, spec.root)
+    dataset = build_benchmark(spec.dataset, spec.root)
     for name in names:
         seq = dataset.get_sequence(name)
         boxes, times, rates = track_sequence(tracker, seq, on_frame)
-        write_sequence(spec.out_dir, name, boxes, times, rates, spec.int_boxes)
+        write_sequence(spec.out_dir, spec.stem(name), boxes, times, rates, spec.int_boxes)
         if progress is not None:
             progress(name, float(len(times) / max(times.sum(), 1e-9)))
 
@@ -174,7 +186,7 @@ def run_benchmark(spec: RunSpec, names: list[str], workers: int = 1, on_frame: F
                   show_progress: bool = True) -> dict[str, float]:
     """Run every unfinished sequence of ``names``; returns sequence -> FPS of those run now."""
     remove_stale_temp_files(spec.out_dir)
-    pending = [n for n in names if not is_finished(spec.out_dir, n)]
+    pending = [n for n in names if not is_finished(spec.out_dir, spec.stem(n))]
     fps: dict[str, float] = {}
     bar = tqdm(total=len(names), initial=len(names) - len(pending), desc=f"test {spec.dataset}", unit="seq",
                disable=not show_progress, file=sys.stderr)
@@ -217,7 +229,8 @@ def build_run_info(spec: RunSpec, model: torch.nn.Module) -> dict:
     return {
         "format": RUN_FORMAT, "version": 1, "dataset": spec.dataset, "root": spec.root,
         "checkpoint": spec.checkpoint, "checkpoint_sha256": file_sha256(spec.checkpoint),
-        "config": spec.config, "int_boxes": spec.int_boxes, "rate_scale": "normalized",
+        "config": spec.config, "int_boxes": spec.int_boxes, "result_names": spec.result_names,
+        "rate_scale": "normalized",
         "neuron_levels": model_cfg["neuron_levels"], "timesteps": model_cfg["timesteps"],
         "layer_table": [row.to_dict() for row in layer_table(model)],
     }
@@ -231,7 +244,7 @@ def prepare_output(spec: RunSpec, model: torch.nn.Module) -> dict:
     if path.is_file():
         old = read_json(path)
         for key in _IDENTITY_KEYS:
-            if old.get(key) != info[key]:
+            if old.get(key, _IDENTITY_DEFAULTS.get(key)) != info[key]:
                 raise RunnerError(f"{spec.out_dir} holds results of a different run ('{key}' differs from "
                                   f"{path.name}); choose another --output or remove that folder")
     else:
@@ -256,7 +269,7 @@ def _device(name: str) -> str:
 
 
 def cmd_test(args: argparse.Namespace) -> int:
-    from sbmvtrack.data.datasets import build_dataset
+    from sbmvtrack.data.datasets import build_benchmark
     from sbmvtrack.data.datasets.base import AnnotationError, DatasetLayoutError
     from sbmvtrack.training.checkpoint import CheckpointError, load_inference_model, resolve_checkpoint
 
@@ -265,12 +278,12 @@ def cmd_test(args: argparse.Namespace) -> int:
         checkpoint = str(resolve_checkpoint(args.checkpoint).resolve())
         device = _device(args.device)
         model, cfg = load_inference_model(checkpoint, cfg, map_location=device)
-        names = _select(build_dataset(args.dataset, args.root).sequence_names(), args.sequences, args.dataset)
+        names = _select(build_benchmark(args.dataset, args.root).sequence_names(), args.sequences, args.dataset)
         out_dir = Path(args.output or Path("results") / args.dataset / cfg.name).resolve()
         threads = args.threads or (max(1, (os.cpu_count() or 1) // max(1, args.workers))
                                    if args.workers > 1 else None)
         spec = RunSpec(checkpoint, to_dict(cfg), args.dataset, str(Path(args.root).resolve()), str(out_dir),
-                       args.int_boxes, device, threads)
+                       args.int_boxes, device, threads, result_names=getattr(args, "result_names", "plain"))
         prepare_output(spec, model)
         del model
         fps = run_benchmark(spec, names, args.workers)
