@@ -1,3 +1,4 @@
+import dataclasses
 import json
 
 import pytest
@@ -43,3 +44,32 @@ def test_publish_readme_needs_the_markers(tmp_path):
     with pytest.raises(ValueError, match="demo-summary"):
         publish_readme(readme, "table", plot)
     assert readme.read_text() == "no markers here\n"
+
+
+def _weights_hash(path):
+    import hashlib
+
+    import torch
+
+    state = torch.load(path, map_location="cpu", weights_only=True)["model"]
+    h = hashlib.sha256()
+    for name in sorted(state):
+        h.update(name.encode())
+        h.update(state[name].contiguous().view(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
+def test_demo_training_is_a_function_of_the_seed(tmp_path):
+    """A fixed step count, not a clock: the same seed gives bit-identical weights (BN buffers included)."""
+    from sbmvtrack.demo import make_data, train_tiny, training_config
+
+    data = make_data(tmp_path / "data", SMOKE)
+    hashes = []
+    for run, seed in (("a", 42), ("b", 42), ("c", 7)):
+        cfg = training_config(default_config_path(), data, SMOKE)
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=seed))
+        final, summary = train_tiny(cfg, tmp_path / run)
+        assert summary["steps"] == 2
+        hashes.append(_weights_hash(final))
+    assert hashes[0] == hashes[1]
+    assert hashes[0] != hashes[2]
