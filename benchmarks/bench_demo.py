@@ -21,7 +21,6 @@ from pathlib import Path
 
 import torch
 
-from sbmvtrack.config import load_config
 from sbmvtrack.demo import FULL, default_config_path, make_data, run_demo, training_config
 from sbmvtrack.losses.objective import build_objective
 from sbmvtrack.models import build_model
