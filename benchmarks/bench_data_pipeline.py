@@ -16,8 +16,9 @@ import tempfile
 import time
 from pathlib import Path
 
-import cv2
-import torch
+from sbmvtrack.runtime import apply_policy, set_wait_policy
+
+set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
 
 from sbmvtrack.config import DataConfig, DatasetSpec
 from sbmvtrack.data.loader import build_train_dataset, build_train_loader
@@ -56,8 +57,7 @@ def main() -> None:
     p.add_argument("--pairs", type=int, default=300)
     p.add_argument("--workers", type=int, default=2)
     args = p.parse_args()
-    torch.set_num_threads(1)
-    cv2.setNumThreads(1)
+    apply_policy(1)  # 1 torch and 1 OpenCV thread: the per-worker setting
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(args.root) if args.root else Path(tmp) / "synth"
         if args.root is None:

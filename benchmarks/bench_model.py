@@ -11,6 +11,10 @@ import argparse
 import json
 import time
 
+from sbmvtrack.runtime import apply_policy, set_wait_policy
+
+set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
+
 import torch
 
 from sbmvtrack.accounting import layer_table
@@ -48,8 +52,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--configs", nargs="*", default=["configs/sbmvtrack.yaml", "configs/sbmvtrack_s.yaml"])
     args = parser.parse_args()
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    apply_policy(args.threads)
     results = [bench_config(c, args.runs) for c in args.configs]
     peak = matmul_peak_gflops()
     for r in results:

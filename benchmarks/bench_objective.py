@@ -23,6 +23,10 @@ import statistics
 import time
 from collections.abc import Callable
 
+from sbmvtrack.runtime import apply_policy, set_wait_policy
+
+set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
+
 import torch
 
 from sbmvtrack.config import load_config
@@ -88,7 +92,7 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    apply_policy(args.threads)
     torch.manual_seed(0)
     cfg = load_config(args.config)
     model = build_model(cfg.model).train()

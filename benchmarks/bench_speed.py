@@ -18,6 +18,10 @@ import json
 import os
 from pathlib import Path
 
+from sbmvtrack.runtime import apply_policy, set_wait_policy
+
+set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
+
 import torch
 
 from sbmvtrack.config import load_config
@@ -52,8 +56,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--configs", nargs="*", default=list(CONFIGS))
     args = parser.parse_args()
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    apply_policy(args.threads)
     load_before = os.getloadavg()[0]
     results = {name: bench_config(name, args.runs) for name in args.configs}
     print(json.dumps({

@@ -11,6 +11,10 @@ import json
 import statistics
 import time
 
+from sbmvtrack.runtime import apply_policy, set_wait_policy
+
+set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
+
 import numpy as np
 import torch
 
@@ -51,8 +55,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    apply_policy(args.threads)
     torch.manual_seed(0)
     cfg = load_config(args.config)
     device = torch.device(args.device)

@@ -20,6 +20,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from sbmvtrack.runtime import apply_policy, set_wait_policy
+
+set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
+
 import torch
 
 from sbmvtrack.config import load_config
@@ -44,8 +48,7 @@ def parse_args() -> argparse.Namespace:
 
 def main() -> None:
     args = parse_args()
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    apply_policy(args.threads)
     with tempfile.TemporaryDirectory(prefix="bench_train_") as tmp:
         data = Path(args.data) if args.data else None
         if data is None:

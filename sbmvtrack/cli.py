@@ -19,6 +19,9 @@ COMMANDS = {
     "demo": "sbmvtrack.demo:cmd_demo",
 }
 
+# Commands that run torch: the CLI entry sets their intra-op threads (every command gets the wait policy).
+TORCH_COMMANDS = ("profile", "train", "test", "track", "demo")
+
 BENCHMARKS = ["uav123", "uav123_10fps", "uav20l", "uavdt", "visdrone2018", "visdrone2019", "uavtrack112",
               "uavtrack112_l", "synthetic", "lasot", "got10k"]
 
@@ -33,7 +36,7 @@ def _add_profile(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tracking-frames", type=int, default=None,
                    help="time end-to-end tracking (crop + forward + decode) over this many frames "
                         "(default: as many as --runs; 0: off)")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: the cores it may use)")
     p.add_argument("--device", default="cpu")
 
 
@@ -60,6 +63,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --output")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--paths", default=None, help="YAML file mapping dataset names to roots")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads per process (default: the cores it may use / local world size)")
 
 
 def _add_test(sub: argparse._SubParsersAction) -> None:
@@ -73,7 +78,8 @@ def _add_test(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--int-boxes", action="store_true", help="write int-truncated boxes (OSTrack family)")
     p.add_argument("--sequences", nargs="*", default=None, help="only these sequences")
-    p.add_argument("--threads", type=int, default=None, help="torch threads per worker")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads (per worker with --workers > 1; default 1 per worker, else the cores)")
     p.add_argument("--device", default="auto", help="'auto' (cuda when available), 'cpu', 'cuda', 'cuda:N'")
 
 
@@ -111,7 +117,7 @@ def _add_track(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", default=None, help="config (default: the one stored in the checkpoint)")
     p.add_argument("--out", default=None, help="annotated video (.mp4)")
     p.add_argument("--results", default=None, help="boxes, one x,y,w,h line per frame")
-    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: the cores it may use)")
     p.add_argument("--fps", type=float, default=None, help="output video frame rate (default: the source's, or 30)")
     p.add_argument("--device", default="cpu")
 
@@ -123,6 +129,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--smoke", action="store_true", help="a seconds-long run at a tiny setting (tests)")
     p.add_argument("--config", default=None, help="config to train (default configs/sbmvtrack_tiny.yaml)")
     p.add_argument("--readme", default=None, help="rewrite this README's demo section from the measured summary")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: the cores it may use)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -133,8 +140,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def apply_thread_policy(args: argparse.Namespace) -> None:
+    """Wait and thread policy of this process (sbmvtrack.runtime), before a command imports torch."""
+    from sbmvtrack import runtime
+
+    if args.command in TORCH_COMMANDS:
+        args.thread_policy = runtime.apply_policy(getattr(args, "threads", None))
+    else:  # no torch work of its own; its worker processes inherit the wait variables
+        runtime.set_wait_policy()
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    apply_thread_policy(args)
     key = args.command if args.command != "data" else f"data {args.data_command}"
     module_name, func_name = COMMANDS[key].split(":")
     func = getattr(importlib.import_module(module_name), func_name)

@@ -21,6 +21,7 @@ from .accounting import SpikeRecorder, layer_table, stage_of
 from .config import Config, load_config
 from .energy import average_firing_rate, estimate_energy
 from .models import build_model
+from .runtime import ThreadPolicy, apply_policy, current_policy
 
 
 def probe_inputs(cfg: Config, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -62,7 +63,7 @@ def measure_latency(fn, runs: int, warmup: int = 3, sync=None) -> dict[str, floa
             "runs": runs}
 
 
-def hardware_stamp(device: torch.device) -> dict:
+def hardware_stamp(device: torch.device, policy: ThreadPolicy | None = None) -> dict:
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as f:
@@ -72,14 +73,17 @@ def hardware_stamp(device: torch.device) -> dict:
                     break
     except OSError:
         pass
+    policy = policy or current_policy()
     stamp = {"cpu": cpu, "torch": torch.__version__, "threads": torch.get_num_threads(), "device": str(device),
-             "python": platform.python_version()}
+             "python": platform.python_version(), "thread_policy": policy.to_dict(),
+             "thread_policy_text": policy.describe()}
     if device.type == "cuda":
         stamp["gpu"] = torch.cuda.get_device_name(device)
     return stamp
 
 
-def profile_model(cfg: Config, model: nn.Module, runs: int = 10, device: str = "cpu") -> dict:
+def profile_model(cfg: Config, model: nn.Module, runs: int = 10, device: str = "cpu",
+                  policy: ThreadPolicy | None = None) -> dict:
     dev = torch.device(device)
     model = model.to(dev).eval()
     table = layer_table(model)
@@ -117,7 +121,7 @@ def profile_model(cfg: Config, model: nn.Module, runs: int = 10, device: str = "
         "neuron_rates": rates,
         "model_latency": latency,
         "model_fps": 1e3 / latency["median_ms"] if latency else None,
-        "hardware": hardware_stamp(dev),
+        "hardware": hardware_stamp(dev, policy),
     }
 
 
@@ -136,6 +140,7 @@ def _print_human(report: dict) -> None:
         print(f"model-only latency on {report['hardware']['device']} ({report['hardware']['threads']} threads): "
               f"median {lat['median_ms']:.2f} ms, mean {lat['mean_ms']:.2f} ms, p95 {lat['p95_ms']:.2f} ms "
               f"({report['model_fps']:.1f} FPS)")
+    print(f"threads: {report['hardware']['thread_policy_text']}")
     if "tracking_latency" in report:
         lat = report["tracking_latency"]
         print(f"end-to-end tracking (crop + forward + decode, batch 1): mean {lat['mean_ms']:.2f} ms, "
@@ -143,8 +148,7 @@ def _print_human(report: dict) -> None:
 
 
 def cmd_profile(args) -> int:
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    policy = getattr(args, "thread_policy", None) or apply_policy(args.threads)  # set at the CLI entry
     if args.checkpoint:
         from .training.checkpoint import load_inference_model
 
@@ -152,7 +156,7 @@ def cmd_profile(args) -> int:
     else:
         cfg = load_config(args.config, args.set)
         model = build_model(cfg.model)
-    report = profile_model(cfg, model, runs=args.runs, device=args.device)
+    report = profile_model(cfg, model, runs=args.runs, device=args.device, policy=policy)
     frames = getattr(args, "tracking_frames", 0)
     frames = args.runs if frames is None else frames  # default: as cheap as the model-only timing
     if frames > 0:

@@ -24,6 +24,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from sbmvtrack.config import DataConfig
 from sbmvtrack.paths import resolve_root
+from sbmvtrack.runtime import init_worker, share_cores_with_workers, single_thread_opencv
 
 from .datasets import AnnotationError, Sequence, SequenceDataset, build_dataset
 from .images import ImageReader
@@ -156,9 +157,10 @@ def build_train_dataset(
 
 
 def _worker_init(seed: int, rank: int, worker_id: int) -> None:
+    # One torch and one OpenCV thread per worker (a forked worker inherits the parent's 1 OpenCV
+    # thread set in build_train_loader: reconfiguring an inherited OpenCV pool can deadlock).
+    init_worker(1)
     # Items carry their own generators; the global ones are seeded anyway for any library use.
-    # (No cv2.setNumThreads here: in a forked worker it can deadlock on the parent's thread pool;
-    # torch already runs loader workers single-threaded.)
     worker_seed = (seed * 1000003 + rank * 1009 + worker_id) % 2**32
     random.seed(worker_seed)
     np.random.seed(worker_seed)
@@ -178,6 +180,9 @@ def build_train_loader(
         sampler = DistributedSampler(dataset, num_replicas=world_size, rank=rank, shuffle=False, drop_last=True)
     generator = torch.Generator()
     generator.manual_seed(seed + rank)
+    if num_workers > 0:  # the main process leaves a core to each worker; workers inherit 1 OpenCV thread
+        share_cores_with_workers(num_workers)
+        single_thread_opencv()
     return DataLoader(
         dataset,
         batch_size=batch_size,

@@ -36,7 +36,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -53,6 +52,7 @@ from sbmvtrack.config import Config, ConfigError, from_dict, load_config, to_dic
 from sbmvtrack.data.datasets.base import Sequence
 from sbmvtrack.data.images import read_image_rgb
 from sbmvtrack.evaluation.results import read_json, write_boxes, write_json, write_times
+from sbmvtrack.runtime import available_cores, cores_shared_with, init_worker
 from sbmvtrack.tracking.online import OnlineTracker
 
 RUN_INFO = "run_info.json"
@@ -143,7 +143,7 @@ def _load(spec: RunSpec) -> tuple[OnlineTracker, Config]:
     from sbmvtrack.training.checkpoint import load_inference_model
 
     if spec.threads:
-        torch.set_num_threads(spec.threads)
+        torch.set_num_threads(min(spec.threads, available_cores()))
     cfg = from_dict(Config, spec.config, f"{spec.out_dir}/{RUN_INFO} (config)")
     model, cfg = load_inference_model(spec.checkpoint, cfg, map_location=spec.device)
     return OnlineTracker(model, cfg.tracker, cfg.model, device=spec.device), cfg
@@ -170,6 +170,13 @@ def _worker(spec: RunSpec, name: str) -> tuple[str, float]:
     return done[0]
 
 
+def worker_pool(workers: int, threads: int | None) -> ProcessPoolExecutor:
+    """``workers`` processes, each with ``threads`` torch threads (default 1) and 1 OpenCV thread."""
+    # spawn: a forked copy of a process that already ran torch threads can deadlock.
+    return ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=init_worker,
+                               initargs=(threads or 1,))
+
+
 def run_benchmark(spec: RunSpec, names: list[str], workers: int = 1, on_frame: FrameHook | None = None,
                   show_progress: bool = True) -> dict[str, float]:
     """Run every unfinished sequence of ``names``; returns sequence -> FPS of those run now."""
@@ -188,8 +195,7 @@ def run_benchmark(spec: RunSpec, names: list[str], workers: int = 1, on_frame: F
         if workers <= 1 or len(pending) <= 1:
             run_sequences(spec, pending, on_frame, progress)
         else:
-            # spawn: a forked copy of a process that already ran torch threads can deadlock.
-            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            with cores_shared_with(workers), worker_pool(workers, spec.threads) as pool:
                 futures = [pool.submit(_worker, spec, n) for n in pending]
                 try:
                     for fut in as_completed(futures):
@@ -267,8 +273,8 @@ def cmd_test(args: argparse.Namespace) -> int:
         model, cfg = load_inference_model(checkpoint, cfg, map_location=device)
         names = _select(build_dataset(args.dataset, args.root).sequence_names(), args.sequences, args.dataset)
         out_dir = Path(args.output or Path("results") / args.dataset / cfg.name).resolve()
-        threads = args.threads or (max(1, (os.cpu_count() or 1) // max(1, args.workers))
-                                   if args.workers > 1 else None)
+        # --workers > 1: single-threaded workers unless --threads asks for more (sbmvtrack.runtime)
+        threads = args.threads or (1 if args.workers > 1 else None)
         spec = RunSpec(checkpoint, to_dict(cfg), args.dataset, str(Path(args.root).resolve()), str(out_dir),
                        args.int_boxes, device, threads)
         prepare_output(spec, model)

@@ -31,11 +31,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
 
 from sbmvtrack.config import ConfigError, load_config
 from sbmvtrack.data.datasets.textfiles import list_images
 from sbmvtrack.evaluation.results import format_boxes, write_boxes
+from sbmvtrack.runtime import apply_policy
 
 DEFAULT_FPS = 30.0
 
@@ -241,8 +241,8 @@ def cmd_track(args: argparse.Namespace) -> int:
         source = open_source(args.source)
         size = _first_frame_size(source)
         check_init_box(init_box, *size)  # fail before the (slow) model load
-        if args.threads:
-            torch.set_num_threads(args.threads)
+        if getattr(args, "thread_policy", None) is None:  # not called through the CLI entry
+            apply_policy(args.threads)
         device = getattr(args, "device", "cpu")
         cfg = load_config(args.config) if args.config else None
         model, cfg = load_inference_model(args.checkpoint, cfg, map_location=device)

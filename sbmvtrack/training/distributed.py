@@ -15,6 +15,8 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
+from sbmvtrack.runtime import available_cores, cap_threads, local_world_size
+
 
 @dataclass(frozen=True)
 class DistInfo:
@@ -55,6 +57,8 @@ def setup(device_name: str) -> DistInfo:
     rank = int(os.environ.get("RANK", "0"))
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     device = resolve_device(device_name, local_rank, world_size)
+    if world_size > 1:  # the ranks on this machine share its cores
+        cap_threads(available_cores() // local_world_size(os.environ))
     if world_size > 1 and not dist.is_initialized():
         if device.type == "cuda":
             torch.cuda.set_device(device)
