@@ -1,8 +1,9 @@
 """Thread and wait policy of every command: how many CPU threads torch and OpenCV use, and how idle
 OpenMP threads wait. Applied once at the CLI entry (:func:`apply_policy`), before torch is imported.
 
-Why. OpenMP's idle threads spin before they sleep (the ``OMP_WAIT_POLICY`` ICV of the OpenMP API
-spec, section 6.7 of OpenMP 5.2; GNU libgomp's ``GOMP_SPINCOUNT``, Intel / LLVM's ``KMP_BLOCKTIME``).
+Why. OpenMP's idle threads spin before they sleep (``OMP_WAIT_POLICY``: OpenMP API 5.0 section 6.7,
+4.8 in 4.5, the version torch's libgomp reports; the GCC libgomp manual's ``GOMP_SPINCOUNT``; Intel /
+LLVM OpenMP's ``KMP_BLOCKTIME``).
 On a CPU shared with another busy process a spinning thread holds a core that the thread it waits for
 needs, and every parallel region stalls for whole scheduler slices; the tiny tracker ran 25x slower
 beside one 2-thread torch job on 2 cores. A passive policy makes waiting threads sleep at once.
