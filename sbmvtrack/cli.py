@@ -61,6 +61,8 @@ KNOWN_ERRORS = (
 LOG_DIR_VAR = "SBMVTRACK_LOG_DIR"
 DEBUG_VAR = "SBMVTRACK_DEBUG"
 MAX_MESSAGE = 600  # characters of one error line; the log file (on --debug, the traceback) has the rest
+# Commands that run torch: the CLI entry sets their intra-op threads (every command gets the wait policy).
+TORCH_COMMANDS = ("profile", "train", "test", "track", "demo")
 
 BENCHMARKS = ["uav123", "uav123_10fps", "uav20l", "uavdt", "visdrone2018", "visdrone2019", "uavtrack112",
               "uavtrack112_l", "synthetic", "lasot", "got10k"]
@@ -99,7 +101,8 @@ def _add_profile(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tracking-frames", type=count, default=None,
                    help="time end-to-end tracking (crop + forward + decode) over this many frames "
                         "(default: as many as --runs; 0: off)")
-    p.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--threads", type=positive_int, default=None,
+                   help="torch CPU threads (default: the cores it may use)")
     p.add_argument("--device", default="cpu")
 
 
@@ -128,6 +131,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --output")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--paths", default=None, help="YAML file mapping dataset names to roots")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads per process (default: the cores it may use / local world size)")
 
 
 def _add_test(sub: argparse._SubParsersAction) -> None:
@@ -140,8 +145,11 @@ def _add_test(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=positive_int, default=1)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--int-boxes", action="store_true", help="write int-truncated boxes (OSTrack family)")
+    p.add_argument("--result-names", default="plain", choices=["plain", "pytracking"],
+                   help="result file names: <seq>.txt, or pytracking's / OSTrack's (uav_<seq>.txt on UAV123)")
     p.add_argument("--sequences", nargs="*", default=None, help="only these sequences")
-    p.add_argument("--threads", type=positive_int, default=None, help="torch threads per worker")
+    p.add_argument("--threads", type=positive_int, default=None,
+                   help="torch threads (per worker with --workers > 1; default 1 per worker, else the cores)")
     p.add_argument("--device", default="auto", help="'auto' (cuda when available), 'cpu', 'cuda', 'cuda:N'")
 
 
@@ -179,7 +187,8 @@ def _add_track(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", default=None, help="config (default: the one stored in the checkpoint)")
     p.add_argument("--out", default=None, help="annotated video (.mp4)")
     p.add_argument("--results", default=None, help="boxes, one x,y,w,h line per frame")
-    p.add_argument("--threads", type=positive_int, default=None)
+    p.add_argument("--threads", type=positive_int, default=None,
+                   help="torch CPU threads (default: the cores it may use)")
     p.add_argument("--fps", type=positive_float, default=None,
                    help="output video frame rate (default: the source's, or 30)")
     p.add_argument("--device", default="cpu")
@@ -188,10 +197,12 @@ def _add_track(sub: argparse._SubParsersAction) -> None:
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="synthetic data -> train tiny -> test -> eval -> report")
     p.add_argument("--output", default="runs/demo")
-    p.add_argument("--train-minutes", type=positive_float, default=None)
     p.add_argument("--smoke", action="store_true", help="a seconds-long run at a tiny setting (tests)")
     p.add_argument("--config", default=None, help="config to train (default configs/sbmvtrack_tiny.yaml)")
-    p.add_argument("--readme", default=None, help="rewrite this README's demo section from the measured summary")
+    p.add_argument("--readme", default=None,
+                   help="maintainers: also publish the measured summary into this README's demo section")
+    p.add_argument("--threads", type=positive_int, default=None,
+                   help="torch CPU threads (default: the cores it may use)")
 
 
 class Parser(argparse.ArgumentParser):
@@ -234,6 +245,16 @@ def _join_negative_values(argv: list[str]) -> list[str]:
         else:
             out.append(token)
     return out
+
+
+def apply_thread_policy(args: argparse.Namespace) -> None:
+    """Wait and thread policy of this process (sbmvtrack.runtime), before a command imports torch."""
+    from sbmvtrack import runtime
+
+    if args.command in TORCH_COMMANDS:
+        args.thread_policy = runtime.apply_policy(getattr(args, "threads", None))
+    else:  # no torch work of its own; its worker processes inherit the wait variables
+        runtime.set_wait_policy()
 
 
 def _command(args: argparse.Namespace) -> Callable[[argparse.Namespace], int]:
@@ -325,7 +346,13 @@ def run_command(func: Callable[[argparse.Namespace], int], args: argparse.Namesp
 def main(argv: list[str] | None = None) -> int:
     argv = _join_negative_values(list(sys.argv[1:] if argv is None else argv))
     args = build_parser().parse_args(argv)
-    return run_command(lambda a: _command(a)(a), args, argv)  # the import, too, inside the boundary
+    return run_command(_run, args, argv)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """The thread policy, the command's import and the command itself: all inside the boundary."""
+    apply_thread_policy(args)
+    return _command(args)(args)
 
 
 if __name__ == "__main__":

@@ -161,6 +161,9 @@ class ModelConfig:
     eval_layout: str = checked("column_left", one_of_names("sbmvtrack.models.rpm", "LAYOUTS"))
     # Optional official E-SpikeFormer ImageNet checkpoint for backbone init (.pth, state dict in 'model').
     pretrained: str | None = checked(None, optional(_non_empty))
+    # From-scratch training only: calibrate every BatchNorm on one batch so that each NI-LIF neuron fires
+    # at a mean spike value of ~0.15 at step 0 (models/firing_init.py); never applied over `pretrained`.
+    firing_init: bool = True
 
 
 @dataclass
@@ -170,6 +173,10 @@ class TrackingLossConfig:
     focal_alpha: float = checked(2.0, at_least(0))
     focal_beta: float = checked(4.0, at_least(0))
     heatmap_min_overlap: float = checked(0.7, between(0.01, 0.99))
+    # Where GIoU and L1 read the predicted box: 'peak' = at the argmax of the predicted score map (OSTrack,
+    # the paper); 'target' = at the ground-truth centre cell (CenterNet), so that early in training the
+    # size branch is not pulled towards the large boxes that best overlap a target from a wrong cell.
+    regress_at: str = checked("peak", one_of("peak", "target"))
 
 
 @dataclass
@@ -228,7 +235,9 @@ class DataConfig:
     scale_jitter: float = checked(0.25, at_least(0))
     center_jitter: float = checked(3.0, at_least(0))  # offset = sqrt(w h) * center_jitter * (U(0,1) - 0.5)
     gray_prob: float = checked(0.05, between(0, 1))
-    flip_prob: float = checked(0.5, between(0, 1))
+    flip_prob: float = checked(0.5, between(0, 1))  # one horizontal flip drawn for all three views
+    # then one more flip per view (OSTrack: 0.5), so templates and search are mirrored independently
+    view_flip_prob: float = checked(0.5, between(0, 1))
     brightness: float = checked(0.2, between(0, 1))
     max_pad_fraction: float = checked(0.9, between(0, 1))
     num_workers: int = checked(2, at_least(0))

@@ -20,7 +20,8 @@ from torch import nn
 from .accounting import SpikeRecorder, layer_table, stage_of
 from .config import Config, load_config
 from .energy import average_firing_rate, estimate_energy
-from .models import build_model
+from .models import build_model, firing_init
+from .runtime import ThreadPolicy, apply_policy, current_policy
 
 
 def probe_inputs(cfg: Config, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -37,6 +38,14 @@ def probe_inputs(cfg: Config, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor
 
     t, s = cfg.model.template_size, cfg.model.search_size
     return scene(t), scene(t), scene(s)
+
+
+def stage_firing_rates(rates: dict[str, float]) -> dict[str, float]:
+    """Mean normalized firing rate of the neurons of each stage (stage1..stage5, head)."""
+    groups: dict[str, list[float]] = {}
+    for name, rate in rates.items():
+        groups.setdefault(stage_of(name), []).append(rate)
+    return {stage: sum(v) / len(v) for stage, v in groups.items()}
 
 
 def count_parameters(module: nn.Module) -> int:
@@ -62,7 +71,7 @@ def measure_latency(fn, runs: int, warmup: int = 3, sync=None) -> dict[str, floa
             "runs": runs}
 
 
-def hardware_stamp(device: torch.device) -> dict:
+def hardware_stamp(device: torch.device, policy: ThreadPolicy | None = None) -> dict:
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as f:
@@ -72,14 +81,17 @@ def hardware_stamp(device: torch.device) -> dict:
                     break
     except OSError:
         pass
+    policy = policy or current_policy()
     stamp = {"cpu": cpu, "torch": torch.__version__, "threads": torch.get_num_threads(), "device": str(device),
-             "python": platform.python_version()}
+             "python": platform.python_version(), "thread_policy": policy.to_dict(),
+             "thread_policy_text": policy.describe()}
     if device.type == "cuda":
         stamp["gpu"] = torch.cuda.get_device_name(device)
     return stamp
 
 
-def profile_model(cfg: Config, model: nn.Module, runs: int = 10, device: str = "cpu") -> dict:
+def profile_model(cfg: Config, model: nn.Module, runs: int = 10, device: str = "cpu",
+                  policy: ThreadPolicy | None = None) -> dict:
     dev = torch.device(device)
     model = model.to(dev).eval()
     table = layer_table(model)
@@ -111,13 +123,14 @@ def profile_model(cfg: Config, model: nn.Module, runs: int = 10, device: str = "
         "e_mac_pj": est.e_mac_pj,
         "e_ac_pj": est.e_ac_pj,
         "avg_firing_rate": average_firing_rate(rates),
+        "stage_firing_rates": stage_firing_rates(rates),
         "firing_rate_scale": "normalized 0..1 (mean of S = spikes / D)",
         "layers": [{"name": l.name, "fed_by": l.fed_by, "macs": l.macs, "firing_rate": l.firing_rate,
                     "energy_mj": l.energy_mj} for l in est.layers],
         "neuron_rates": rates,
         "model_latency": latency,
         "model_fps": 1e3 / latency["median_ms"] if latency else None,
-        "hardware": hardware_stamp(dev),
+        "hardware": hardware_stamp(dev, policy),
     }
 
 
@@ -136,6 +149,7 @@ def _print_human(report: dict) -> None:
         print(f"model-only latency on {report['hardware']['device']} ({report['hardware']['threads']} threads): "
               f"median {lat['median_ms']:.2f} ms, mean {lat['mean_ms']:.2f} ms, p95 {lat['p95_ms']:.2f} ms "
               f"({report['model_fps']:.1f} FPS)")
+    print(f"threads: {report['hardware']['thread_policy_text']}")
     if "tracking_latency" in report:
         lat = report["tracking_latency"]
         print(f"end-to-end tracking (crop + forward + decode, batch 1): mean {lat['mean_ms']:.2f} ms, "
@@ -146,8 +160,7 @@ def cmd_profile(args) -> int:
     from .preflight import check_device
 
     check_device(args.device)  # errors reach the command line's error boundary
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    policy = getattr(args, "thread_policy", None) or apply_policy(args.threads)  # set at the CLI entry
     if args.checkpoint:
         from .training.checkpoint import load_inference_model
 
@@ -155,7 +168,9 @@ def cmd_profile(args) -> int:
     else:
         cfg = load_config(args.config, args.set)
         model = build_model(cfg.model)
-    report = profile_model(cfg, model, runs=args.runs, device=args.device)
+        if firing_init.applies(cfg.model):  # a random-init model, as training would start it
+            firing_init.init_firing_band(model, probe_inputs(cfg, seed=1))
+    report = profile_model(cfg, model, runs=args.runs, device=args.device, policy=policy)
     frames = getattr(args, "tracking_frames", 0)
     frames = args.runs if frames is None else frames  # default: as cheap as the model-only timing
     if frames > 0:

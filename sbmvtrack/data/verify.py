@@ -1,11 +1,12 @@
 """`sbmvtrack data verify NAME --root PATH [--split S] [--json]`: check a dataset's layout and annotations.
 
-Reports the sequences and frames found, missing files (table entries without annotation, frame
-folders, frames), broken frames (empty, truncated or not an image, found from each file's first and
-last bytes; ``--quick`` checks only the first and last frame of each video), annotation rows marking
-an absent target (NaN or w, h <= 0), annotations whose row count differs from the frame count, and
-malformed files (with file and line). Exit status: 0 when clean, 1 when files are missing or annotations are
-malformed, 2 when the root does not have the dataset's layout at all.
+Reports the on-disk layout found (for datasets read in several layouts, which one), the sequences
+and frames found, missing files (table entries without annotation, frame folders, frames), broken
+frames (empty, truncated or not an image, found from each file's first and last bytes; ``--quick``
+checks only the first and last frame of each video), annotation rows marking an absent target (NaN
+or w, h <= 0), annotations whose row count differs from the frame count, and malformed files (with
+file and line). Exit status: 0 when clean, 1 when files are missing or annotations are malformed,
+2 when the root does not have the dataset's layout at all.
 """
 
 from __future__ import annotations
@@ -42,8 +43,8 @@ def _frame_problems(ds: SequenceDataset, frames: list[str], quick: bool) -> tupl
 
 def verify_dataset(ds: SequenceDataset, benchmark: bool, quick: bool = False) -> dict:
     """Walk every sequence of ``ds`` and collect the report (see the module docstring)."""
-    report = {"dataset": ds.name, "root": str(ds.root), "sequences": 0, "frames": 0, "visible_frames": 0,
-              "absent_rows": 0, "missing_files": list(ds.missing_entries()), "missing_frames": 0,
+    report = {"dataset": ds.name, "root": str(ds.root), "layout": ds.layout, "sequences": 0, "frames": 0,
+              "visible_frames": 0, "absent_rows": 0, "missing_files": list(ds.missing_entries()), "missing_frames": 0,
               "broken_frames": [], "first_frame_invalid": [], "errors": []}
     for name in ds.sequence_names():
         try:
@@ -73,6 +74,7 @@ def verify_dataset(ds: SequenceDataset, benchmark: bool, quick: bool = False) ->
 
 def _print_report(r: dict) -> None:
     print(f"{r['dataset']} at {r['root']}")
+    print(f"  layout: {r['layout']}")
     print(f"  sequences: {r['sequences']}   frames: {r['frames']}   visible: {r['visible_frames']}   "
           f"absent-target rows: {r['absent_rows']}")
     if r["missing_files"]:

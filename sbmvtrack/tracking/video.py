@@ -39,13 +39,13 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
 
 from sbmvtrack.config import load_config
 from sbmvtrack.data.datasets.textfiles import frame_number, list_images
 from sbmvtrack.data.images import decode_bgr
 from sbmvtrack.evaluation.results import format_boxes
 from sbmvtrack.fileio import default_file_mode
+from sbmvtrack.runtime import apply_policy
 
 DEFAULT_FPS = 30.0
 
@@ -324,6 +324,8 @@ def _first_frame_size(source: FrameSource) -> tuple[int, int]:
 
 
 def _resolve_device(name: str) -> str:
+    import torch  # only now: the thread policy is set before torch loads (sbmvtrack.runtime)
+
     return ("cuda" if torch.cuda.is_available() else "cpu") if name == "auto" else name
 
 
@@ -343,8 +345,8 @@ def cmd_track(args: argparse.Namespace) -> int:
     source = open_source(args.source)
     size = _first_frame_size(source)
     check_init_box(init_box, *size)  # fail before the (slow) model load
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    if getattr(args, "thread_policy", None) is None:  # not called through the CLI entry
+        apply_policy(args.threads)
     cfg = load_config(args.config) if args.config else None
     model, cfg = load_inference_model(args.checkpoint, cfg, map_location=device)
     tracker = OnlineTracker(model, cfg.tracker, cfg.model, device=device, record_rates=True)
