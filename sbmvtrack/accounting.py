@@ -119,6 +119,10 @@ class SpikeRecorder:
     ``rates()`` returns name -> mean(S) on the normalized 0..1 scale: graph-connected tensors when
     ``differentiable`` is True, plain floats otherwise. ``stats={"sat": fn}`` also averages ``fn(S)``
     (element-wise) per neuron; read it with ``stat("sat")``.
+
+    Sums stay on the model's device while recording; the plain-float ``rates()`` / ``stat()`` read
+    all neurons with one device-to-host copy, and ``rate_vector()`` gives them as one device tensor
+    (no copy at all) for callers that accumulate over frames.
     """
 
     def __init__(self, model: nn.Module, differentiable: bool = False,
@@ -159,13 +163,35 @@ class SpikeRecorder:
     def rates(self) -> dict[str, Tensor] | dict[str, float]:
         if self.differentiable:
             return {n: self._sums[n] / self._counts[n] for n in self._sums}
-        return {n: float(self._sums[n]) / self._counts[n] for n in self._sums}
+        return _as_floats(self._sums, self._counts)
+
+    def rate_vector(self) -> tuple[list[str], Tensor]:
+        """(neuron names, their mean(S) as one tensor on the device), without a host copy.
+
+        float64 (float32 on MPS, which has no float64): the same values ``rates()`` gives.
+        """
+        names = list(self._sums)
+        if not names:
+            return [], torch.zeros(0, dtype=torch.float64)
+        device = self._sums[names[0]].device
+        dtype = torch.float32 if device.type == "mps" else torch.float64
+        sums = torch.stack([self._sums[n].detach().reshape(()).to(dtype) for n in names])
+        counts = torch.tensor([self._counts[n] for n in names], dtype=dtype)
+        return names, sums / counts.to(device, non_blocking=True)
 
     def stat(self, key: str) -> dict[str, Tensor] | dict[str, float]:
         sums = self._stat_sums[key]
         if self.differentiable:
             return {n: sums[n] / self._counts[n] for n in sums}
-        return {n: float(sums[n]) / self._counts[n] for n in sums}
+        return _as_floats(sums, self._counts)
+
+
+def _as_floats(sums: dict[str, Tensor], counts: dict[str, int]) -> dict[str, float]:
+    """sum / count per neuron as floats, read from the device in one copy."""
+    if not sums:
+        return {}
+    values = torch.stack([v.detach().reshape(()).to(torch.float64) for v in sums.values()]).tolist()
+    return {n: v / counts[n] for n, v in zip(sums, values, strict=True)}
 
 
 def stage_of(layer_name: str) -> str:

@@ -120,11 +120,25 @@ class DataConfig:
     max_pad_fraction: float = 0.9
     num_workers: int = 2
     max_bad_image_rate: float = 0.05
+    # Loader workers live for the whole run (their sequence caches too); items carry their epoch, so
+    # results do not depend on this. false restarts them every epoch (the behaviour before issue 12).
+    persistent_workers: bool = True
+    prefetch_factor: int = 4  # batches each worker prepares ahead (with num_workers > 0)
+    # Optional held-out pairs for a validation pass at the end of every epoch (losses to val_log.jsonl).
+    val_datasets: list[DatasetSpec] = field(default_factory=list)
+    val_pairs: int = 1000
 
 
 @dataclass
 class TrainConfig:
-    batch_size: int = 16  # global batch, whatever the number of processes
+    # Pairs per process and micro-step (the OSTrack-family convention). The global batch of one optimizer
+    # step is batch_size x processes x accum_steps; it is printed at the start and logged.
+    batch_size: int = 16
+    accum_steps: int = 1  # micro-batches whose gradients are summed before each optimizer step
+    # LR rule: 'none' uses lr_head / lr_backbone as written, whatever the global batch (default);
+    # 'linear' multiplies both by global batch / lr_base_batch (Goyal et al., 2017).
+    lr_scaling: str = "none"
+    lr_base_batch: int = 16  # the global batch the lr_* values were tuned for (the paper's 16)
     epochs: int = 300
     lr_head: float = 6e-4
     lr_backbone: float = 6e-5
@@ -139,12 +153,22 @@ class TrainConfig:
     ckpt_every_epochs: int = 1  # 0: no epoch-interval checkpoints
     ckpt_every_minutes: float = 30.0  # 0: no time-interval checkpoints
     keep_checkpoints: int = 3  # newest training checkpoints kept in <run>/checkpoints (0: all)
+    # Steps between log lines. Statistics stay on the device in between: a log step is the only one that
+    # waits for the device, and where NaN streaks (and, under DDP, stop signals and time limits) are checked.
     log_every: int = 10
-    max_nan_steps: int = 20
+    max_nan_steps: int = 20  # consecutive NaN/Inf-loss steps that stop the run (fp16 overflow steps never count)
     max_steps: int | None = None  # stop after this many optimizer steps (smoke runs, tests)
     max_minutes: float | None = None  # end the run (final checkpoint + model_final.pt) after this much training time
     tensorboard: bool = False
     ddp_find_unused_parameters: bool = False  # only needed if some parameter gets no gradient in a step
+    sync_bn: bool = False  # under DDP: BatchNorm statistics over the global batch (no effect in one process)
+    channels_last: bool = False  # NHWC weights and images (faster convolutions on recent GPUs)
+    compile: bool = False  # torch.compile each backbone block and the head (regional compilation)
+    compile_backend: str = "inductor"
+    compile_mode: str | None = None  # torch.compile mode: null (default), 'reduce-overhead', 'max-autotune'
+    # Deterministic kernels (torch.use_deterministic_algorithms, no cuDNN autotuning): repeatable GPU
+    # runs, at some speed. false lets cuDNN pick the fastest kernels (benchmark mode).
+    deterministic: bool = False
 
 
 @dataclass

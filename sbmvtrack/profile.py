@@ -146,7 +146,7 @@ def cmd_profile(args) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.checkpoint:
-        from .training.checkpoint import load_inference_model
+        from .checkpoint import load_inference_model
 
         model, cfg = load_inference_model(args.checkpoint, load_config(args.config, args.set))
     else:

@@ -51,9 +51,11 @@ def _objective(cfg, model, ewsb="full", mvtm="both", **mvtm_fields):
 
 
 def _run(objective, model, batch, seed: int = 3):
-    """One objective call with its layout / mask generator reseeded."""
+    """One objective call with its layout / mask generator reseeded; stats read as floats."""
     objective.set_seed(seed)
-    return objective(model, batch)
+    loss, stats = objective(model, batch)
+    assert all(isinstance(v, torch.Tensor) and v.dim() == 0 and not v.requires_grad for v in stats.values())
+    return loss, {k: float(v) for k, v in stats.items()}
 
 
 def test_full_forward_backward_on_tiny_config(tiny):

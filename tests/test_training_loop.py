@@ -184,9 +184,15 @@ def test_resume_without_checkpoint_starts_fresh(tmp_path):
 
 
 def test_bad_train_settings_name_the_key(tmp_path):
-    with pytest.raises(ValueError, match="train.batch_size=6 must be divisible by the 4 processes"):
+    # batch_size is per process: 6 pairs x 4 processes = 24 > the 16 pairs of an epoch.
+    with pytest.raises(ValueError, match=r"pairs_per_epoch=16 is smaller than the global batch 24 \(train.batch_size"
+                                         r"=6 x 4 process\(es\) x train.accum_steps=1\)"):
         Trainer(toy_cfg(batch_size=6), tmp_path, factory=toy_factory(),
                 info=DistInfo(rank=0, world_size=4, local_rank=0, device=torch.device("cpu")))
+    with pytest.raises(ValueError, match="train.accum_steps must be >= 1"):
+        Trainer(toy_cfg(accum_steps=0), tmp_path, factory=toy_factory(), info=CPU)
+    with pytest.raises(ValueError, match="train.lr_scaling must be one of none, linear"):
+        Trainer(toy_cfg(lr_scaling="sqrt"), tmp_path, factory=toy_factory(), info=CPU)
     with pytest.raises(ValueError, match="train.amp='fp16' needs CUDA"):
         Trainer(toy_cfg(amp="fp16"), tmp_path, factory=toy_factory(), info=CPU)
 

@@ -104,9 +104,9 @@ def test_sigkill_then_resume_equals_a_straight_run(synthetic, tmp_path):
     # The log of the killed + resumed run holds each step once, with the straight run's values.
     log_a, log_b = read_log(straight / LOG_NAME), read_log(killed / LOG_NAME)
     assert [r["step"] for r in log_b] == list(range(1, n + 1))
+    timings = ("pairs_per_s", "data_s", "step_s")
     for ra, rb in zip(log_a, log_b, strict=True):
-        assert {k: v for k, v in ra.items() if k != "pairs_per_s"} == {
-            k: v for k, v in rb.items() if k != "pairs_per_s"}
+        assert {k: v for k, v in ra.items() if k not in timings} == {k: v for k, v in rb.items() if k not in timings}
 
 
 def test_jsonl_log_has_every_key(synthetic, tmp_path):
@@ -143,13 +143,14 @@ def test_off_terms_are_logged_as_zero(synthetic, tmp_path):
 def test_torchrun_two_process_gloo_keeps_ranks_identical(synthetic, tmp_path):
     run_dir = tmp_path / "ddp"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
-           "-m", "sbmvtrack.cli", *train_args(synthetic, run_dir, "train.max_steps=4", "train.batch_size=4",
+           "-m", "sbmvtrack.cli", *train_args(synthetic, run_dir, "train.max_steps=4", "train.batch_size=2",
                                               "data.pairs_per_epoch=8")]
     done = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=180)
     assert done.returncode == 0, done.stderr[-3000:]
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["world_size"] == 2 and summary["steps"] == 4
-    assert summary["iters_per_epoch"] == 2  # global batch 4 (2 per rank), 8 pairs per epoch in total
+    assert summary["iters_per_epoch"] == 2  # 2 pairs per rank = global batch 4, 8 pairs per epoch in total
+    assert summary["batch_size"] == 2 and summary["global_batch"] == 4
     fingerprints = summary["rank_fingerprints"]
     assert len(fingerprints) == 2 and fingerprints[0] == fingerprints[1]
     state = final_state(run_dir)

@@ -2,9 +2,14 @@
 
 ``TrackingPairDataset`` is map-style with ``len == pairs_per_epoch``. Item ``i`` of epoch ``e`` is a
 deterministic function of ``(seed, e, i)`` (its own ``numpy`` generator), so the result does not
-depend on the number of workers or processes, and a ``DistributedSampler`` over the indices splits
-one epoch of ``pairs_per_epoch`` pairs among ranks. Call ``set_epoch(e)`` before iterating the
-loader of epoch ``e`` (workers are not persistent, so they pick the new epoch up).
+depend on the number of workers or processes.
+
+Epochs and workers: :class:`EpochSampler` yields ``(epoch, index)`` keys, so the epoch travels with
+each index to the worker that loads it. Loader workers can therefore be persistent (started once,
+their sequence caches kept across epochs) and still load the epoch the trainer asks for; the
+sampler gives each rank its share of the epoch (rank, rank + W, ...) and can start part-way into it
+(a resumed epoch), also without restarting workers. A plain integer index still works and uses the
+epoch of the last ``set_epoch`` (in the process that calls ``__getitem__``).
 
 Per item: a dataset is drawn by ratio, then a sequence uniformly, then frames causally
 (sampler.py); unreadable images or a rejected crop (processing.py) move on to a fresh draw from
@@ -16,11 +21,12 @@ from __future__ import annotations
 import logging
 import random
 from collections import OrderedDict
+from collections.abc import Iterator
 from functools import partial
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset, DistributedSampler
+from torch.utils.data import DataLoader, Dataset, Sampler
 
 from sbmvtrack.config import DataConfig
 from sbmvtrack.paths import resolve_root
@@ -73,8 +79,9 @@ class TrackingPairDataset(Dataset):
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
 
-    def generator(self, index: int) -> np.random.Generator:
-        return np.random.default_rng(np.random.SeedSequence([self.seed, self.epoch, int(index)]))
+    def generator(self, index: int, epoch: int | None = None) -> np.random.Generator:
+        epoch = self.epoch if epoch is None else epoch
+        return np.random.default_rng(np.random.SeedSequence([self.seed, epoch, int(index)]))
 
     def _sequence(self, d: int, s: int) -> Sequence | None:
         key = (d, s)
@@ -105,18 +112,50 @@ class TrackingPairDataset(Dataset):
             return None
         return build_training_sample([loaded[i] for i in ids], [seq.boxes[i] for i in ids], self.settings, rng)
 
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, torch.Tensor]:
+        """Item ``index`` of ``epoch`` for a key ``(epoch, index)``; a bare index uses ``self.epoch``."""
+        epoch, index = (int(key[0]), int(key[1])) if isinstance(key, tuple) else (self.epoch, int(key))
         if not 0 <= index < self.pairs_per_epoch:
             raise IndexError(index)
-        rng = self.generator(index)
+        rng = self.generator(index, epoch)
         for _ in range(MAX_ATTEMPTS):
             sample = self._draw(rng)
             if sample is not None:
                 return {k: torch.from_numpy(v) for k, v in sample.items()}
         raise RuntimeError(
-            f"no valid training pair after {MAX_ATTEMPTS} draws for item {index} (epoch {self.epoch}); "
+            f"no valid training pair after {MAX_ATTEMPTS} draws for item {index} (epoch {epoch}); "
             "check the datasets with `sbmvtrack data verify` (visible frames, image files)"
         )
+
+
+class EpochSampler(Sampler):
+    """``(epoch, index)`` keys of this rank's share of an epoch: indices ``rank, rank + W, ...``.
+
+    ``num_items`` (per rank) defaults to ``len(dataset) // world_size``; ``set_epoch(e, skip)`` selects
+    the epoch and drops its first ``skip`` keys (a resumed epoch). The order is fixed: every item is
+    already random through its index.
+    """
+
+    skips_ahead = True  # the trainer starts a resumed epoch through set_epoch(epoch, skip)
+
+    def __init__(self, dataset_len: int, rank: int = 0, world_size: int = 1, num_items: int | None = None) -> None:
+        if not 0 <= rank < world_size:
+            raise ValueError(f"rank {rank} is outside a world of {world_size}")
+        self.rank, self.world_size = rank, world_size
+        self.num_items = dataset_len // world_size if num_items is None else int(num_items)
+        if self.num_items * world_size > dataset_len:
+            raise ValueError(f"{self.num_items} items per rank x {world_size} ranks > {dataset_len} items")
+        self.epoch, self.skip = 0, 0
+
+    def set_epoch(self, epoch: int, skip: int = 0) -> None:
+        self.epoch, self.skip = int(epoch), int(skip)
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        for i in range(self.skip, self.num_items):
+            yield self.epoch, self.rank + i * self.world_size
+
+    def __len__(self) -> int:
+        return max(0, self.num_items - self.skip)
 
 
 def pair_settings(data_cfg: DataConfig, template_size: int, search_size: int) -> PairSettings:
@@ -166,26 +205,37 @@ def _worker_init(seed: int, rank: int, worker_id: int) -> None:
 
 
 def build_train_loader(
-    dataset: TrackingPairDataset, batch_size: int, num_workers: int, seed: int, rank: int = 0, world_size: int = 1
+    dataset: TrackingPairDataset,
+    batch_size: int,
+    num_workers: int,
+    seed: int,
+    rank: int = 0,
+    world_size: int = 1,
+    *,
+    num_items: int | None = None,
+    persistent_workers: bool = True,
+    pin_memory: bool = False,
+    prefetch_factor: int = 4,
 ) -> DataLoader:
-    """DataLoader over ``dataset`` with a *per-process* ``batch_size`` (global batch / world_size).
+    """DataLoader over ``dataset`` with a *per-process* ``batch_size``.
 
-    Indices are taken in order (``shuffle=False``: every item is already random by its index); with
-    ``world_size > 1`` a ``DistributedSampler`` gives each rank its share of the epoch.
+    The :class:`EpochSampler` gives this rank ``num_items`` keys per epoch (default: its share of
+    ``len(dataset)``); call ``loader.sampler.set_epoch(e, skip)`` before each epoch. Workers are
+    persistent unless asked otherwise (``num_workers > 0``); ``pin_memory`` (for CUDA) lets the copy
+    to the GPU run asynchronously; each worker prepares ``prefetch_factor`` batches ahead.
     """
-    sampler = None
-    if world_size > 1:
-        sampler = DistributedSampler(dataset, num_replicas=world_size, rank=rank, shuffle=False, drop_last=True)
+    sampler = EpochSampler(len(dataset), rank, world_size, num_items)
     generator = torch.Generator()
     generator.manual_seed(seed + rank)
+    extra = {"prefetch_factor": prefetch_factor, "persistent_workers": persistent_workers} if num_workers > 0 else {}
     return DataLoader(
         dataset,
         batch_size=batch_size,
-        shuffle=False,
         sampler=sampler,
         num_workers=num_workers,
         worker_init_fn=partial(_worker_init, seed, rank),
         generator=generator,
         drop_last=True,
-        persistent_workers=False,
+        pin_memory=pin_memory,
+        **extra,
     )

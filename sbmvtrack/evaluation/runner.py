@@ -109,7 +109,7 @@ def track_sequence(tracker: OnlineTracker, seq: Sequence, on_frame: FrameHook | 
                           "valid initialization")
     boxes = np.empty((len(seq), 4), dtype=np.float64)
     times = np.empty(len(seq), dtype=np.float64)
-    sums: dict[str, float] = {}
+    sums: torch.Tensor | None = None  # per-neuron rate sums, kept on the device until the sequence ends
     for i, path in enumerate(seq.frames):
         frame = load(path)
         start = time.perf_counter()
@@ -119,13 +119,14 @@ def track_sequence(tracker: OnlineTracker, seq: Sequence, on_frame: FrameHook | 
         else:
             boxes[i], _ = tracker.track(frame)
         times[i] = time.perf_counter() - start
-        if i > 0:
-            for name, rate in tracker.last_rates.items():
-                sums[name] = sums.get(name, 0.0) + rate
+        if i > 0 and tracker.last_rate_vector is not None:
+            frame_rates = tracker.last_rate_vector
+            sums = frame_rates if sums is None else sums + frame_rates
         if on_frame is not None:
             on_frame(seq.name, i)
     tracked = len(seq) - 1
-    rates = {"frames": tracked, "rates": {n: s / tracked for n, s in sums.items()},
+    means = [] if sums is None else (sums / tracked).tolist()
+    rates = {"frames": tracked, "rates": dict(zip(tracker.rate_names, means, strict=True)),
              "template_updates": tracker.template_updates}
     return boxes, times, rates
 
@@ -140,7 +141,7 @@ def write_sequence(out_dir: str | Path, name: str, boxes: np.ndarray, times: np.
 
 
 def _load(spec: RunSpec) -> tuple[OnlineTracker, Config]:
-    from sbmvtrack.training.checkpoint import load_inference_model
+    from sbmvtrack.checkpoint import load_inference_model
 
     if spec.threads:
         torch.set_num_threads(spec.threads)
@@ -164,10 +165,27 @@ def run_sequences(spec: RunSpec, names: list[str], on_frame: FrameHook | None = 
             progress(name, float(len(times) / max(times.sum(), 1e-9)))
 
 
+# What a pool worker loaded for its run: (spec, tracker, dataset), so that its every sequence reuses
+# one model (a process-local cache; each worker process has its own).
+_LOADED: tuple[RunSpec, OnlineTracker, object] | None = None
+
+
+def _worker_state(spec: RunSpec) -> tuple[OnlineTracker, object]:
+    global _LOADED
+    if _LOADED is None or _LOADED[0] != spec:
+        from sbmvtrack.data.datasets import build_dataset
+
+        tracker, _ = _load(spec)
+        _LOADED = (spec, tracker, build_dataset(spec.dataset, spec.root))
+    return _LOADED[1], _LOADED[2]
+
+
 def _worker(spec: RunSpec, name: str) -> tuple[str, float]:
-    done: list[tuple[str, float]] = []
-    run_sequences(spec, [name], progress=lambda n, fps: done.append((n, fps)))
-    return done[0]
+    """One sequence in a pool worker; the model is loaded on the worker's first sequence only."""
+    tracker, dataset = _worker_state(spec)
+    boxes, times, rates = track_sequence(tracker, dataset.get_sequence(name))
+    write_sequence(spec.out_dir, name, boxes, times, rates, spec.int_boxes)
+    return name, float(len(times) / max(times.sum(), 1e-9))
 
 
 def run_benchmark(spec: RunSpec, names: list[str], workers: int = 1, on_frame: FrameHook | None = None,
@@ -256,9 +274,9 @@ def _device(name: str) -> str:
 
 
 def cmd_test(args: argparse.Namespace) -> int:
+    from sbmvtrack.checkpoint import CheckpointError, load_inference_model, resolve_checkpoint
     from sbmvtrack.data.datasets import build_dataset
     from sbmvtrack.data.datasets.base import AnnotationError, DatasetLayoutError
-    from sbmvtrack.training.checkpoint import CheckpointError, load_inference_model, resolve_checkpoint
 
     try:
         cfg = load_config(args.config, args.set)

@@ -19,7 +19,14 @@ DDP ranks draw different masks); the same seed gives the same masks. Its state i
 ``_extra_state`` (a uint8 tensor, safe for ``torch.load(weights_only=True)``), so a resumed run continues
 the same stream.
 
-``stats`` holds floats for every key in STAT_KEYS; a term that is off is 0.0 (r_ew too when EWSB is off).
+SyncBN (``share_orientations``): BatchNorm under SyncBN makes one collective per call, and the model runs
+one sub-batch per canvas orientation, so every process must run the same sub-batches. A second generator,
+seeded alike on every rank, then draws each sample's orientation; the placement within it and the masks
+still come from the per-rank generator.
+
+``stats`` holds a 0-dim tensor on the loss's device for every key in STAT_KEYS (detached, float32; a term
+that is off is 0, r_ew too when EWSB is off). Nothing is copied to the host: the trainer sums them on
+the device and reads them once per logged step; call ``float(v)`` to read one.
 """
 
 from __future__ import annotations
@@ -113,25 +120,39 @@ class SBMVTrackObjective(nn.Module):
         self.proj = (ProjectionHead(net.feature_dim, cfg.mvtm.proj_hidden, cfg.mvtm.proj_dim)
                      if self.mvtm_mode != "off" else None)
         self.generator = torch.Generator(device="cpu")
+        self.orientation_generator: torch.Generator | None = None
         self.set_seed(seed)
 
     def set_seed(self, seed: int) -> None:
         """Reseed the layout / mask stream (e.g. with a per-rank seed)."""
         self.generator.manual_seed(int(seed))
 
+    def share_orientations(self, seed: int) -> None:
+        """Draw canvas orientations from a stream seeded with ``seed`` (the same on every rank; SyncBN)."""
+        self.orientation_generator = torch.Generator(device="cpu")
+        self.orientation_generator.manual_seed(int(seed))
+
     def get_extra_state(self) -> dict:
-        return {"generator": self.generator.get_state()}
+        state = {"generator": self.generator.get_state()}
+        if self.orientation_generator is not None:
+            state["orientation_generator"] = self.orientation_generator.get_state()
+        return state
 
     def set_extra_state(self, state: dict) -> None:
         self.generator.set_state(state["generator"])
+        if self.orientation_generator is not None and "orientation_generator" in state:
+            self.orientation_generator.set_state(state["orientation_generator"])
 
     # ------------------------------------------------------------------------------------------
 
-    def forward(self, model: nn.Module, batch: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
+    def forward(self, model: nn.Module, batch: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, Tensor]]:
         b = check_batch(batch)
         net = _unwrap(model)
         generator = self.generator
-        layouts = net.sample_layouts(b, generator)
+        if self.orientation_generator is None:
+            layouts = net.sample_layouts(b, generator)
+        else:
+            layouts = net.sample_layouts(b, generator, self.orientation_generator)
         out, rates, sat = self._clean_branch(model, net, batch, layouts)
         track = tracking_loss(out["score_map"], out["pred_boxes"], batch["x_box"],
                               **self._tracking_kwargs())
@@ -146,9 +167,9 @@ class SBMVTrackObjective(nn.Module):
         loss = track.total + self.cfg.ewsb.weight * ewsb_total + self.cfg.mvtm.weight * mv.total
         values = [loss, track.total, track.cls, track.giou, track.l1, ewsb_total, budget, l_sat,
                   mv.total, mv.rec, mv.con, r_ew]
-        # One device-to-host copy for all statistics.
-        flat = torch.stack([v.detach().float().reshape(()).to(device) for v in values]).tolist()
-        return loss, dict(zip(STAT_KEYS, flat, strict=True))
+        # One stacked device tensor for all statistics; no host copy here (see the module docstring).
+        flat = torch.stack([v.detach().float().reshape(()).to(device) for v in values])
+        return loss, dict(zip(STAT_KEYS, flat.unbind(), strict=True))
 
     def _tracking_kwargs(self) -> dict:
         t = self.cfg.tracking

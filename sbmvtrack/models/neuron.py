@@ -8,6 +8,14 @@ binary train (see layers.py). Both modes give the same network output.
 With T > 1 timesteps the input is expected as (T*B, ...) and the membrane follows
 U[t] = H[t-1] + X[t], H[t] = beta * (U[t] - S[t] * D); at T = 1 no membrane carries over and the
 neuron is exactly the quantizer.
+
+Precision: the membrane, the rounding and the clip always run in fp32, also under autocast (bf16 /
+fp16 training), and the output goes back in the input's dtype. k / D is exact in bf16 and fp16 for
+D = 4, so the cast loses nothing; what fp32 buys is a membrane that does not round off across
+timesteps (T > 1) and a quantizer decision that does not depend on the autocast dtype. For T = 1 a
+bf16 input rounds to the same integer in either dtype: the spikes that still differ between bf16 and
+fp32 evaluation come from the bf16 convolutions before the neuron (tests/test_neuron.py measures
+the flip rate).
 """
 
 from __future__ import annotations
@@ -40,20 +48,23 @@ class _RoundClipSTE(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, u: Tensor, levels: int) -> Tensor:  # type: ignore[override]
-        ctx.save_for_backward(u)
-        ctx.levels = levels
+        # Only the pass-through mask is kept for backward: 1 byte per element instead of the membrane.
+        ctx.save_for_backward((u >= 0) & (u <= levels))
         return torch.clamp(torch.round(u), 0, levels)  # torch.round: half to even, as the reference
 
     @staticmethod
     def backward(ctx, grad: Tensor) -> tuple[Tensor, None]:  # type: ignore[override]
-        (u,) = ctx.saved_tensors
-        inside = (u >= 0) & (u <= ctx.levels)
+        (inside,) = ctx.saved_tensors
         return grad * inside.to(grad.dtype), None
 
 
 def quantize(u: Tensor, levels: int) -> Tensor:
     """Integer activation clip(round(u), 0, levels) with the straight-through gradient."""
     return _RoundClipSTE.apply(u, levels)
+
+
+def _fp32(x: Tensor) -> Tensor:
+    return x if x.dtype in (torch.float32, torch.float64) else x.float()
 
 
 class NILIF(nn.Module):
@@ -71,6 +82,11 @@ class NILIF(nn.Module):
         return f"D={self.levels}, T={self.timesteps}, beta={self.leak}, spike_mode={self.spike_mode}"
 
     def integer_activation(self, x: Tensor) -> Tensor:
+        """Integer activations k in 0..D, computed in fp32 (fp64 stays fp64), autocast or not.
+
+        (No op in here is on an autocast list, so an fp32 input keeps every step in fp32.)
+        """
+        x = _fp32(x)
         if self.timesteps == 1:
             return quantize(x, self.levels)
         steps = x.reshape(self.timesteps, -1, *x.shape[1:])
@@ -84,7 +100,7 @@ class NILIF(nn.Module):
         return torch.stack(out).reshape(x.shape)
 
     def forward(self, x: Tensor) -> Tensor | SpikeTrain:
-        k = self.integer_activation(x)
+        k = self.integer_activation(x).to(x.dtype)
         s = k / self.levels
         if self.recorder is not None:
             self.recorder(self, s)

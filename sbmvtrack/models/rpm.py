@@ -76,13 +76,22 @@ class RandomizedPatchModule(nn.Module):
         for p in (self.pos_search, self.pos_template, self.type_embed):
             nn.init.trunc_normal_(p, std=0.02)
 
-    def sample_layouts(self, batch: int, generator: torch.Generator | None = None) -> list[str]:
+    def sample_layouts(self, batch: int, generator: torch.Generator | None = None,
+                       orientation_generator: torch.Generator | None = None) -> list[str]:
+        """One layout per sample, uniform over LAYOUTS. With ``orientation_generator`` the canvas
+        orientation (column or row) comes from that stream and the placement within it from
+        ``generator``: processes that share the first stream run the same sub-batch shapes (SyncBN)."""
         if not self.training:
             return [self.eval_layout] * batch
         if self.train_layout != "random":
             return [self.train_layout] * batch
-        idx = torch.randint(len(LAYOUTS), (batch,), generator=generator)
-        return [LAYOUTS[i] for i in idx.tolist()]
+        if orientation_generator is None:
+            idx = torch.randint(len(LAYOUTS), (batch,), generator=generator)
+            return [LAYOUTS[i] for i in idx.tolist()]
+        per_orientation = len(LAYOUTS) // 2  # LAYOUTS lists the column layouts, then the row layouts
+        orientation = torch.randint(2, (batch,), generator=orientation_generator)
+        placement = torch.randint(per_orientation, (batch,), generator=generator)
+        return [LAYOUTS[o * per_orientation + p] for o, p in zip(orientation.tolist(), placement.tolist(), strict=True)]
 
     def _size(self, region: str) -> int:
         return self.s if region == "x" else self.t

@@ -39,8 +39,9 @@ class SBMVTrack(nn.Module):
     def feature_dim(self) -> int:
         return self.backbone.out_dim
 
-    def sample_layouts(self, batch: int, generator: torch.Generator | None = None) -> list[str]:
-        return self.rpm.sample_layouts(batch, generator)
+    def sample_layouts(self, batch: int, generator: torch.Generator | None = None,
+                       orientation_generator: torch.Generator | None = None) -> list[str]:
+        return self.rpm.sample_layouts(batch, generator, orientation_generator)
 
     def _features_time_major(self, z1: Tensor, z2: Tensor, x: Tensor, layouts: list[str] | None
                              ) -> dict[str, Tensor]:

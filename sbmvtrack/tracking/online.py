@@ -35,7 +35,8 @@ Inference settings (paper, "Inference settings"; FACTS.md, "Tracker"):
 ``track`` returns the windowed peak as the score (the confidence the template update uses). After
 each frame, ``last_rates`` holds every NI-LIF neuron's firing rate on the normalized 0..1 scale (from
 :class:`sbmvtrack.accounting.SpikeRecorder`), and ``template_updates`` / ``update_frames`` count the
-Z2 replacements.
+Z2 replacements. The rates stay on the device as one tensor (``last_rate_vector``, names in
+``rate_names``) until ``last_rates`` is read, which copies them in one transfer.
 """
 
 from __future__ import annotations
@@ -130,10 +131,18 @@ class OnlineTracker:
         self.frame_id = -1
         self.z1: torch.Tensor | None = None
         self.z2: torch.Tensor | None = None
-        self.last_rates: dict[str, float] = {}
+        self.rate_names: list[str] = []
+        self.last_rate_vector: torch.Tensor | None = None
         self.last_score = float("nan")
         self.template_updates = 0
         self.update_frames: list[int] = []
+
+    @property
+    def last_rates(self) -> dict[str, float]:
+        """Firing rate of every neuron in the last tracked frame ({} before one, or without recording)."""
+        if self.last_rate_vector is None:
+            return {}
+        return dict(zip(self.rate_names, self.last_rate_vector.tolist(), strict=True))
 
     def _template(self, frame: np.ndarray, box: np.ndarray) -> torch.Tensor:
         crop = crop_square(frame, box, self.cfg.template_factor, self.template_size)
@@ -151,7 +160,7 @@ class OnlineTracker:
         self.frame_id = 0
         self.template_updates = 0
         self.update_frames = []
-        self.last_rates = {}
+        self.last_rate_vector = None
         self.last_score = float("nan")
 
     def _windowed(self, score: torch.Tensor) -> torch.Tensor:
@@ -168,7 +177,7 @@ class OnlineTracker:
             return self.model(self.z1, self.z2, x)
         with SpikeRecorder(self.model) as recorder:
             out = self.model(self.z1, self.z2, x)
-        self.last_rates = recorder.rates()
+        self.rate_names, self.last_rate_vector = recorder.rate_vector()
         return out
 
     def track(self, frame: np.ndarray) -> tuple[np.ndarray, float]:

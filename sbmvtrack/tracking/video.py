@@ -232,8 +232,8 @@ def _first_frame_size(source: FrameSource) -> tuple[int, int]:
 
 def cmd_track(args: argparse.Namespace) -> int:
     from sbmvtrack.accounting import layer_table
+    from sbmvtrack.checkpoint import CheckpointError, load_inference_model
     from sbmvtrack.tracking.online import OnlineTracker
-    from sbmvtrack.training.checkpoint import CheckpointError, load_inference_model
 
     sink = None
     try:

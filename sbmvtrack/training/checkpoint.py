@@ -1,80 +1,41 @@
-"""Checkpoints: atomic writes, latest-checkpoint discovery, RNG state capture, and inference loading.
+"""Training checkpoints: resume-only parts on top of :mod:`sbmvtrack.checkpoint`.
 
-A *training* checkpoint (``<run>/checkpoints/ckpt_e<epoch>_s<step>.pt``) holds everything needed to
-continue bit for bit: ``model`` (the inference network only), ``objective`` (training-only parameters
-such as the MVTM projection head, kept apart so that the network state has none of them),
-``optimizer``, ``scheduler``, ``scaler`` (AMP), ``rng`` (python / numpy / torch / CUDA states of every
-rank), ``epoch``, ``step``, ``data_position`` and the resolved ``config`` as a plain dict.
-
-An *inference* checkpoint (``<run>/model_final.pt``) holds ``model`` and ``config`` only.
-:func:`load_inference_model` reads either kind.
-
-Every file is written to a temp file in the same folder, fsynced, then renamed over the target
-(``os.replace`` is atomic on POSIX), so a crash at any moment leaves either the old file or the new
-one, never a truncated one. Temp names start with ``.`` and end in ``.tmp``; discovery ignores them.
+The file format, atomic writing, discovery and inference loading live in :mod:`sbmvtrack.checkpoint`
+(re-exported here, so ``training.checkpoint.X`` keeps working); this module adds what only resuming
+needs: stale temp-file cleanup, pruning, the newest *readable* training checkpoint, and RNG states.
 """
 
 from __future__ import annotations
 
 import os
 import random
-import re
 import warnings
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
 
-from sbmvtrack.config import Config, ConfigError, from_dict, to_dict
-from sbmvtrack.fileio import atomic_open
-
-CHECKPOINT_DIR = "checkpoints"
-FINAL_MODEL = "model_final.pt"
-TRAIN_FORMAT = "sbmvtrack-train"
-INFERENCE_FORMAT = "sbmvtrack-inference"
-FORMAT_VERSION = 1
-_NAME = re.compile(r"^ckpt_e(\d+)_s(\d+)\.pt$")
-
-
-class CheckpointError(RuntimeError):
-    """A checkpoint is missing, unreadable or does not match the model; the message names the file."""
-
+from sbmvtrack.checkpoint import (  # noqa: F401  (re-exported: the format and inference loading)
+    CHECKPOINT_DIR,
+    FINAL_MODEL,
+    FORMAT_VERSION,
+    INFERENCE_FORMAT,
+    TRAIN_FORMAT,
+    CheckpointError,
+    checkpoint_path,
+    latest_checkpoint,
+    list_checkpoints,
+    load_checkpoint,
+    load_inference_model,
+    resolve_checkpoint,
+    save_atomic,
+    save_inference_model,
+)
+from sbmvtrack.config import to_dict  # noqa: F401  (re-exported, as before the move)
 
 # ----------------------------------------------------------------------------------------------
-# Atomic writing and discovery
+# Cleanup and discovery for resuming
 # ----------------------------------------------------------------------------------------------
-
-
-def checkpoint_path(run_dir: str | os.PathLike, epoch: int, step: int) -> Path:
-    """Where the training checkpoint taken after ``step`` optimizer steps (in ``epoch``) goes."""
-    return Path(run_dir) / CHECKPOINT_DIR / f"ckpt_e{epoch:04d}_s{step:09d}.pt"
-
-
-def save_atomic(obj: Any, path: str | os.PathLike) -> Path:
-    """``torch.save`` through a temp file in the target folder, fsync, then ``os.replace``."""
-    with atomic_open(path, "wb") as f:
-        torch.save(obj, f)
-    return Path(path)
-
-
-def list_checkpoints(run_dir: str | os.PathLike) -> list[Path]:
-    """Training checkpoints of a run, oldest first (by step). Temp files are never listed."""
-    folder = Path(run_dir) / CHECKPOINT_DIR
-    if not folder.is_dir():
-        return []
-    found = []
-    for p in folder.iterdir():
-        m = _NAME.match(p.name)
-        if m and p.is_file():
-            found.append((int(m.group(2)), int(m.group(1)), p))
-    return [p for _, _, p in sorted(found)]
-
-
-def latest_checkpoint(run_dir: str | os.PathLike) -> Path | None:
-    ckpts = list_checkpoints(run_dir)
-    return ckpts[-1] if ckpts else None
 
 
 def remove_stale_temp_files(run_dir: str | os.PathLike) -> list[Path]:
@@ -95,20 +56,6 @@ def prune_checkpoints(run_dir: str | os.PathLike, keep: int) -> None:
         return
     for p in list_checkpoints(run_dir)[:-keep]:
         p.unlink(missing_ok=True)
-
-
-def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
-    """Read a checkpoint with ``weights_only=True``; a bad file fails naming it."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint not found: {path}")
-    try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as err:  # torch raises several types for a damaged or foreign file
-        raise CheckpointError(f"{path}: cannot read checkpoint ({type(err).__name__}: {err})") from err
-    if not isinstance(state, dict) or "model" not in state:
-        raise CheckpointError(f"{path}: not an sbmvtrack checkpoint (no 'model' entry)")
-    return state
 
 
 def load_latest(run_dir: str | os.PathLike, map_location: str | torch.device = "cpu") -> tuple[Path, dict] | None:
@@ -168,66 +115,3 @@ def restore_rng_state(state: dict) -> None:
         cuda_states = [s.cpu() for s in state["cuda"]]
         if len(cuda_states) == torch.cuda.device_count():
             torch.cuda.set_rng_state_all(cuda_states)
-
-
-# ----------------------------------------------------------------------------------------------
-# Inference checkpoints
-# ----------------------------------------------------------------------------------------------
-
-
-def save_inference_model(path: str | os.PathLike, model: nn.Module, cfg: Config, epoch: int = 0,
-                         step: int = 0) -> Path:
-    """Network weights and the resolved config only (no objective, optimizer or RNG state)."""
-    state = {"format": INFERENCE_FORMAT, "version": FORMAT_VERSION, "model": model.state_dict(),
-             "config": to_dict(cfg), "epoch": epoch, "step": step}
-    return save_atomic(state, path)
-
-
-def resolve_checkpoint(path: str | os.PathLike) -> Path:
-    """A checkpoint file, or a run directory: its ``model_final.pt``, else its newest checkpoint."""
-    path = Path(path)
-    if path.is_dir():
-        if (path / FINAL_MODEL).is_file():
-            return path / FINAL_MODEL
-        latest = latest_checkpoint(path)
-        if latest is None:
-            raise CheckpointError(f"{path}: run directory has neither {FINAL_MODEL} nor checkpoints/ckpt_*.pt")
-        return latest
-    return path
-
-
-def load_inference_model(checkpoint_path: str | os.PathLike, cfg: Config | None = None,
-                         map_location: str | torch.device = "cpu") -> tuple[nn.Module, Config]:
-    """Rebuild the tracking network from a training or inference checkpoint (or a run directory).
-
-    The config stored in the checkpoint is used unless ``cfg`` is given. The model is returned in
-    eval mode on ``map_location``; the weights must match the network exactly.
-    """
-    from sbmvtrack.models import build_model  # imported here: the model package is heavy
-
-    path = resolve_checkpoint(checkpoint_path)
-    state = load_checkpoint(path, map_location)
-    if cfg is None:
-        if not isinstance(state.get("config"), dict):
-            raise CheckpointError(f"{path}: no config stored in the checkpoint; pass one explicitly")
-        try:
-            cfg = from_dict(Config, state["config"], f"{path} (stored config)")
-        except ConfigError as err:
-            raise CheckpointError(str(err)) from err
-    model = build_model(cfg.model)
-    try:
-        result = model.load_state_dict(state["model"], strict=False)
-    except RuntimeError as err:  # shape mismatches
-        raise CheckpointError(f"{path}: weights do not match the network of this config: {err}") from err
-    if result.missing_keys or result.unexpected_keys:
-        raise CheckpointError(
-            f"{path}: weights do not match the network of this config: missing keys "
-            f"{_short(result.missing_keys)}, unexpected keys {_short(result.unexpected_keys)}")
-    model.to(map_location)
-    model.eval()
-    return model, cfg
-
-
-def _short(keys: list[str], n: int = 5) -> str:
-    more = f" (+{len(keys) - n} more)" if len(keys) > n else ""
-    return "[" + ", ".join(keys[:n]) + "]" + more

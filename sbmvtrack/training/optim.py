@@ -3,10 +3,15 @@
 Every model parameter whose name starts with ``backbone.`` trains at ``lr_backbone``; everything else
 (the RPM embeddings, the head, and the objective's own parameters such as the MVTM projection head)
 trains at ``lr_head``. Weight decay applies to every parameter, as in the OSTrack family.
+
+The fused AdamW kernel is used where torch has one (CUDA, CPU). Besides being one kernel per step it
+takes a device flag that skips the update on the device (the ``found_inf`` input GradScaler feeds
+it), which lets the trainer drop a NaN step without reading the flag on the host (:func:`step_unless`).
 """
 
 from __future__ import annotations
 
+import torch
 from torch import nn, optim
 
 from sbmvtrack.config import TrainConfig
@@ -33,6 +38,26 @@ def build_param_groups(model: nn.Module, objective: nn.Module | None, lr_head: f
     ]
 
 
-def build_optimizer(model: nn.Module, objective: nn.Module | None, cfg: TrainConfig) -> optim.AdamW:
-    groups = build_param_groups(model, objective, cfg.lr_head, cfg.lr_backbone)
-    return optim.AdamW(groups, weight_decay=cfg.weight_decay)
+def build_optimizer(model: nn.Module, objective: nn.Module | None, cfg: TrainConfig,
+                    lr_factor: float = 1.0) -> optim.AdamW:
+    """AdamW at ``lr_factor`` x the configured rates (the LR rule's factor; 1 = as configured)."""
+    groups = build_param_groups(model, objective, cfg.lr_head * lr_factor, cfg.lr_backbone * lr_factor)
+    try:
+        return optim.AdamW(groups, weight_decay=cfg.weight_decay, fused=True)
+    except (RuntimeError, ValueError):  # no fused kernel for this device / dtype
+        return optim.AdamW(groups, weight_decay=cfg.weight_decay)
+
+
+def step_unless(optimizer: optim.Optimizer, skip: torch.Tensor) -> None:
+    """``optimizer.step()``, except that nothing (parameters, moments, step counts) changes when the
+    device flag ``skip`` is true. Optimizers that accept GradScaler's ``found_inf`` flag get it and
+    decide on the device; any other optimizer costs one host read of the flag."""
+    if getattr(optimizer, "_step_supports_amp_scaling", False):
+        optimizer.grad_scale = None
+        optimizer.found_inf = skip.detach().to(torch.float32)
+        try:
+            optimizer.step()
+        finally:
+            del optimizer.grad_scale, optimizer.found_inf
+    elif not bool(skip):
+        optimizer.step()

@@ -77,5 +77,6 @@ class WarmupStepSchedule:
         if int(state["iters_per_epoch"]) != self.iters_per_epoch:
             raise ValueError(
                 f"checkpoint was trained with {state['iters_per_epoch']} iterations per epoch, this run has "
-                f"{self.iters_per_epoch}: data.pairs_per_epoch / train.batch_size must not change on resume")
+                f"{self.iters_per_epoch}: data.pairs_per_epoch and the global batch (train.batch_size x processes x "
+                "train.accum_steps) must not change on resume")
         self.apply(int(state["step"]))

@@ -1,36 +1,53 @@
 """`sbmvtrack train CONFIG`: the generic trainer. An objective, a model and a data loader go in;
-checkpoints, ``train_log.jsonl``, ``config.yaml``, ``summary.json`` and ``model_final.pt`` come out.
+checkpoints, ``train_log.jsonl`` (+ ``val_log.jsonl``), ``config.yaml``, ``summary.json`` and
+``model_final.pt`` come out.
 
-Scale. ``train.batch_size`` is the *global* batch and ``data.pairs_per_epoch`` the pairs per epoch
-over all processes: under ``torchrun`` with W processes (NCCL on GPU, gloo on CPU, one or more nodes)
-each one loads ``batch_size / W`` pairs per step, and an epoch is ``pairs_per_epoch / batch_size``
-optimizer steps whatever W is. LR rule: no scaling. The global batch, and so the gradient (DDP
-averages it over ranks), is the same as in a single process, so the paper's rates apply unchanged.
-BatchNorm statistics are per process (no SyncBN, as in the OSTrack family), i.e. over
-``batch_size / W`` samples; rank 0's running statistics are the ones broadcast and saved.
+Scale (details in training/scale.py). ``train.batch_size`` is per process; under ``torchrun`` with W
+processes (NCCL on GPU, gloo on CPU, one or more nodes) the global batch of one optimizer step is
+``batch_size x W x accum_steps``, printed at the start and logged with every line. An epoch is
+``data.pairs_per_epoch // global batch`` steps. LR rule: none by default (``train.lr_scaling``).
+BatchNorm statistics are per process and per canvas-orientation sub-batch unless ``train.sync_bn``
+(global statistics; training/syncbn.py). ``train.accum_steps`` sums the gradients of that many
+micro-batches (DDP all-reduces once, on the last) before each step; for losses that are means over
+the batch's samples this equals one batch of ``accum_steps x batch_size`` (BatchNorm aside); losses
+normalized per batch (the focal loss by its positive count, EWSB's budget of the batch's rate, the
+MVTM contrastive term) are approximated, as in every accumulating trainer.
+
+Host syncs. A step that does not log never waits for the device: the objective's statistics, the
+finite checks and the NaN / overflow counters stay on the device (training/logger.py StepMeter), a
+NaN step is skipped by the fused AdamW kernel's own device flag (training/optim.py), and the loss
+scale is GradScaler's business. Every ``train.log_every`` steps (and at the last step) one copy brings
+the interval's statistics to the host. Checkpoints and validation passes sync as well (rarely).
 
 Precision. ``train.amp``: 'off' (fp32), 'bf16' (autocast; CPU or CUDA) or 'fp16' (CUDA autocast with a
-GradScaler). Gradients are clipped to ``train.grad_clip`` (total norm, after unscaling).
+GradScaler). Gradients are clipped to ``train.grad_clip`` (total norm, after unscaling). NI-LIF
+neurons quantize in fp32 under autocast (models/neuron.py).
 
 Faults. Checkpoints are written atomically every ``ckpt_every_epochs`` epochs and/or
 ``ckpt_every_minutes`` minutes and at the end; ``--resume`` continues from the newest one. A step
-whose loss or gradient norm is NaN/Inf (on any rank) is skipped on every rank and counted;
-``max_nan_steps`` in a row stop the run. SIGTERM/SIGINT save a checkpoint at the end of the current
-step and stop (a second signal stops at once). ``max_steps`` / ``max_minutes`` end a run early with a
-final checkpoint and ``model_final.pt``; ``--resume`` with a larger limit continues it.
+whose loss or gradient norm is NaN/Inf (on any rank) is skipped on every rank and counted. Under fp16
+a step whose gradients overflow (finite loss) is an *overflow* step: skipped, counted apart, and the
+scaler lowers its scale; it never stops the run. ``max_nan_steps`` NaN steps in a row stop it (checked
+at log steps). SIGTERM/SIGINT save a checkpoint at the end of the current step and stop (a second
+signal stops at once); ``max_steps`` / ``max_minutes`` end a run early with a final checkpoint and
+``model_final.pt``; ``--resume`` with a larger limit continues it. In one process these host-side
+conditions are checked every step; under DDP, rank 0's clocks and every rank's signals are agreed on
+at log steps (the one collective that reads on the host), so a stop there waits for the next log step.
 
 Determinism. Every draw of a step comes from state the checkpoint holds: the global python / numpy /
 torch RNGs (seeded per rank) and the ``_extra_state`` of the model and objective (the objective's
 mask / layout generator, reseeded per rank through ``set_seed``), both kept per rank. Data items are a
-function of (seed, epoch, index) and are fetched with the global RNGs isolated, and a resumed epoch
-skips its done batches by index. So on CPU, with the same thread count, a resumed run is bit for bit
-the run that was never stopped.
+function of (seed, epoch, index), the epoch travelling with each index to the (persistent) loader
+workers; they are fetched with the global RNGs isolated, and a resumed epoch starts its sampler at
+the first undone batch. So on CPU, with the same thread count, a resumed run is bit for bit the run
+that was never stopped. ``train.deterministic`` asks for deterministic kernels on GPUs too.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import math
 import random
 import signal
@@ -50,14 +67,17 @@ from tqdm import tqdm
 from sbmvtrack.config import Config, ConfigError, load_config, save_config, to_dict, write_text_atomic
 from sbmvtrack.training import checkpoint as ckpt
 from sbmvtrack.training import distributed as ddp
-from sbmvtrack.training.logger import STAT_KEYS, StatAverager, TrainLog
-from sbmvtrack.training.optim import build_optimizer
+from sbmvtrack.training import scale
+from sbmvtrack.training.logger import STAT_KEYS, VAL_LOG_NAME, StepMeter, TrainLog
+from sbmvtrack.training.optim import build_optimizer, step_unless
 from sbmvtrack.training.schedule import BACKBONE_GROUP, HEAD_GROUP, WarmupStepSchedule
 
 # Config keys that may differ between a checkpoint and the run resuming it without a warning.
 _RESUME_FREE_KEYS = ("name", "train.max_steps", "train.max_minutes", "train.epochs", "train.device", "train.log_every",
                      "train.ckpt_every_epochs", "train.ckpt_every_minutes", "train.keep_checkpoints",
-                     "train.tensorboard", "train.max_nan_steps", "data.num_workers")
+                     "train.tensorboard", "train.max_nan_steps", "data.num_workers", "data.persistent_workers",
+                     "data.prefetch_factor", "train.compile", "train.compile_backend", "train.compile_mode",
+                     "train.deterministic")
 
 
 class TrainingError(RuntimeError):
@@ -67,12 +87,14 @@ class TrainingError(RuntimeError):
 @dataclass
 class Components:
     """What the trainer trains: the network, the objective (with its own training-only parameters),
-    the map-style dataset (``set_epoch``) and the loader built on it (``per-rank batch`` pairs)."""
+    the map-style dataset (``set_epoch``), the loader built on it (``batch_size`` pairs per process)
+    and, optionally, a validation loader (run once per epoch end)."""
 
     model: nn.Module
     objective: nn.Module
     dataset: Any
     loader: torch.utils.data.DataLoader
+    val_loader: torch.utils.data.DataLoader | None = None
 
 
 ComponentsFactory = Callable[[Config, "str | None", ddp.DistInfo, int], Components]
@@ -80,17 +102,32 @@ ComponentsFactory = Callable[[Config, "str | None", ddp.DistInfo, int], Componen
 
 def build_components(cfg: Config, paths_file: str | None, info: ddp.DistInfo, batch_per_rank: int) -> Components:
     """The real network, objective and data pipeline of the config."""
+    import dataclasses
+
     from sbmvtrack.data import build_train_dataset, build_train_loader
     from sbmvtrack.losses.objective import build_objective
     from sbmvtrack.models import build_model
 
     model = build_model(cfg.model)
     objective = build_objective(cfg.loss, model)
-    dataset = build_train_dataset(cfg.data, cfg.model.template_size, cfg.model.search_size, cfg.train.seed,
-                                  paths_file)
-    loader = build_train_loader(dataset, batch_per_rank, cfg.data.num_workers, cfg.train.seed, info.rank,
-                                info.world_size)
-    return Components(model, objective, dataset, loader)
+    sizes = (cfg.model.template_size, cfg.model.search_size)
+    dataset = build_train_dataset(cfg.data, *sizes, cfg.train.seed, paths_file)
+    d, world = cfg.data, info.world_size
+    pin = info.device.type == "cuda"
+    plan = scale.plan_batches(cfg.train, d.pairs_per_epoch, world)
+    # Exactly the pairs the epoch's optimizer steps use, so the workers prepare no batch that is dropped.
+    per_rank = plan.iters_per_epoch * plan.accum_steps * batch_per_rank
+    loader = build_train_loader(dataset, batch_per_rank, d.num_workers, cfg.train.seed, info.rank, world,
+                                num_items=per_rank, persistent_workers=d.persistent_workers, pin_memory=pin,
+                                prefetch_factor=d.prefetch_factor)
+    val_loader = None
+    if d.val_datasets:
+        val_cfg = dataclasses.replace(d, datasets=d.val_datasets, pairs_per_epoch=d.val_pairs)
+        val_set = build_train_dataset(val_cfg, *sizes, cfg.train.seed + 1, paths_file)
+        # Validation runs once per epoch: its workers are started for the pass and not kept.
+        val_loader = build_train_loader(val_set, batch_per_rank, d.num_workers, cfg.train.seed + 1, info.rank, world,
+                                        persistent_workers=False, pin_memory=pin, prefetch_factor=d.prefetch_factor)
+    return Components(model, objective, dataset, loader, val_loader)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -137,9 +174,19 @@ class _SkipBatches:
 
 
 def epoch_batches(loader: torch.utils.data.DataLoader, dataset: Any, epoch: int, skip: int) -> Iterator[Any]:
-    """The batches of ``epoch`` from batch ``skip`` on; a resumed epoch does not reload skipped items."""
-    for obj in (dataset, loader.sampler, getattr(loader.batch_sampler, "sampler", None)):
-        if obj is not None and hasattr(obj, "set_epoch"):
+    """The batches of ``epoch`` from batch ``skip`` on; a resumed epoch does not reload skipped items.
+
+    A sampler with ``set_epoch(epoch, skip_items)`` (data/loader.py EpochSampler) starts part-way in
+    itself, so the loader and its persistent workers are reused; any other loader is rebuilt once
+    over a batch sampler that drops the first ``skip`` batches.
+    """
+    if dataset is not None and hasattr(dataset, "set_epoch"):
+        dataset.set_epoch(epoch)
+    if getattr(loader.sampler, "skips_ahead", False):
+        loader.sampler.set_epoch(epoch, skip * (loader.batch_size or 1))
+        skip = 0
+    for obj in (loader.sampler, getattr(loader.batch_sampler, "sampler", None)):
+        if obj is not None and hasattr(obj, "set_epoch") and not getattr(obj, "skips_ahead", False):
             obj.set_epoch(epoch)
     if skip and loader.batch_sampler is not None:
         kwargs = {"prefetch_factor": loader.prefetch_factor} if loader.num_workers > 0 else {}
@@ -162,6 +209,7 @@ def epoch_batches(loader: torch.utils.data.DataLoader, dataset: Any, epoch: int,
 
 
 def to_device(batch: Any, device: torch.device) -> Any:
+    """Copy a batch to ``device``; from pinned memory (``pin_memory`` on CUDA) the copy is asynchronous."""
     if isinstance(batch, torch.Tensor):
         return batch.to(device, non_blocking=True)
     if isinstance(batch, dict):
@@ -221,12 +269,9 @@ class _ObjectiveStep(nn.Module):
 # ----------------------------------------------------------------------------------------------
 
 
-@dataclass
-class StepOutcome:
-    ok: bool
-    loss: float
-    grad_norm: float
-    stats: dict[str, float]
+def _shared_seed(seed: int) -> int:
+    """A seed every rank derives alike (the SyncBN orientation stream), unlike :func:`rank_seed`."""
+    return int(np.random.SeedSequence([seed, 0x5B, 0x0C]).generate_state(1)[0])
 
 
 class Trainer:
@@ -240,28 +285,34 @@ class Trainer:
         self.info = info or ddp.setup(self.tc.device)
         self.device = self.info.device
         self._check_settings()
-        self.batch_per_rank = self.tc.batch_size // self.info.world_size
-        self.iters_per_epoch = cfg.data.pairs_per_epoch // self.tc.batch_size
+        self.plan = scale.plan_batches(self.tc, cfg.data.pairs_per_epoch, self.info.world_size)
+        self.batch_per_rank = self.tc.batch_size
+        self.global_batch = self.plan.global_batch
+        self.iters_per_epoch = self.plan.iters_per_epoch
         total = self.iters_per_epoch * self.tc.epochs
         self.total_steps = min(total, self.tc.max_steps) if self.tc.max_steps is not None else total
 
         # Same init on every rank (DDP also broadcasts rank 0's weights), then per-rank training randomness.
         seed_everything(self.tc.seed)
         comps = factory(cfg, paths_file, self.info, self.batch_per_rank)
-        self.model = comps.model.to(self.device)
+        self.model = self._prepare_model(comps.model)
         self.objective = comps.objective.to(self.device)
-        self.dataset, self.loader = comps.dataset, comps.loader
+        self.dataset, self.loader, self.val_loader = comps.dataset, comps.loader, comps.val_loader
         if self.loader.generator is None:  # worker base seeds from a private stream, not the global one
             self.loader.generator = torch.Generator().manual_seed(self.tc.seed)
         seed_everything(rank_seed(self.tc.seed, self.info.rank))
         if hasattr(self.objective, "set_seed"):  # its own mask / layout generator, different on every rank
             self.objective.set_seed(rank_seed(self.tc.seed, self.info.rank))
+        if self.synced_bn and hasattr(self.objective, "share_orientations"):
+            self.objective.share_orientations(_shared_seed(self.tc.seed))  # same sub-batches on every rank
 
-        self.optimizer = build_optimizer(self.model, self.objective, self.tc)
+        self.optimizer = build_optimizer(self.model, self.objective, self.tc, self.plan.lr_factor)
         self.schedule = WarmupStepSchedule(self.optimizer, self.iters_per_epoch, self.tc.warmup_epochs,
                                            self.tc.lr_drop_epoch, self.tc.lr_gamma)
         self.amp_dtype = {"off": None, "bf16": torch.bfloat16, "fp16": torch.float16}[self.tc.amp]
         self.scaler = torch.amp.GradScaler(self.device.type, enabled=self.tc.amp == "fp16")
+        if self.tc.compile:
+            scale.compile_regions(self.model, self.tc.compile_backend, self.tc.compile_mode)
         self.step_module: nn.Module = _ObjectiveStep(self.model, self.objective)
         if self.info.distributed:
             self.step_module = nn.parallel.DistributedDataParallel(
@@ -273,23 +324,38 @@ class Trainer:
         self.epoch = 0
         self.batch_in_epoch = 0
         self.nan_total = 0
-        self.nan_streak = 0
-        self.averager = StatAverager()
+        self.overflow_total = 0
+        self.meter = StepMeter(self.device)
         self.first_log: dict | None = None
         self.last_log: dict | None = None
+        self.last_val: dict | None = None
         self._stop_signal = False
         self.resumed_from: Path | None = None
         self._prepare_run_dir(resume)
+        if self.info.is_main:
+            print(f"training {cfg.name}: {self.plan.describe(self.tc)}", file=sys.stderr)
 
     # -- setup ---------------------------------------------------------------------------------
 
+    @property
+    def synced_bn(self) -> bool:
+        return self.tc.sync_bn and self.info.distributed
+
+    def _prepare_model(self, model: nn.Module) -> nn.Module:
+        if self.synced_bn:
+            from sbmvtrack.training.syncbn import convert_sync_batchnorm
+
+            model = convert_sync_batchnorm(model, self.device)
+        elif self.tc.sync_bn and self.info.is_main:
+            print("train.sync_bn: one process, so BatchNorm already sees the whole batch; nothing converted",
+                  file=sys.stderr)
+        model = model.to(self.device)
+        if self.tc.channels_last:
+            scale.to_channels_last(model)
+        return model
+
     def _check_settings(self) -> None:
-        tc, world = self.tc, self.info.world_size
-        if tc.batch_size % world:
-            raise ConfigError(f"train.batch_size={tc.batch_size} must be divisible by the {world} processes")
-        if self.cfg.data.pairs_per_epoch < tc.batch_size:
-            raise ConfigError(f"data.pairs_per_epoch={self.cfg.data.pairs_per_epoch} is smaller than "
-                              f"train.batch_size={tc.batch_size}")
+        tc = self.tc
         if tc.amp not in ("off", "bf16", "fp16"):
             raise ConfigError(f"train.amp must be 'off', 'bf16' or 'fp16', got '{tc.amp}'")
         if tc.amp == "fp16" and self.device.type != "cuda":
@@ -298,6 +364,12 @@ class Trainer:
             raise ConfigError(f"train.max_steps must be positive or null, got {tc.max_steps}")
         if tc.max_nan_steps <= 0:
             raise ConfigError(f"train.max_nan_steps must be positive, got {tc.max_nan_steps}")
+        if tc.log_every <= 0:
+            raise ConfigError(f"train.log_every must be positive, got {tc.log_every}")
+        data = self.cfg.data
+        if data.val_datasets and data.val_pairs < tc.batch_size * self.info.world_size:
+            raise ConfigError(f"data.val_pairs={data.val_pairs} is smaller than one batch over all processes "
+                              f"({tc.batch_size} x {self.info.world_size})")
 
     def _prepare_run_dir(self, resume: bool) -> None:
         found = ckpt.latest_checkpoint(self.run_dir)
@@ -314,7 +386,10 @@ class Trainer:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             ckpt.remove_stale_temp_files(self.run_dir)
             save_config(self.cfg, self.run_dir / "config.yaml")
-            self.log = TrainLog(self.run_dir, self.step if loaded else None, self.tc.tensorboard)
+            resume_step = self.step if loaded else None
+            self.log = TrainLog(self.run_dir, resume_step, self.tc.tensorboard)
+            self.val_log = (TrainLog(self.run_dir, resume_step, self.tc.tensorboard, VAL_LOG_NAME, "val")
+                            if self.val_loader is not None else None)
 
     def _restore(self, path: Path, state: dict) -> None:
         changed = [k for k in _diff_keys(to_dict(self.cfg), state.get("config", {}))
@@ -335,7 +410,9 @@ class Trainer:
         self.epoch = int(state["data_position"]["epoch"])
         self.batch_in_epoch = int(state["data_position"]["batch"])
         self.nan_total = int(state.get("nan_steps_total", 0))
+        self.overflow_total = int(state.get("overflow_steps_total", 0))
         self.first_log, self.last_log = state.get("first_log"), state.get("last_log")
+        self.last_val = state.get("last_val")
         ranks = state["ranks"]
         if len(ranks) == self.info.world_size:
             mine = ranks[self.info.rank]
@@ -343,7 +420,8 @@ class Trainer:
             for name, module in (("model", self.model), ("objective", self.objective)):
                 if mine["local_state"][name]:
                     module.load_state_dict(mine["local_state"][name], strict=False)
-            self.averager.load_state_dict(mine["averager"])
+            if mine.get("meter"):
+                self.meter.load_state_dict(mine["meter"])
         else:  # a different world size cannot replay the same per-rank streams
             if self.info.is_main:
                 print(f"warning: {path.name} was written by {len(ranks)} processes, this run has "
@@ -355,33 +433,61 @@ class Trainer:
 
     # -- one step ------------------------------------------------------------------------------
 
-    def _forward_backward(self, batch: dict) -> tuple[torch.Tensor, dict]:
-        autocast = torch.autocast(self.device.type, dtype=self.amp_dtype, enabled=self.amp_dtype is not None)
-        with autocast:
-            loss, stats = self.step_module(batch)
-        self.scaler.scale(loss.float()).backward()
-        return loss.detach(), stats
+    def _autocast(self) -> contextlib.AbstractContextManager:
+        return torch.autocast(self.device.type, dtype=self.amp_dtype, enabled=self.amp_dtype is not None)
 
-    def _train_step(self, batch: dict) -> StepOutcome:
+    def _device_batch(self, batch: Any) -> Any:
+        batch = to_device(batch, self.device)
+        return scale.channels_last_batch(batch) if self.tc.channels_last and isinstance(batch, dict) else batch
+
+    def compute_gradients(self, batches: list[dict]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Forward and backward of one optimizer step's micro-batches (no host sync).
+
+        The gradient of each micro-batch's loss / ``len(batches)`` is accumulated in ``.grad``; under
+        DDP the ranks all-reduce once, in the last backward. Returns the mean loss and the mean stats
+        vector (``self.meter.keys`` order), both on the device.
+        """
+        n = len(batches)
+        loss_sum = stats_sum = None
+        for i, batch in enumerate(batches):
+            skip_sync = self.info.distributed and i < n - 1
+            with self.step_module.no_sync() if skip_sync else contextlib.nullcontext():
+                with self._autocast():
+                    loss, stats = self.step_module(self._device_batch(batch))
+                loss = loss.float()
+                self.scaler.scale(loss / n if n > 1 else loss).backward()
+            vec = self.meter.stats_vector(stats)
+            loss = loss.detach()
+            loss_sum = loss if loss_sum is None else loss_sum + loss
+            stats_sum = vec if stats_sum is None else stats_sum + vec
+        return (loss_sum / n, stats_sum / n) if n > 1 else (loss_sum, stats_sum)
+
+    def _train_step(self, batches: list[dict]) -> None:
         self.schedule.apply(self.step)
-        loss, stats = self._forward_backward(to_device(batch, self.device))
+        loss, stats_vec = self.compute_gradients(batches)
         self.scaler.unscale_(self.optimizer)
         clip = self.tc.grad_clip if self.tc.grad_clip > 0 else math.inf
-        grad_norm = float(torch.nn.utils.clip_grad_norm_(self.params, clip))
-        loss_value = float(loss)
-        due = self.tc.ckpt_every_minutes > 0 and time.monotonic() - self._last_ckpt >= 60 * self.tc.ckpt_every_minutes
-        time_up = self.tc.max_minutes is not None and time.monotonic() - self._started >= 60 * self.tc.max_minutes
-        # One collective per step: rank 0's clocks decide for everyone, any rank's NaN or signal counts.
-        flags = torch.tensor([not math.isfinite(loss_value), due and self.info.is_main, self._stop_signal,
-                              time_up and self.info.is_main], dtype=torch.float32, device=self.device)
-        flags = ddp.all_reduce_(flags, self.info, op="max").tolist()
-        self._ckpt_due, self._stop_requested, self._time_up = bool(flags[1]), bool(flags[2]), bool(flags[3])
-        ok = not flags[0] and math.isfinite(grad_norm)
-        if ok:
-            self.scaler.step(self.optimizer)
-        self.scaler.update()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.params, clip)
+        loss_finite = torch.isfinite(loss)
+        if self.info.distributed:  # a NaN loss on any rank skips the step on every rank (a device collective)
+            bad = ddp.all_reduce_((~loss_finite).to(torch.float32).reshape(1), self.info, op="max")
+            loss_finite = bad.reshape(()) == 0
+        ok = self.meter.add(stats_vec, loss_finite, torch.isfinite(grad_norm), grad_norm, self.scaler.is_enabled())
+        step_unless(self.optimizer, ~ok)
+        self.scaler.update()  # fp16: lowers the scale after an overflow, from unscale_'s own device check
         self.optimizer.zero_grad(set_to_none=True)
-        return StepOutcome(ok, loss_value, grad_norm, {k: float(v) for k, v in stats.items()})
+
+    # -- host-side conditions (clocks, signals) --------------------------------------------------
+
+    def _host_flags(self) -> list[float]:
+        """[checkpoint due, stop signal, time up]: rank 0's clocks, any rank's signal."""
+        now = time.monotonic()
+        due = self.tc.ckpt_every_minutes > 0 and now - self._last_ckpt >= 60 * self.tc.ckpt_every_minutes
+        time_up = self.tc.max_minutes is not None and now - self._started >= 60 * self.tc.max_minutes
+        return [float(due and self.info.is_main), float(self._stop_signal), float(time_up and self.info.is_main)]
+
+    def _apply_host_flags(self, flags: list[float]) -> None:
+        self._ckpt_due, self._stop_requested, self._time_up = (bool(f) for f in flags[:3])
 
     # -- checkpoints and logs ------------------------------------------------------------------
 
@@ -397,8 +503,8 @@ class Trainer:
                 for name, module in (("model", self.model), ("objective", self.objective))}
 
     def save_checkpoint(self) -> Path | None:
-        """Collective: every rank contributes its RNG state; rank 0 writes."""
-        ranks = ddp.all_gather_objects({"rng": ckpt.capture_rng_state(), "averager": self.averager.state_dict(),
+        """Collective: every rank contributes its RNG and meter state; rank 0 writes."""
+        ranks = ddp.all_gather_objects({"rng": ckpt.capture_rng_state(), "meter": self.meter.state_dict(),
                                         "local_state": self._local_state()}, self.info)
         path = None
         if self.info.is_main:
@@ -409,8 +515,9 @@ class Trainer:
                 "optimizer": self.optimizer.state_dict(), "scheduler": self.schedule.state_dict(),
                 "scaler": self.scaler.state_dict(), "ranks": ranks,
                 "epoch": position["epoch"], "step": self.step, "data_position": position,
-                "nan_steps_total": self.nan_total, "first_log": self.first_log, "last_log": self.last_log,
-                "world_size": self.info.world_size, "config": to_dict(self.cfg),
+                "nan_steps_total": self.nan_total, "overflow_steps_total": self.overflow_total,
+                "first_log": self.first_log, "last_log": self.last_log, "last_val": self.last_val,
+                "world_size": self.info.world_size, "global_batch": self.global_batch, "config": to_dict(self.cfg),
             }
             path = ckpt.save_atomic(state, ckpt.checkpoint_path(self.run_dir, position["epoch"], self.step))
             ckpt.prune_checkpoints(self.run_dir, self.tc.keep_checkpoints)
@@ -418,23 +525,80 @@ class Trainer:
         self._last_ckpt_step = self.step
         return path
 
-    def _log(self, epoch: int, grad_norm: float) -> dict:
-        """One JSONL line: the objective's stats averaged since the last line and over the ranks."""
-        stats = self.averager.reduce(self.info, self.device)
-        self.averager.reset()
+    def _log(self, epoch: int) -> dict:
+        """One JSONL line: the interval's stats averaged over its finite steps and the ranks. The one
+        host sync of the interval; under DDP it also agrees on the host-side conditions."""
+        scale_t = self.scaler._get_scale_async() if self.scaler.is_enabled() else None  # noqa: SLF001
+        host = self._host_flags() if self.info.distributed else []
+        read = self.meter.read(self.info, [*host, self._data_wait], [] if scale_t is None else [scale_t])
+        if self.info.distributed:
+            self._apply_host_flags(read["host_max"])
+        steps = max(self._interval_steps, 1)
         elapsed = max(time.monotonic() - self._interval_start, 1e-9)
-        interval_steps, self._interval_start, self._interval_steps = self._interval_steps, time.monotonic(), 0
-        lrs = self.schedule.group_lrs()
+        self._interval_start, self._interval_steps, self._data_wait = time.monotonic(), 0, 0.0
+        self.nan_total += read["nan"]
+        self.overflow_total += read["overflow"]
+        stats, lrs = read["stats"], self.schedule.group_lrs()
         record = {"epoch": epoch, "step": self.step}
         record.update({k: stats.get(k, 0.0) for k in STAT_KEYS})
         record.update({k: v for k, v in stats.items() if k not in record})
         record.update({"lr_head": lrs[HEAD_GROUP], "lr_backbone": lrs[BACKBONE_GROUP],
-                       "pairs_per_s": interval_steps * self.tc.batch_size / elapsed,
-                       "grad_norm": grad_norm, "nan_steps": self.nan_total})
+                       "pairs_per_s": steps * self.global_batch / elapsed, "global_batch": self.global_batch,
+                       "data_s": read["host_max"][-1] / steps, "step_s": elapsed / steps,
+                       "grad_norm": read["grad_norm"], "nan_steps": self.nan_total,
+                       "overflow_steps": self.overflow_total})
+        if scale_t is not None:
+            record["loss_scale"] = read["extra"][0]
         if self.info.is_main:
             self.log.write(record)
         self.last_log = {k: record[k] for k in ("step", "loss", "r_ew")}
         self.first_log = self.first_log or self.last_log
+        if read["max_streak"] >= self.tc.max_nan_steps:
+            latest = ckpt.latest_checkpoint(self.run_dir)
+            raise TrainingError(
+                f"stopping: {read['max_streak']} consecutive steps had a NaN/Inf loss or gradient norm (by epoch "
+                f"{epoch}, step {self.step}; train.max_nan_steps={self.tc.max_nan_steps}). The weights were not "
+                f"updated by those steps; last checkpoint: {latest or 'none'}. Lower the learning rate, check the "
+                "data, or set train.amp=off.")
+        return record
+
+    @torch.no_grad()
+    def validate(self) -> dict:
+        """Losses of the objective over the validation pairs (model in eval mode), to ``val_log.jsonl``.
+
+        The pairs are the same every pass (epoch 0 of the validation set) and so are the MVTM masks
+        (the objective's generator is reseeded for the pass and restored after it), so passes compare.
+        """
+        was_training = (self.model.training, self.objective.training)
+        generator = getattr(self.objective, "generator", None)
+        saved = generator.get_state() if generator is not None else None
+        meter, sums, batches = StepMeter(self.device), None, 0
+        self.model.eval()
+        self.objective.eval()
+        try:
+            with isolated_rng():
+                if generator is not None:
+                    generator.manual_seed(rank_seed(self.tc.seed + 1, self.info.rank))
+                for batch in epoch_batches(self.val_loader, getattr(self.val_loader, "dataset", None), 0, 0):
+                    with self._autocast():
+                        _, stats = self.objective(self.model, self._device_batch(batch))
+                    vec = meter.stats_vector(stats)
+                    sums = vec if sums is None else sums + vec
+                    batches += 1
+        finally:
+            if generator is not None:
+                generator.set_state(saved)
+            self.model.train(was_training[0])
+            self.objective.train(was_training[1])
+        if sums is None:
+            raise TrainingError("the validation loader gave no batch (data.val_pairs < one batch per process?)")
+        total = ddp.all_reduce_(torch.cat([sums, torch.full((1,), float(batches), dtype=sums.dtype,
+                                                            device=sums.device)]), self.info).tolist()
+        record = {"epoch": self.epoch, "step": self.step, "pairs": int(total[-1]) * self.batch_per_rank}
+        record.update({k: total[i] / total[-1] for i, k in enumerate(meter.keys)})
+        if self.info.is_main and self.val_log is not None:
+            self.val_log.write(record)
+        self.last_val = {k: record[k] for k in ("step", "loss", "r_ew") if k in record}
         return record
 
     # -- the loop ------------------------------------------------------------------------------
@@ -462,77 +626,80 @@ class Trainer:
         self._started = started = time.monotonic()
         self._last_ckpt, self._last_ckpt_step = time.monotonic(), self.step
         self._ckpt_due = self._stop_requested = self._time_up = False
-        self._interval_start, self._interval_steps = time.monotonic(), 0
+        self._interval_start, self._interval_steps, self._data_wait = time.monotonic(), 0, 0.0
         bar = tqdm(total=self.total_steps, initial=self.step, desc=f"train {self.cfg.name}", unit="step",
                    disable=not self.info.is_main, dynamic_ncols=True, mininterval=1.0)
         try:
-            while (self.step < self.total_steps and self.epoch < self.tc.epochs and not self._stop_requested
-                   and not self._time_up):
-                self._run_epoch(bar)
-            if self._last_ckpt_step != self.step:
-                self.save_checkpoint()  # the end of the run (or a stop signal)
+            with scale.kernel_policy(self.tc.deterministic, self.device):
+                while (self.step < self.total_steps and self.epoch < self.tc.epochs and not self._stop_requested
+                       and not self._time_up):
+                    self._run_epoch(bar)
+                if self._last_ckpt_step != self.step:
+                    self.save_checkpoint()  # the end of the run (or a stop signal)
         finally:
             bar.close()
             restore_signals()
+            _release_workers(self.loader)
         return self._finish(start_step, time.monotonic() - started)
+
+    def _next_step_batches(self, batches: Iterator[Any]) -> list[Any]:
+        waited = time.perf_counter()
+        micro = list(itertools.islice(batches, self.tc.accum_steps))
+        self._data_wait += time.perf_counter() - waited
+        if len(micro) < self.tc.accum_steps:
+            raise TrainingError(
+                f"the loader ran out in epoch {self.epoch} after {self.batch_in_epoch} of {self.iters_per_epoch} "
+                f"steps (data.pairs_per_epoch / global batch {self.global_batch})")
+        return micro
 
     def _run_epoch(self, bar: tqdm) -> None:
         """From the current data position to the end of the epoch, ``max_steps`` or a stop signal."""
         every = self.tc.ckpt_every_epochs
-        for batch in epoch_batches(self.loader, self.dataset, self.epoch, self.batch_in_epoch):
-            out = self._train_step(batch)
+        batches = epoch_batches(self.loader, self.dataset, self.epoch, self.batch_in_epoch * self.tc.accum_steps)
+        while True:
+            self._train_step(self._next_step_batches(batches))
             self.step += 1
             self.batch_in_epoch += 1
             self._interval_steps += 1
-            self._account(out)
+            if not self.info.distributed:  # one process: its own clocks and signals, no collective needed
+                self._apply_host_flags(self._host_flags())
             final = self.step >= self.total_steps or self._stop_requested or self._time_up
             if self.step % self.tc.log_every == 0 or final:
-                record = self._log(self.epoch, out.grad_norm)
-                bar.set_postfix(loss=f"{record['loss']:.4f}", r_ew=f"{record['r_ew']:.3f}",
+                record = self._log(self.epoch)
+                final = self.step >= self.total_steps or self._stop_requested or self._time_up
+                bar.set_postfix(loss=f"{record['loss'] or math.nan:.4f}", r_ew=f"{record['r_ew'] or math.nan:.3f}",
                                 lr=f"{record['lr_head']:.2e}", refresh=False)
             bar.update(1)
             epoch_end = self.batch_in_epoch >= self.iters_per_epoch
+            if epoch_end and self.val_loader is not None and not self._stop_requested:
+                self.validate()
             if final:
                 return
             if self._ckpt_due or (epoch_end and every > 0 and (self.epoch + 1) % every == 0):
                 self.save_checkpoint()
+                self._ckpt_due = False
             if epoch_end:
                 self.epoch += 1
                 self.batch_in_epoch = 0
                 return
-        raise TrainingError(f"the loader gave {self.batch_in_epoch} batches in epoch {self.epoch}, expected "
-                            f"{self.iters_per_epoch} (data.pairs_per_epoch / train.batch_size)")
 
     def _stop_reason(self) -> str:
         if self.step >= self.total_steps:
             return "max_steps" if self.tc.max_steps is not None and self.step >= self.tc.max_steps else "completed"
         return "signal" if self._stop_requested else "max_minutes" if self._time_up else "completed"
 
-    def _account(self, out: StepOutcome) -> None:
-        if out.ok:
-            self.nan_streak = 0
-            self.averager.add(out.stats)
-            return
-        self.nan_total += 1
-        self.nan_streak += 1
-        if self.nan_streak >= self.tc.max_nan_steps:
-            latest = ckpt.latest_checkpoint(self.run_dir)
-            raise TrainingError(
-                f"stopping: {self.nan_streak} consecutive steps had a NaN/Inf loss or gradient norm (the last at "
-                f"epoch {self.epoch}, step {self.step}; train.max_nan_steps={self.tc.max_nan_steps}). The weights "
-                f"were not updated by those steps; last checkpoint: {latest or 'none'}. Lower the learning rate, "
-                "check the data, or set train.amp=off.")
-
     def _finish(self, start_step: int, seconds: float) -> dict:
         steps = self.step - start_step
         summary = {
             "name": self.cfg.name, "run_dir": str(self.run_dir), "steps": self.step, "steps_this_session": steps,
             "epochs_done": self.step / self.iters_per_epoch, "iters_per_epoch": self.iters_per_epoch,
-            "world_size": self.info.world_size, "batch_size": self.tc.batch_size, "seconds": seconds,
-            "pairs_per_s": steps * self.tc.batch_size / seconds if seconds > 0 else 0.0,
-            "nan_steps": self.nan_total, "interrupted": self._stop_requested and self.step < self.total_steps,
+            "world_size": self.info.world_size, "batch_size": self.tc.batch_size,
+            "accum_steps": self.tc.accum_steps, "global_batch": self.global_batch, "lr_factor": self.plan.lr_factor,
+            "seconds": seconds, "pairs_per_s": steps * self.global_batch / seconds if seconds > 0 else 0.0,
+            "nan_steps": self.nan_total, "overflow_steps": self.overflow_total,
+            "interrupted": self._stop_requested and self.step < self.total_steps,
             "stop_reason": self._stop_reason(),
-            "first_log": self.first_log, "last_log": self.last_log,
+            "first_log": self.first_log, "last_log": self.last_log, "last_val": self.last_val,
             "checkpoint": str(ckpt.latest_checkpoint(self.run_dir)),
             "resumed_from": str(self.resumed_from) if self.resumed_from else None,
         }
@@ -548,20 +715,31 @@ class Trainer:
 
             write_text_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
             self.log.close()
+            if self.val_log is not None:
+                self.val_log.close()
             print(format_summary(summary), file=sys.stderr)
         return summary
+
+
+def _release_workers(loader: torch.utils.data.DataLoader) -> None:
+    """Stop a loader's persistent workers now rather than whenever the loader is collected."""
+    if getattr(loader, "_iterator", None) is not None:
+        loader._iterator = None  # noqa: SLF001  (its __del__ shuts the workers down)
 
 
 def format_summary(s: dict) -> str:
     state = "stopped (signal)" if s["interrupted"] else f"finished ({s['stop_reason']})"
     lines = [f"training {state}: {s['name']}, step {s['steps']} ({s['epochs_done']:.2f} epochs), "
              f"{s['steps_this_session']} steps in {_fmt_duration(s['seconds'])}, {s['pairs_per_s']:.1f} pairs/s, "
-             f"{s['world_size']} process(es)"]
+             f"{s['world_size']} process(es), global batch {s['global_batch']}"]
     first, last = s["first_log"], s["last_log"]
     if first and last:
         lines.append(f"  loss {first['loss']:.4f} (step {first['step']}) -> {last['loss']:.4f} (step {last['step']});"
                      f" r_ew {first['r_ew']:.4f} -> {last['r_ew']:.4f}")
-    lines.append(f"  skipped NaN/Inf steps: {s['nan_steps']}")
+    lines.append(f"  skipped NaN/Inf steps: {s['nan_steps']}" + (
+        f"; fp16 overflow steps (skipped, scale lowered): {s['overflow_steps']}" if s.get("overflow_steps") else ""))
+    if s.get("last_val"):
+        lines.append(f"  validation loss at step {s['last_val']['step']}: {s['last_val']['loss']:.4f}")
     if "peak_memory_gib" in s:
         lines.append(f"  peak GPU memory: {s['peak_memory_gib']:.2f} GiB")
     lines.append(f"  checkpoint: {s['checkpoint']}")

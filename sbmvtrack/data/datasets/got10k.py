@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .base import AnnotationError, DatasetLayoutError, Sequence, SequenceDataset
-from .textfiles import FrameCountError, list_images, read_boxes, read_flags, valid_boxes
+from .textfiles import FrameCountError, list_images, numbered_frames, read_boxes, read_flags, valid_boxes
 
 
 class GOT10k(SequenceDataset):
@@ -57,7 +57,8 @@ class GOT10k(SequenceDataset):
         if not gt.is_file():
             raise AnnotationError(f"{self.name}: {name} is in list.txt but {gt} is missing")
         boxes = read_boxes(gt)
-        frames = list_images(folder)
+        # Training sequences: names from the %08d.jpg pattern; the test split needs the listing for its length.
+        frames = (numbered_frames(folder, len(boxes), "{:08d}.jpg") if len(boxes) > 1 else None) or list_images(folder)
         if len(boxes) == 1 and len(frames) > 1:  # test split: only the first frame is annotated
             boxes = np.vstack([boxes, np.full((len(frames) - 1, 4), np.nan)])
         if len(frames) < len(boxes):

@@ -102,5 +102,5 @@ class LaSOT(SequenceDataset):
             if len(flags[fname]) != len(boxes):
                 raise AnnotationError(f"{path}: {len(flags[fname])} flags, but {gt} has {len(boxes)} rows")
         visible = (flags["full_occlusion.txt"] == 0) & (flags["out_of_view.txt"] == 0) & valid_boxes(boxes)
-        frames = match_frames(folder / "img", len(boxes), gt)
+        frames = match_frames(folder / "img", len(boxes), gt, pattern="{:08d}.jpg")
         return Sequence(name, frames, boxes, visible, dataset=self.name)

@@ -1,10 +1,16 @@
 """Parsing of the small text files dataset readers share: box tables, flag lists, frame folders.
 
 Every parse error names the file and the 1-based line, so a user can open the file and fix it.
+
+Speed: a well-formed file is parsed by numpy's C reader (``np.loadtxt``) in one call; only a file it
+rejects goes through the line-by-line reader, which finds and names the bad line. Frame folders whose
+files follow a numbering pattern (``%08d.jpg`` from 1, ...) are built by formatting names, with two
+``stat`` calls instead of listing and sorting the folder.
 """
 
 from __future__ import annotations
 
+import io
 import os
 import re
 from pathlib import Path
@@ -39,12 +45,36 @@ def _to_float(token: str, path: Path, lineno: int) -> float:
         raise AnnotationError(f"{path}:{lineno}: '{token}' is not a number") from None
 
 
+# The separators of split_values, mapped to blanks so that np.loadtxt's whitespace splitting applies.
+_TO_BLANKS = str.maketrans({",": " ", ";": " "})
+
+
+def _fast_table(path: Path) -> np.ndarray | None:
+    """The whole table through numpy's C parser; None when it is not a clean rectangle of numbers."""
+    with open(path, encoding="utf-8-sig") as f:
+        text = f.read().translate(_TO_BLANKS)
+    if not text.strip():
+        return None
+    try:
+        table = np.loadtxt(io.StringIO(text), dtype=np.float64, comments=None, ndmin=2)
+    except ValueError:  # a bad token or ragged rows: the slow reader names the line
+        return None
+    return table
+
+
 def read_table(path: str | Path, ncols: int | None = None) -> np.ndarray:
     """Read a numeric table (one row per non-empty line); 'NaN' stays NaN.
 
     With ``ncols`` set, every row must have exactly that many values.
     """
     path = Path(path)
+    fast = _fast_table(path)
+    if fast is not None and (ncols is None or fast.shape[1] == ncols):
+        return fast
+    return _slow_table(path, ncols)
+
+
+def _slow_table(path: Path, ncols: int | None) -> np.ndarray:
     rows: list[list[float]] = []
     width = ncols
     with open(path, encoding="utf-8-sig") as f:
@@ -75,6 +105,9 @@ def read_boxes(path: str | Path) -> np.ndarray:
 def read_flags(path: str | Path) -> np.ndarray:
     """Integer flags written one per line or comma-separated on one line, as an int64 array."""
     path = Path(path)
+    fast = _fast_table(path)
+    if fast is not None and np.isfinite(fast).all():
+        return np.trunc(fast).astype(np.int64).reshape(-1)  # int(float(token)), as the slow reader
     values: list[int] = []
     with open(path, encoding="utf-8-sig") as f:
         for lineno, line in enumerate(f, start=1):
@@ -103,8 +136,36 @@ def frame_number(path: str | Path) -> int | None:
     return int(digits[-1]) if digits else None
 
 
-def match_frames(folder: str | Path, count: int, annotation: str | Path) -> list[str]:
-    """The first ``count`` numerically sorted images of ``folder``; a shortfall is an error."""
+def numbered_frames(folder: str | Path, count: int, pattern: str, start: int = 1) -> list[str] | None:
+    """``folder / pattern.format(i)`` for i = start .. start + count - 1, without listing the folder.
+
+    Returns None (the caller lists the folder instead) unless the first and the last of those files
+    exist and no file numbered ``start - 1`` precedes them (listing would start there). A file missing
+    in between is then a failed image read (counted and skipped by the loader), not a silent shift of
+    every later frame against its annotation row.
+    """
+    folder = Path(folder)
+    if count <= 0:
+        return None
+    first, last = folder / pattern.format(start), folder / pattern.format(start + count - 1)
+    if not (first.is_file() and last.is_file()):
+        return None
+    if start > 0 and (folder / pattern.format(start - 1)).exists():
+        return None
+    return [str(folder / pattern.format(i)) for i in range(start, start + count)]
+
+
+def match_frames(folder: str | Path, count: int, annotation: str | Path, pattern: str | None = None,
+                 start: int = 1) -> list[str]:
+    """The first ``count`` numerically sorted images of ``folder``; a shortfall is an error.
+
+    With ``pattern`` (e.g. ``"{:08d}.jpg"``, numbered from ``start``) the paths are formatted when the
+    folder follows it (see :func:`numbered_frames`), and listed otherwise.
+    """
+    if pattern is not None:
+        named = numbered_frames(folder, count, pattern, start)
+        if named is not None:
+            return named
     frames = list_images(folder)
     if len(frames) < count:
         raise FrameCountError(

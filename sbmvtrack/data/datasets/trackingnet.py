@@ -47,5 +47,5 @@ class TrackingNet(SequenceDataset):
         if chunk == "TEST" and len(boxes) == 1:  # the test chunk only annotates the first frame
             frames = list_images(folder)
             boxes = np.vstack([boxes, np.full((max(0, len(frames) - 1), 4), np.nan)])
-        frames = match_frames(folder, len(boxes), gt)
+        frames = match_frames(folder, len(boxes), gt, pattern="{}.jpg", start=0)
         return Sequence(name, frames, boxes, valid_boxes(boxes), dataset=self.name)
