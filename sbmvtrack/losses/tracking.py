@@ -148,6 +148,13 @@ class TrackingTerms:
     l1: Tensor
 
 
+def _check_host_boxes(gt_boxes_xywh: Tensor) -> None:
+    # Reading a tensor's values waits for its device, so this runs on host tensors only: on a GPU a
+    # non-finite box makes a NaN loss, which the trainer skips and counts without that wait.
+    if not torch.isfinite(gt_boxes_xywh).all():
+        raise ValueError("tracking loss: batch key 'x_box' holds non-finite values")
+
+
 def tracking_loss(
     score_map: Tensor,
     pred_boxes_cxcywh: Tensor,
@@ -159,8 +166,8 @@ def tracking_loss(
     min_overlap: float = 0.7,
 ) -> TrackingTerms:
     """L_track of one batch: ``score_map`` (B, 1, g, g), predicted (cx, cy, w, h), GT (x, y, w, h)."""
-    if not torch.isfinite(gt_boxes_xywh).all():
-        raise ValueError("tracking loss: batch key 'x_box' holds non-finite values")
+    if gt_boxes_xywh.device.type == "cpu":
+        _check_host_boxes(gt_boxes_xywh)
     grid = score_map.shape[-1]
     heat = target_heatmap(gt_boxes_xywh, grid, min_overlap).to(score_map.dtype)
     cls = focal_loss(score_map, heat, focal_alpha, focal_beta)

@@ -60,6 +60,11 @@ class _RoundClipSTE(torch.autograd.Function):
 
 def quantize(u: Tensor, levels: int) -> Tensor:
     """Integer activation clip(round(u), 0, levels) with the straight-through gradient."""
+    if torch.compiler.is_compiling():
+        # The same values and gradient from plain ops, which torch.compile traces and fuses cheaply
+        # (clamp passes the gradient on 0 <= u <= D, inclusive, like the mask above).
+        clipped = torch.clamp(u, 0, levels)
+        return clipped + (torch.round(clipped) - clipped).detach()
     return _RoundClipSTE.apply(u, levels)
 
 
@@ -103,12 +108,19 @@ class NILIF(nn.Module):
         k = self.integer_activation(x).to(x.dtype)
         s = k / self.levels
         if self.recorder is not None:
-            self.recorder(self, s)
+            _report(self.recorder, self, s)
         if not self.spike_mode:
             return s
         slots = torch.arange(1, self.levels + 1, device=k.device, dtype=k.dtype)
         slots = slots.view(-1, *([1] * k.dim()))
         return SpikeTrain((k.unsqueeze(0) >= slots).to(k.dtype), self.levels)
+
+
+@torch.compiler.disable
+def _report(recorder: Callable[[NILIF, Tensor], None], neuron: NILIF, s: Tensor) -> None:
+    # Left out of torch.compile graphs: a recorder is a new Python object per forward pass, and
+    # tracing into it would recompile every step.
+    recorder(neuron, s)
 
 
 def set_spike_mode(module: nn.Module, enabled: bool) -> None:

@@ -18,8 +18,24 @@ from __future__ import annotations
 import torch
 import torch.distributed as dist
 from torch import Tensor, nn
-from torch.distributed.nn.functional import all_reduce as differentiable_all_reduce
 from torch.nn.modules.batchnorm import _BatchNorm
+
+
+class _SumOverRanks(torch.autograd.Function):
+    """All-reduce (sum) whose backward all-reduces the gradient too: d(sum_r x_r)/dx_q = 1 for every rank."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, group: object) -> Tensor:  # type: ignore[override]
+        ctx.group = group
+        out = x.clone()
+        dist.all_reduce(out, group=group)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor, None]:  # type: ignore[override]
+        grad = grad.clone()
+        dist.all_reduce(grad, group=ctx.group)
+        return grad, None
 
 
 class AllReduceBatchNorm(_BatchNorm):
@@ -52,7 +68,7 @@ class AllReduceBatchNorm(_BatchNorm):
             x.new_full((1,), x.numel() // max(channels, 1), dtype=torch.float64),
         ])
         group = self.process_group or dist.group.WORLD
-        total = differentiable_all_reduce(local, group=group)
+        total = _SumOverRanks.apply(local, group)
         count = total[-1]
         mean = total[:channels] / count
         var = (total[channels : 2 * channels] / count - mean * mean).clamp_min(0.0)
