@@ -154,3 +154,31 @@ def test_roots_from_the_paths_file_and_ratio_zero(synth_root, tmp_path):
     for i in range(30):
         ds[i]
     assert ds.images.reads > 0 and ds.images.bad == 0  # the ratio-0 dataset is never drawn
+
+
+def test_persistent_workers_load_the_epoch_the_sampler_asks_for(synth_root):
+    spec = DatasetSpec(name="synthetic_train", root=str(synth_root))
+    ds = build_train_dataset(config(spec, pairs=8), *SIZES, seed=2)
+    loader = build_train_loader(ds, batch_size=2, num_workers=2, seed=2, rank=1, world_size=2)
+    assert loader.persistent_workers and loader.prefetch_factor == 4
+    for epoch in (0, 1, 0):  # set_epoch only in this process: the epoch travels with each key
+        loader.sampler.set_epoch(epoch)
+        batches = list(loader)
+        assert len(batches) == 2
+        for b, batch in enumerate(batches):
+            for j in range(2):
+                assert torch.equal(batch["x"][j], ds[(epoch, 1 + 2 * (2 * b + j))]["x"])  # rank 1: 1, 3, 5, 7
+    assert not torch.equal(ds[(0, 1)]["x"], ds[(1, 1)]["x"])
+    loader.sampler.set_epoch(1, skip=2)  # a resumed epoch starts at its third key, same workers
+    (batch,) = list(loader)
+    assert torch.equal(batch["x"][0], ds[(1, 5)]["x"]) and torch.equal(batch["x"][1], ds[(1, 7)]["x"])
+    loader._iterator = None  # stop the workers now
+
+
+def test_epoch_sampler_checks_its_share():
+    from sbmvtrack.data.loader import EpochSampler
+
+    assert list(EpochSampler(5, rank=0, world_size=2)) == [(0, 0), (0, 2)]
+    assert len(EpochSampler(12, rank=1, world_size=3, num_items=2)) == 2
+    with pytest.raises(ValueError, match="3 items per rank x 2 ranks > 5 items"):
+        EpochSampler(5, rank=0, world_size=2, num_items=3)

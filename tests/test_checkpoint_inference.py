@@ -1,0 +1,97 @@
+"""Inference checkpoints: a trained network loads without its ``model.pretrained`` file, the tracker,
+evaluation and profiling never import the trainer package, and a runner worker loads the model once."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+
+from sbmvtrack.checkpoint import load_inference_model, save_inference_model
+from sbmvtrack.config import load_config, to_dict
+from sbmvtrack.models import build_model
+
+TINY = str(Path(__file__).resolve().parents[1] / "configs" / "sbmvtrack_tiny.yaml")
+
+
+def trained_like(tmp_path: Path) -> tuple[Path, object, dict]:
+    """A checkpoint whose config names an ImageNet file that does not exist here (a cluster path)."""
+    cfg = load_config(TINY, ["model.pretrained=/cluster/weights/espikeformer_10m.pth"])
+    torch.manual_seed(0)
+    model = build_model(dataclasses.replace(cfg.model, pretrained=None))
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.01)
+    return save_inference_model(tmp_path / "model_final.pt", model, cfg), cfg, model.state_dict()
+
+
+def test_a_trained_checkpoint_loads_without_the_pretrained_file(tmp_path):
+    path, cfg, weights = trained_like(tmp_path)
+    assert not Path(cfg.model.pretrained).exists()
+    model, loaded_cfg = load_inference_model(path)
+    assert loaded_cfg.model.pretrained == cfg.model.pretrained  # the config is reported as stored
+    assert all(torch.equal(model.state_dict()[k], weights[k]) for k in weights)
+    model, _ = load_inference_model(tmp_path, cfg)  # with an explicit config (sbmvtrack test) as well
+    assert all(torch.equal(model.state_dict()[k], weights[k]) for k in weights)
+
+
+def test_tracking_and_evaluation_do_not_import_the_trainer(tmp_path):
+    path, _, _ = trained_like(tmp_path)
+    code = f"""
+import sys
+from sbmvtrack.config import to_dict
+from sbmvtrack.evaluation import runner
+from sbmvtrack.tracking import video, online, speed
+from sbmvtrack import profile
+from sbmvtrack.checkpoint import load_inference_model
+model, cfg = load_inference_model({str(path)!r})
+spec = runner.RunSpec({str(path)!r}, to_dict(cfg), "synthetic", ".", ".")
+tracker, _ = runner._load(spec)
+loaded = sorted(m for m in sys.modules if m.startswith("sbmvtrack.training"))
+print("TRAINING_MODULES", loaded)
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "TRAINING_MODULES []" in done.stdout, done.stdout
+
+
+def test_a_pool_worker_loads_the_model_once_for_all_its_sequences(tmp_path, monkeypatch):
+    from sbmvtrack.evaluation import runner
+
+    path, cfg, _ = trained_like(tmp_path)
+    loads = []
+    plain_load = runner._load
+
+    def counting(spec):
+        loads.append(spec.checkpoint)
+        return plain_load(spec)
+
+    class OneSequenceSet:
+        def get_sequence(self, name):
+            from sbmvtrack.data.datasets.base import Sequence
+
+            frames = [str(tmp_path / f"{name}_{i}.png") for i in range(3)]
+            for f in frames:
+                import cv2
+                import numpy as np
+
+                cv2.imwrite(f, np.full((60, 80, 3), 90, dtype=np.uint8))
+            boxes = np.array([[20.0, 15.0, 12.0, 10.0]] * 3)
+            return Sequence(name, frames, boxes, np.ones(3, dtype=bool))
+
+    monkeypatch.setattr(runner, "_load", counting)
+    monkeypatch.setattr("sbmvtrack.data.datasets.build_dataset", lambda name, root: OneSequenceSet())
+    monkeypatch.setattr(runner, "_LOADED", None)
+    spec = runner.RunSpec(str(path), to_dict(cfg), "synthetic", str(tmp_path), str(tmp_path / "out"), threads=1)
+    (tmp_path / "out").mkdir()
+    for name in ("a", "b", "c"):
+        assert runner._worker(spec, name)[0] == name
+        assert runner.is_finished(tmp_path / "out", name)
+    assert loads == [str(path)]  # three sequences, one load
+    other = dataclasses.replace(spec, out_dir=str(tmp_path / "other"))
+    (tmp_path / "other").mkdir()
+    runner._worker(other, "a")  # a different run reloads
+    assert len(loads) == 2
