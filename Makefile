@@ -7,7 +7,7 @@ STAMP := $(VENV)/.sbmvtrack-installed
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
-	# torch first, pinned, so nothing can pull a CUDA build.
+	# torch first, pinned (the package itself allows torch>=2.4,<3), so nothing can pull a CUDA build.
 	$(PY) -m pip install -q torch==2.13.0
 	# The contrib build (same cv2 plus the classic trackers) cannot sit beside the plain one.
 	$(PY) -m pip uninstall -y -q opencv-python-headless 2>/dev/null || true

@@ -98,7 +98,7 @@ def cox_block_masks(
 
 def apply_block_masks(images: Tensor, masks: Tensor, block: int = 16) -> Tensor:
     """Zero the masked blocks of normalized (B, C, H, W) images (zero = the mean colour)."""
-    pixel = masks.to(images.device).repeat_interleave(block, 1).repeat_interleave(block, 2)
+    pixel = masks.to(images.device, non_blocking=True).repeat_interleave(block, 1).repeat_interleave(block, 2)
     if pixel.shape[-2:] != images.shape[-2:]:
         raise ValueError(f"mask grid {tuple(masks.shape[-2:])} x {block} px does not cover images "
                          f"{tuple(images.shape[-2:])}")

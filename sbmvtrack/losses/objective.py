@@ -168,7 +168,7 @@ class SBMVTrackObjective(nn.Module):
         values = [loss, track.total, track.cls, track.giou, track.l1, ewsb_total, budget, l_sat,
                   mv.total, mv.rec, mv.con, r_ew]
         # One stacked device tensor for all statistics; no host copy here (see the module docstring).
-        flat = torch.stack([v.detach().float().reshape(()).to(device) for v in values])
+        flat = torch.stack([v.detach().float().reshape(()).to(device, non_blocking=True) for v in values])
         return loss, dict(zip(STAT_KEYS, flat.unbind(), strict=True))
 
     def _tracking_kwargs(self) -> dict:

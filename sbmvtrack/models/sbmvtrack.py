@@ -59,7 +59,7 @@ class SBMVTrack(nn.Module):
         parts = [self._forward_group(z1[idx], z2[idx], x[idx], [layouts[i] for i in idx]) for idx in groups.values()]
         inverse = torch.empty(batch, dtype=torch.long)
         inverse[torch.tensor(order)] = torch.arange(batch)
-        inverse = inverse.to(x.device)
+        inverse = inverse.to(x.device, non_blocking=True)  # a host-to-device copy that does not wait
         return {r: torch.cat([p[r] for p in parts], dim=1).index_select(1, inverse) for r in REGIONS}
 
     def _forward_group(self, z1: Tensor, z2: Tensor, x: Tensor, layouts: list[str]) -> dict[str, Tensor]:
