@@ -36,7 +36,7 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 @pytest.fixture(scope="module")
 def two_ranks(tmp_path_factory) -> dict:
-    """One torchrun of tests/_scale_worker.py (2 CPU processes, ~25 s on 2 idle cores) for the four tests below."""
+    """One torchrun of tests/_scale_worker.py (2 CPU processes, ~30 s of CPU time) for the four tests below."""
     root = tmp_path_factory.mktemp("scale")
     generate_synthetic(root / "synthetic", n_train=3, n_test=0, seed=0, train_frames=20, workers=1)
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(WORKER),
@@ -204,7 +204,7 @@ def test_channels_last_trains_to_the_same_loss(tmp_path):
     assert nhwc == pytest.approx(plain, rel=1e-4)
 
 
-@pytest.mark.slow  # dynamo traces ~13 block graphs: ~10 s on 2 idle cores
+@pytest.mark.slow  # dynamo traces ~13 block graphs: 10-50 s on this 2-core machine, by its load
 def test_compile_trains_the_tiny_network_with_unchanged_weight_names(tmp_path):
     # backend 'eager': dynamo captures every block's graph but skips code generation, so the test stays
     # cheap; one step, one layout and no recorder keep it to one graph per block.
