@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from .config import Config, load_config, save_config, to_dict, write_text_atomic
 from .energy import FORMULA
@@ -35,8 +36,11 @@ from .energy import FORMULA
 TINY = "sbmvtrack_tiny"
 PAPER_INFERENCE = "sbmvtrack_tiny_paper_inference"  # the same weights, size_update_rate 1.0 (OSTrack, the paper)
 STATIC = "static_baseline"
-SIZE_RATES = (1.0, 0.5, 0.25, 0.1)  # candidates of tracker.size_update_rate, compared on validation
+SIZE_RATES = (1.0, 0.5, 0.25)  # candidates of tracker.size_update_rate, compared on validation
 BAR_TRACKER = "opencv_csrt"  # the tiny spiking tracker must beat this one's success AUC on the test split
+# Training runs one torch thread beside its one loader worker: the same on every machine with >= 2 cores, so
+# the weights are too (a reduction's order, hence its float result, can depend on the thread count).
+TRAIN_THREADS = 1
 README_START, README_END = "<!-- demo-summary:start -->", "<!-- demo-summary:end -->"
 
 
@@ -55,7 +59,7 @@ class DemoSettings:
 # The training budget is the tiny config's schedule (epochs x pairs_per_epoch / batch optimizer steps), a
 # count, never a wall-clock time. The whole demo stays within 8 minutes on 2 quiet cores
 # (benchmarks/bench_demo.py prints the phase times).
-FULL = DemoSettings(n_train=40, n_val=8, n_test=8, train_frames=100, test_frames=250, opencv=("csrt", "kcf", "mil"),
+FULL = DemoSettings(n_train=200, n_val=8, n_test=8, train_frames=50, test_frames=250, opencv=("csrt", "kcf", "mil"),
                     workers=2, overrides=())
 SMOKE = DemoSettings(n_train=3, n_val=2, n_test=2, train_frames=12, test_frames=16, opencv=("kcf",), workers=1,
                      overrides=("train.max_steps=2", "train.batch_size=4", "data.pairs_per_epoch=8",
@@ -104,7 +108,12 @@ def train_tiny(cfg: Config, run_dir: Path) -> tuple[Path, dict]:
     if final.is_file():  # a finished earlier demo run: reuse its weights
         summary = json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").is_file() else {}
         return final, summary
-    return final, train(cfg, run_dir, resume=True)
+    before = torch.get_num_threads()
+    torch.set_num_threads(TRAIN_THREADS)
+    try:
+        return final, train(cfg, run_dir, resume=True)
+    finally:
+        torch.set_num_threads(before)
 
 
 def with_size_rate(cfg: Config, rate: float) -> Config:
@@ -283,7 +292,10 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     t = _step("4/5 the test split: spiking tracker (chosen and paper inference), OpenCV trackers, static box")
     results = output / "results"
     fps = {TINY: run_tracker(chosen, checkpoint, data / "test", results / TINY, settings.workers)}
-    run_tracker(with_size_rate(cfg, 1.0), checkpoint, data / "test", results / PAPER_INFERENCE, settings.workers)
+    if rate == 1.0:  # the chosen setting is the paper's: the same run serves both rows
+        shutil.copytree(results / TINY, results / PAPER_INFERENCE, dirs_exist_ok=True)
+    else:
+        run_tracker(with_size_rate(cfg, 1.0), checkpoint, data / "test", results / PAPER_INFERENCE, settings.workers)
     seconds["test"] = time.perf_counter() - t
     t = time.perf_counter()
     fps.update(run_opencv_trackers(settings.opencv, data / "test", results, settings.workers))

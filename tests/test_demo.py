@@ -21,7 +21,7 @@ def test_demo_smoke_run_writes_the_whole_report(tmp_path):
     for entry in metrics["trackers"].values():
         assert {"success_auc", "precision", "norm_precision"} <= set(entry)
     demo = json.loads((report / "demo.json").read_text())
-    assert demo["size_rate"] in (1.0, 0.5, 0.25, 0.1) and set(demo["val_sweep"]) == {"1.0", "0.5", "0.25", "0.1"}
+    assert demo["size_rate"] in (1.0, 0.5, 0.25) and set(demo["val_sweep"]) == {"1.0", "0.5", "0.25"}
     assert demo["size_rate"] == result["size_rate"]
     assert set(demo["size_bias"]) == {"training_pairs", "gt_crops_test"}
     assert metrics["convention"] == "ostrack"
