@@ -50,7 +50,7 @@ KNOWN_ERRORS = (
     "sbmvtrack.data.datasets.base:AnnotationError",
     "sbmvtrack.data.images:BadImageRateError",
     "sbmvtrack.data.images:ImageReadError",
-    "sbmvtrack.training.checkpoint:CheckpointError",
+    "sbmvtrack.checkpoint:CheckpointError",
     "sbmvtrack.training.trainer:TrainingError",
     "sbmvtrack.evaluation.runner:RunnerError",
     "sbmvtrack.evaluation.results:ResultFileError",

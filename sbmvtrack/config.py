@@ -242,11 +242,25 @@ class DataConfig:
     max_pad_fraction: float = checked(0.9, between(0, 1))
     num_workers: int = checked(2, at_least(0))
     max_bad_image_rate: float = checked(0.05, between(0, 1))
+    # Loader workers live for the whole run (their sequence caches too); items carry their epoch, so
+    # results do not depend on this. false restarts them every epoch (the behaviour before issue 12).
+    persistent_workers: bool = True
+    prefetch_factor: int = checked(4, at_least(1))  # batches each worker prepares ahead (with num_workers > 0)
+    # Optional held-out pairs for a validation pass at the end of every epoch (losses to val_log.jsonl).
+    val_datasets: list[DatasetSpec] = field(default_factory=list)
+    val_pairs: int = checked(1000, at_least(1))
 
 
 @dataclass
 class TrainConfig:
-    batch_size: int = checked(16, at_least(1))  # global batch, whatever the number of processes
+    # Pairs per process and micro-step (the OSTrack-family convention). The global batch of one optimizer
+    # step is batch_size x processes x accum_steps; it is printed at the start and logged.
+    batch_size: int = checked(16, at_least(1))
+    accum_steps: int = checked(1, at_least(1))  # micro-batches whose gradients are summed before each step
+    # LR rule: 'none' uses lr_head / lr_backbone as written, whatever the global batch (default);
+    # 'linear' multiplies both by global batch / lr_base_batch (Goyal et al., 2017).
+    lr_scaling: str = checked("none", one_of("none", "linear"))
+    lr_base_batch: int = checked(16, at_least(1))  # the global batch the lr_* values were tuned for (the paper's 16)
     epochs: int = checked(300, at_least(1))
     lr_head: float = checked(6e-4, at_least(0))
     lr_backbone: float = checked(6e-5, at_least(0))
@@ -261,7 +275,10 @@ class TrainConfig:
     ckpt_every_epochs: int = checked(1, at_least(0))  # 0: no epoch-interval checkpoints
     ckpt_every_minutes: float = checked(30.0, at_least(0))  # 0: no time-interval checkpoints
     keep_checkpoints: int = checked(3, at_least(0))  # newest training checkpoints kept in <run>/checkpoints (0: all)
+    # Steps between log lines. Statistics stay on the device in between: a log step is the only one that
+    # waits for the device, and where NaN streaks (and, under DDP, stop signals and time limits) are checked.
     log_every: int = checked(10, at_least(1))
+    # consecutive NaN/Inf-loss steps that stop the run (fp16 overflow steps never count)
     max_nan_steps: int = checked(20, at_least(1))
     # stop after this many optimizer steps (smoke runs, tests)
     max_steps: int | None = checked(None, optional(at_least(1)))
@@ -269,6 +286,15 @@ class TrainConfig:
     max_minutes: float | None = checked(None, optional(above(0)))
     tensorboard: bool = False
     ddp_find_unused_parameters: bool = False  # only needed if some parameter gets no gradient in a step
+    sync_bn: bool = False  # under DDP: BatchNorm statistics over the global batch (no effect in one process)
+    channels_last: bool = False  # NHWC weights and images (faster convolutions on recent GPUs)
+    compile: bool = False  # torch.compile each backbone block and the head (regional compilation)
+    compile_backend: str = checked("inductor", _non_empty)
+    # torch.compile mode: null (default), 'reduce-overhead', 'max-autotune'
+    compile_mode: str | None = checked(None, optional(_non_empty))
+    # Deterministic kernels (torch.use_deterministic_algorithms, no cuDNN autotuning): repeatable GPU
+    # runs, at some speed. false lets cuDNN pick the fastest kernels (benchmark mode).
+    deterministic: bool = False
 
 
 @dataclass

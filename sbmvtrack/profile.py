@@ -162,7 +162,7 @@ def cmd_profile(args) -> int:
     check_device(args.device)  # errors reach the command line's error boundary
     policy = getattr(args, "thread_policy", None) or apply_policy(args.threads)  # set at the CLI entry
     if args.checkpoint:
-        from .training.checkpoint import load_inference_model
+        from .checkpoint import load_inference_model
 
         model, cfg = load_inference_model(args.checkpoint, load_config(args.config, args.set))
     else:

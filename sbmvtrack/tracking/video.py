@@ -331,9 +331,9 @@ def _resolve_device(name: str) -> str:
 
 def cmd_track(args: argparse.Namespace) -> int:
     from sbmvtrack.accounting import layer_table
+    from sbmvtrack.checkpoint import load_inference_model
     from sbmvtrack.preflight import PreflightError, check_device, check_output_file
     from sbmvtrack.tracking.online import OnlineTracker
-    from sbmvtrack.training.checkpoint import load_inference_model
 
     device = _resolve_device(check_device(getattr(args, "device", "cpu")))
     outputs = [(p, o) for p, o in ((args.results, "--results"), (args.out, "--out")) if p]

@@ -1,81 +1,43 @@
-"""Checkpoints: atomic writes, latest-checkpoint discovery, RNG state capture, and inference loading.
+"""Training checkpoints: resume-only parts on top of :mod:`sbmvtrack.checkpoint`.
 
-A *training* checkpoint (``<run>/checkpoints/ckpt_e<epoch>_s<step>.pt``) holds everything needed to
-continue bit for bit: ``model`` (the inference network only), ``objective`` (training-only parameters
-such as the MVTM projection head, kept apart so that the network state has none of them),
-``optimizer``, ``scheduler``, ``scaler`` (AMP), ``rng`` (python / numpy / torch / CUDA states of every
-rank), ``epoch``, ``step``, ``data_position`` and the resolved ``config`` as a plain dict.
-
-An *inference* checkpoint (``<run>/model_final.pt``) holds ``model`` and ``config`` only.
-:func:`load_inference_model` reads either kind.
-
-Every file is written to a temp file in the same folder, fsynced, then renamed over the target
-(``os.replace`` is atomic on POSIX), so a crash at any moment leaves either the old file or the new
-one, never a truncated one. Temp names start with ``.`` and end in ``.tmp``; discovery ignores them.
+The file format, atomic writing, discovery and inference loading live in :mod:`sbmvtrack.checkpoint`
+(re-exported here, so ``training.checkpoint.X`` keeps working); this module adds what only resuming
+needs: stale temp-file cleanup, pruning, the newest *readable* training checkpoint, and RNG states.
 """
 
 from __future__ import annotations
 
 import os
-import pickle
 import random
-import re
 import warnings
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
 
-from sbmvtrack.config import Config, ConfigError, from_dict, to_dict
-from sbmvtrack.fileio import atomic_open
-
-CHECKPOINT_DIR = "checkpoints"
-FINAL_MODEL = "model_final.pt"
-TRAIN_FORMAT = "sbmvtrack-train"
-INFERENCE_FORMAT = "sbmvtrack-inference"
-FORMAT_VERSION = 1
-_NAME = re.compile(r"^ckpt_e(\d+)_s(\d+)\.pt$")
-
-
-class CheckpointError(RuntimeError):
-    """A checkpoint is missing, unreadable or does not match the model; the message names the file."""
-
+from sbmvtrack.checkpoint import (  # noqa: F401  (re-exported: the format and inference loading)
+    CHECKPOINT_DIR,
+    FINAL_MODEL,
+    FORMAT_VERSION,
+    INFERENCE_FORMAT,
+    TRAIN_FORMAT,
+    CheckpointError,
+    checkpoint_path,
+    config_difference,
+    latest_checkpoint,
+    list_checkpoints,
+    load_checkpoint,
+    load_inference_model,
+    resolve_checkpoint,
+    save_atomic,
+    save_inference_model,
+    weights_mismatch,
+)
+from sbmvtrack.config import to_dict  # noqa: F401  (re-exported, as before the move)
 
 # ----------------------------------------------------------------------------------------------
-# Atomic writing and discovery
+# Cleanup and discovery for resuming
 # ----------------------------------------------------------------------------------------------
-
-
-def checkpoint_path(run_dir: str | os.PathLike, epoch: int, step: int) -> Path:
-    """Where the training checkpoint taken after ``step`` optimizer steps (in ``epoch``) goes."""
-    return Path(run_dir) / CHECKPOINT_DIR / f"ckpt_e{epoch:04d}_s{step:09d}.pt"
-
-
-def save_atomic(obj: Any, path: str | os.PathLike) -> Path:
-    """``torch.save`` through a temp file in the target folder, fsync, then ``os.replace``."""
-    with atomic_open(path, "wb") as f:
-        torch.save(obj, f)
-    return Path(path)
-
-
-def list_checkpoints(run_dir: str | os.PathLike) -> list[Path]:
-    """Training checkpoints of a run, oldest first (by step). Temp files are never listed."""
-    folder = Path(run_dir) / CHECKPOINT_DIR
-    if not folder.is_dir():
-        return []
-    found = []
-    for p in folder.iterdir():
-        m = _NAME.match(p.name)
-        if m and p.is_file():
-            found.append((int(m.group(2)), int(m.group(1)), p))
-    return [p for _, _, p in sorted(found)]
-
-
-def latest_checkpoint(run_dir: str | os.PathLike) -> Path | None:
-    ckpts = list_checkpoints(run_dir)
-    return ckpts[-1] if ckpts else None
 
 
 def remove_stale_temp_files(run_dir: str | os.PathLike) -> list[Path]:
@@ -96,44 +58,6 @@ def prune_checkpoints(run_dir: str | os.PathLike, keep: int) -> None:
         return
     for p in list_checkpoints(run_dir)[:-keep]:
         p.unlink(missing_ok=True)
-
-
-def _refusal(path: Path, err: Exception) -> str:
-    """Why a weights-only load refused ``path``, without torch's advice to turn the check off."""
-    found = re.search(r"GLOBAL ([\w.]+)", str(err))
-    names = f" (it asks for {found.group(1)})" if found else ""
-    return (f"{path}: refused: the file holds pickled code or objects other than weights{names}, so it was not "
-            "loaded; only use checkpoints written by sbmvtrack or from a source you trust")
-
-
-def _first_line(err: Exception) -> str:
-    lines = [line for line in str(err).splitlines() if line.strip() and "weights_only" not in line]
-    return lines[0].split(". This is an internal")[0] if lines else type(err).__name__
-
-
-def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
-    """Read a checkpoint with ``weights_only=True``; a bad file fails naming it."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint not found: {path}" if not path.exists() else
-                              f"{path}: is not a file (a checkpoint .pt file or a run folder is needed)")
-    try:
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="Detected pickle protocol")  # a plain pickle; refused below
-            state = torch.load(path, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError as err:
-        if "Weights only load failed" in str(err):
-            raise CheckpointError(_refusal(path, err)) from err
-        raise CheckpointError(f"{path}: cannot read checkpoint (not a torch file, or damaged: "
-                              f"{_first_line(err)})") from err
-    except OSError:
-        raise
-    except Exception as err:  # torch raises several types for a damaged or foreign file
-        raise CheckpointError(f"{path}: cannot read checkpoint (not a torch file, or damaged: "
-                              f"{type(err).__name__}: {_first_line(err)})") from err
-    if not isinstance(state, dict) or "model" not in state:
-        raise CheckpointError(f"{path}: not an sbmvtrack checkpoint (no 'model' entry)")
-    return state
 
 
 def load_latest(run_dir: str | os.PathLike, map_location: str | torch.device = "cpu") -> tuple[Path, dict] | None:
@@ -193,101 +117,3 @@ def restore_rng_state(state: dict) -> None:
         cuda_states = [s.cpu() for s in state["cuda"]]
         if len(cuda_states) == torch.cuda.device_count():
             torch.cuda.set_rng_state_all(cuda_states)
-
-
-# ----------------------------------------------------------------------------------------------
-# Inference checkpoints
-# ----------------------------------------------------------------------------------------------
-
-
-def save_inference_model(path: str | os.PathLike, model: nn.Module, cfg: Config, epoch: int = 0,
-                         step: int = 0) -> Path:
-    """Network weights and the resolved config only (no objective, optimizer or RNG state)."""
-    state = {"format": INFERENCE_FORMAT, "version": FORMAT_VERSION, "model": model.state_dict(),
-             "config": to_dict(cfg), "epoch": epoch, "step": step}
-    return save_atomic(state, path)
-
-
-def resolve_checkpoint(path: str | os.PathLike) -> Path:
-    """A checkpoint file, or a run directory: its ``model_final.pt``, else its newest checkpoint."""
-    path = Path(path)
-    if path.is_dir():
-        if (path / FINAL_MODEL).is_file():
-            return path / FINAL_MODEL
-        latest = latest_checkpoint(path)
-        if latest is None:
-            raise CheckpointError(f"{path}: run directory has neither {FINAL_MODEL} nor checkpoints/ckpt_*.pt")
-        return latest
-    return path
-
-
-def load_inference_model(checkpoint_path: str | os.PathLike, cfg: Config | None = None,
-                         map_location: str | torch.device = "cpu") -> tuple[nn.Module, Config]:
-    """Rebuild the tracking network from a training or inference checkpoint (or a run directory).
-
-    The config stored in the checkpoint is used unless ``cfg`` is given. The model is returned in
-    eval mode on ``map_location``; the weights must match the network exactly.
-    """
-    from sbmvtrack.models import build_model  # imported here: the model package is heavy
-
-    path = resolve_checkpoint(checkpoint_path)
-    state = load_checkpoint(path, map_location)
-    if cfg is None:
-        if not isinstance(state.get("config"), dict):
-            raise CheckpointError(f"{path}: no config stored in the checkpoint; pass one explicitly")
-        try:
-            cfg = from_dict(Config, state["config"], f"{path} (stored config)")
-        except ConfigError as err:
-            raise CheckpointError(str(err)) from err
-    model = build_model(cfg.model)
-    problem = weights_mismatch(model.state_dict(), state["model"])
-    if problem:
-        raise CheckpointError(f"{path}: weights do not match the network of this config ({problem})"
-                              f"{config_difference(state.get('config'), cfg)}")
-    model.load_state_dict(state["model"])
-    model.to(map_location)
-    model.eval()
-    return model, cfg
-
-
-def weights_mismatch(expected: dict, found: dict) -> str:
-    """'' when ``found`` has exactly the keys and shapes of ``expected``, else a one-line count."""
-    missing = [k for k in expected if k not in found]
-    unexpected = [k for k in found if k not in expected]
-    shaped = [k for k in expected if k in found and hasattr(found[k], "shape")
-              and tuple(found[k].shape) != tuple(expected[k].shape)]
-    if not (missing or unexpected or shaped):
-        return ""
-    parts = [f"{len(shaped)} of {len(expected)} tensors differ in shape"] if shaped else []
-    if shaped:
-        k = shaped[0]
-        parts[0] += f", e.g. {k}: {tuple(found[k].shape)} in the file, {tuple(expected[k].shape)} here"
-    if missing:
-        parts.append(f"{len(missing)} missing, e.g. {missing[0]}")
-    if unexpected:
-        parts.append(f"{len(unexpected)} unexpected, e.g. {unexpected[0]}")
-    return "; ".join(parts)
-
-
-def _flat(tree: dict, prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in tree.items():
-        if isinstance(value, dict):
-            out.update(_flat(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
-
-
-def config_difference(stored: Any, cfg: Config) -> str:
-    """'; it was trained with model.x=A, the config given has B (k model keys differ)', or '' if unknown."""
-    if not isinstance(stored, dict) or not isinstance(stored.get("model"), dict):
-        return "; the file stores no config to compare with"
-    old, new = _flat(stored["model"], "model."), _flat(to_dict(cfg)["model"], "model.")
-    differing = [k for k in new if k in old and old[k] != new[k]]
-    if not differing:
-        return ""
-    k = differing[0]
-    more = f"; {len(differing)} model keys differ" if len(differing) > 1 else ""
-    return (f"; it was trained with {k}={old[k]!r}, the config given has {k}={new[k]!r}{more}: use the config it "
-            "was trained with")
