@@ -15,6 +15,8 @@ import os
 import signal
 import sys
 import threading
+from collections.abc import Callable
+from typing import Any
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 POLL_SECONDS = 1.0
@@ -50,3 +52,15 @@ def die_with_parent(parent: int | None = None) -> None:
     if os.getppid() != parent:  # the parent died before the signal was armed
         os._exit(1)
     threading.Thread(target=_watch, args=(parent,), name="die-with-parent", daemon=True).start()
+
+
+def init_pool_worker(parent: int, then: Callable[..., Any] | None = None, *args: Any) -> None:
+    """A ``ProcessPoolExecutor`` initializer: :func:`die_with_parent` first, then ``then(*args)``.
+
+    Pass ``then`` rather than wrapping both in a function of a heavy module: the initializer is
+    unpickled (its module imported) before it runs, and a worker whose parent dies while it imports
+    torch must not wait for that import to learn of it.
+    """
+    die_with_parent(parent)
+    if then is not None:
+        then(*args)

@@ -53,10 +53,13 @@ def test_flags_fast_and_slow_agree(tmp_path):
 def test_numbered_frames_follow_the_pattern_or_fall_back_to_listing(tmp_path):
     for i in range(1, 6):
         (tmp_path / f"{i:08d}.jpg").write_bytes(b"")
-    named = tf.numbered_frames(tmp_path, 4, "{:08d}.jpg")
-    assert named == [str(tmp_path / f"{i:08d}.jpg") for i in range(1, 5)]
-    assert named == tf.list_images(tmp_path)[:4]  # the same as listing
+    named = tf.numbered_frames(tmp_path, 5, "{:08d}.jpg")
+    assert named == [str(tmp_path / f"{i:08d}.jpg") for i in range(1, 6)]
+    assert named == tf.list_images(tmp_path)  # the same as listing
     assert tf.numbered_frames(tmp_path, 6, "{:08d}.jpg") is None  # the last one is missing
+    assert tf.numbered_frames(tmp_path, 4, "{:08d}.jpg") is None  # a frame after the last row: listing decides
+    with pytest.raises(tf.FrameCountError, match="5 images, but gt.txt has 4 rows"):  # and refuses it
+        tf.match_frames(tmp_path, 4, "gt.txt", pattern="{:08d}.jpg")
     (tmp_path / "00000003.jpg").unlink()  # a hole: the path stays in place (a failed read later, no shift)
     assert tf.match_frames(tmp_path, 5, "gt.txt", pattern="{:08d}.jpg")[2].endswith("00000003.jpg")
     with pytest.raises(tf.FrameCountError):  # listing would shift every later frame: it is refused

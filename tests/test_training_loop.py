@@ -189,9 +189,9 @@ def test_bad_train_settings_name_the_key(tmp_path):
                                          r"=6 x 4 process\(es\) x train.accum_steps=1\)"):
         Trainer(toy_cfg(batch_size=6), tmp_path, factory=toy_factory(),
                 info=DistInfo(rank=0, world_size=4, local_rank=0, device=torch.device("cpu")))
-    with pytest.raises(ValueError, match="train.accum_steps must be >= 1"):
+    with pytest.raises(ValueError, match="train.accum_steps' must be >= 1"):  # refused when the config loads
         Trainer(toy_cfg(accum_steps=0), tmp_path, factory=toy_factory(), info=CPU)
-    with pytest.raises(ValueError, match="train.lr_scaling must be one of none, linear"):
+    with pytest.raises(ValueError, match="train.lr_scaling' must be one of none, linear"):
         Trainer(toy_cfg(lr_scaling="sqrt"), tmp_path, factory=toy_factory(), info=CPU)
     with pytest.raises(ValueError, match="train.amp='fp16' needs CUDA"):
         Trainer(toy_cfg(amp="fp16"), tmp_path, factory=toy_factory(), info=CPU)

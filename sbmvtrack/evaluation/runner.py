@@ -63,7 +63,7 @@ from sbmvtrack.config import Config, from_dict, load_config, to_dict
 from sbmvtrack.data.datasets.base import Sequence
 from sbmvtrack.data.images import read_image_rgb
 from sbmvtrack.evaluation.results import read_json, result_stem, write_boxes, write_json, write_times
-from sbmvtrack.lifetime import die_with_parent
+from sbmvtrack.lifetime import init_pool_worker
 from sbmvtrack.runtime import available_cores, cores_shared_with, init_worker
 from sbmvtrack.tracking.online import OnlineTracker
 
@@ -207,17 +207,14 @@ def _worker(spec: RunSpec, name: str) -> tuple[str, float]:
     return name, float(len(times) / max(times.sum(), 1e-9))
 
 
-def _init_pool_worker(threads: int, parent: int) -> None:
-    init_worker(threads)
-    die_with_parent(parent)  # a SIGKILLed command leaves no worker tracking on (and writing results)
-
-
 def worker_pool(workers: int, threads: int | None) -> ProcessPoolExecutor:
     """``workers`` processes, each with ``threads`` torch threads (default 1) and 1 OpenCV thread, that
     exit when this process does."""
     # spawn: a forked copy of a process that already ran torch threads can deadlock.
-    return ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_init_pool_worker,
-                               initargs=(threads or 1, os.getpid()))
+    # init_pool_worker (light module) arms die_with_parent before the worker imports torch: a SIGKILLed
+    # command leaves no worker tracking on and writing results
+    return ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=init_pool_worker,
+                               initargs=(os.getpid(), init_worker, threads or 1))
 
 
 def run_benchmark(spec: RunSpec, names: list[str], workers: int = 1, on_frame: FrameHook | None = None,
