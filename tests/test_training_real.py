@@ -111,7 +111,7 @@ def test_sigkill_then_resume_equals_a_straight_run(synthetic, tmp_path):
 
 def test_jsonl_log_has_every_key(synthetic, tmp_path):
     run_dir = tmp_path / "run"
-    sbmvtrack(*train_args(synthetic, run_dir, "train.max_steps=2"))
+    sbmvtrack(*train_args(synthetic, run_dir, "train.max_steps=2", "loss.mvtm.mode=both"))
     records = read_log(run_dir / LOG_NAME)
     assert [r["step"] for r in records] == [1, 2]
     for record in records:
@@ -122,7 +122,7 @@ def test_jsonl_log_has_every_key(synthetic, tmp_path):
         assert record["loss"] > 0 and record["pairs_per_s"] > 0 and 0 < record["r_ew"] < 1
         assert record["lr_head"] == pytest.approx(10 * record["lr_backbone"]) or record["lr_head"] == record[
             "lr_backbone"]
-        # every term of the full objective (EWSB + MVTM on in the tiny config) is live
+        # every term of the full objective (EWSB + MVTM) is live
         for key in ("loss_cls", "loss_giou", "loss_l1", "loss_budget", "loss_sat", "loss_rec", "loss_con"):
             assert record[key] > 0, key
     saved = (run_dir / "config.yaml").read_text()

@@ -67,7 +67,7 @@ def test_no_warmup_means_full_rate_from_the_start():
 
 
 def test_every_backbone_parameter_is_in_the_backbone_group():
-    cfg = load_config(CONFIGS / "sbmvtrack_tiny.yaml")
+    cfg = load_config(CONFIGS / "sbmvtrack_tiny.yaml", ["loss.mvtm.mode=both"])  # with the projection head
     model = build_model(cfg.model)
     objective = build_objective(cfg.loss, model)
     groups = {g["name"]: g for g in build_param_groups(model, objective, 1e-3, 1e-4)}
