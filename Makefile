@@ -18,7 +18,8 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/sbmvtrack demo --output runs/demo
 
-# Maintainers: run the demo and publish its measured table into README.md (and docs/demo/success.png).
+# Maintainers: publish the measured table of the demo into README.md (and docs/demo/success.png). It reuses
+# a finished runs/demo (keeping that run's phase times), else runs the demo first.
 readme-demo: $(STAMP)
 	$(VENV)/bin/sbmvtrack demo --output runs/demo --readme README.md
 

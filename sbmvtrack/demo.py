@@ -249,7 +249,8 @@ def summary_table(metrics: dict, energy_run: dict, fps: dict[str, float], info: 
         f"Training: {info['train'].get('steps', '?')} steps (fixed), batch {info['batch']}, {info['precision']}, "
         f"{info['seconds']['train']:.0f} s; whole demo {info['seconds']['total']:.0f} s (data "
         f"{info['seconds']['data']:.0f} s, validation {info['seconds']['val']:.0f} s, test "
-        f"{info['seconds']['test']:.0f} s, OpenCV {info['seconds']['opencv']:.0f} s).",
+        f"{info['seconds']['test']:.0f} s, OpenCV {info['seconds']['opencv']:.0f} s)"
+        + ("; times of the earlier run whose outputs this one reused." if info.get("times_reused") else "."),
         f"Firing rates on the normalized 0..1 scale; energy {FORMULA} (E_MAC {info['e_mac_pj']} pJ, "
         f"E_AC {info['e_ac_pj']} pJ).",
     ]
@@ -269,6 +270,15 @@ def publish_readme(readme: Path, summary: str, plot: Path) -> None:
     write_text_atomic(readme, head + body + rest.split(README_END, 1)[1])
 
 
+def earlier_seconds(report: Path, checkpoint: Path) -> dict[str, float]:
+    """Phase times of the earlier run whose outputs this run reuses (its trained model), else nothing."""
+    path = report / "demo.json"
+    if not (path.is_file() and checkpoint.is_file()):
+        return {}
+    earlier = json.loads(path.read_text())
+    return earlier.get("seconds", {}) if earlier.get("checkpoint") == str(checkpoint) else {}
+
+
 def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | None = None) -> dict:
     from .evaluation.baselines import write_static_baseline
 
@@ -276,6 +286,8 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     seconds: dict[str, float] = {}
     report = output / "report"
     report.mkdir(parents=True, exist_ok=True)
+    # A rerun over finished outputs reuses them; its summary keeps the times of the run that computed them.
+    reused = earlier_seconds(report, output / "train" / "model_final.pt")
     t = _step(f"1/5 synthetic benchmark (train / val / test) -> {output / 'data'}")
     data = make_data(output / "data", settings)
     seconds["data"] = time.perf_counter() - t
@@ -310,7 +322,10 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     bias = size_bias(chosen, checkpoint, data / "test")
     annotated_video(report / "chosen_config.yaml", checkpoint, data / "test", report)
     seconds["total"] = time.perf_counter() - start
-    info = {"size_rate": rate, "val_sweep": sweep, "size_bias": bias, "train": train_summary, "seconds": seconds,
+    if reused:
+        seconds = {k: reused.get(k, v) for k, v in seconds.items()}
+    info = {"checkpoint": str(checkpoint), "times_reused": bool(reused),
+            "size_rate": rate, "val_sweep": sweep, "size_bias": bias, "train": train_summary, "seconds": seconds,
             "n_val": settings.n_val, "test_frames": settings.test_frames, "batch": cfg.train.batch_size,
             "precision": "fp32" if cfg.train.amp == "off" else f"{cfg.train.amp} autocast",
             "e_mac_pj": cfg.energy.e_mac_pj, "e_ac_pj": cfg.energy.e_ac_pj}

@@ -50,6 +50,7 @@ def track_opencv(tracker: str, frames: Iterable[str], init_box: np.ndarray) -> t
         raise ValueError(f"unknown OpenCV tracker {tracker!r}; choose from {', '.join(OPENCV_TRACKERS)}")
     boxes: list[np.ndarray] = []
     times: list[float] = []
+    cv2.setRNGSeed(0)  # MIL samples patches with OpenCV's RNG: the same boxes in any process, any order
     model = factory()
     for k, path in enumerate(frames):
         image = cv2.imread(path, cv2.IMREAD_COLOR)
