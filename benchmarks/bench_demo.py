@@ -19,6 +19,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from sbmvtrack.runtime import apply_policy, set_wait_policy
+
+set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
+
 import torch
 
 from sbmvtrack.demo import FULL, default_config_path, make_data, run_demo, training_config
@@ -75,6 +79,7 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=4)
     p.add_argument("--steps", type=int, default=3, help="timed steps per round and precision")
     args = p.parse_args()
+    apply_policy()
     flags = cpu_flags()
     result = {"benchmark": "demo", "torch": torch.__version__, "threads": torch.get_num_threads(),
               "bf16_hardware": sorted(f for f in ("amx_bf16", "avx512_bf16") if f in flags)}

@@ -50,7 +50,7 @@ train:
   warmup_epochs: 0.1
   lr_drop_epoch: 4
   grad_clip: 0.1
-  amp: "off"
+  amp: "off"  # fp32: bf16 autocast ran this step at 0.29x on an AMX host (benchmarks/bench_demo.py)
   device: cpu
   ckpt_every_epochs: 1
   ckpt_every_minutes: 2.0
