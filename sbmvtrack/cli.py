@@ -6,6 +6,8 @@ import argparse
 import importlib
 import sys
 
+from sbmvtrack.tracking.backend_options import add_backend_arguments
+
 # command -> "module:function"; the function takes the parsed argparse.Namespace and returns an exit code.
 COMMANDS = {
     "profile": "sbmvtrack.profile:cmd_profile",
@@ -17,6 +19,7 @@ COMMANDS = {
     "energy": "sbmvtrack.evaluation.energy_report:cmd_energy",
     "track": "sbmvtrack.tracking.video:cmd_track",
     "demo": "sbmvtrack.demo:cmd_demo",
+    "export": "sbmvtrack.export:cmd_export",
 }
 
 BENCHMARKS = ["uav123", "uav123_10fps", "uav20l", "uavdt", "visdrone2018", "visdrone2019", "uavtrack112",
@@ -35,6 +38,7 @@ def _add_profile(sub: argparse._SubParsersAction) -> None:
                         "(default: as many as --runs; 0: off)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--device", default="cpu")
+    add_backend_arguments(p, several=True)
 
 
 def _add_data(sub: argparse._SubParsersAction) -> None:
@@ -75,6 +79,7 @@ def _add_test(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sequences", nargs="*", default=None, help="only these sequences")
     p.add_argument("--threads", type=int, default=None, help="torch threads per worker")
     p.add_argument("--device", default="auto", help="'auto' (cuda when available), 'cpu', 'cuda', 'cuda:N'")
+    add_backend_arguments(p)
 
 
 def _add_eval(sub: argparse._SubParsersAction) -> None:
@@ -114,6 +119,14 @@ def _add_track(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--fps", type=float, default=None, help="output video frame rate (default: the source's, or 30)")
     p.add_argument("--device", default="cpu")
+    add_backend_arguments(p)
+
+
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("export", help="write the fused inference network as ONNX (templates + search in, maps out)")
+    p.add_argument("checkpoint")
+    p.add_argument("--onnx", required=True, metavar="FILE", help="the .onnx file to write")
+    p.add_argument("--config", default=None, help="config (default: the one stored in the checkpoint)")
 
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:
@@ -128,7 +141,8 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sbmvtrack", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_profile, _add_data, _add_train, _add_test, _add_eval, _add_energy, _add_track, _add_demo):
+    for add in (_add_profile, _add_data, _add_train, _add_test, _add_eval, _add_energy, _add_track, _add_demo,
+                _add_export):
         add(sub)
     return parser
 

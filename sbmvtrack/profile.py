@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import platform
 import statistics
+import sys
 import time
 from dataclasses import asdict
 
@@ -131,7 +132,7 @@ def _print_human(report: dict) -> None:
     print(f"energy: {report['energy_mj']:.3f} mJ/frame ({report['energy_formula']}, E_MAC={report['e_mac_pj']} pJ,"
           f" E_AC={report['e_ac_pj']} pJ); dense ANN equivalent {report['dense_ann_mj']:.3f} mJ")
     print(f"avg firing rate (normalized 0..1, probe input): {report['avg_firing_rate']:.4f}")
-    if report["model_latency"]:
+    if report.get("model_latency"):
         lat = report["model_latency"]
         print(f"model-only latency on {report['hardware']['device']} ({report['hardware']['threads']} threads): "
               f"median {lat['median_ms']:.2f} ms, mean {lat['mean_ms']:.2f} ms, p95 {lat['p95_ms']:.2f} ms "
@@ -152,17 +153,32 @@ def cmd_profile(args) -> int:
     else:
         cfg = load_config(args.config, args.set)
         model = build_model(cfg.model)
-    report = profile_model(cfg, model, runs=args.runs, device=args.device)
     frames = getattr(args, "tracking_frames", 0)
     frames = args.runs if frames is None else frames  # default: as cheap as the model-only timing
-    if frames > 0:
-        from .tracking.speed import tracking_latency
+    report = profile_model(cfg, model, runs=0, device=args.device)
+    from .tracking.backends import BackendError
+    from .tracking.speed import backend_label, compare_backends, format_comparison
 
-        report.update(tracking_latency(cfg, model, frames=frames, device=args.device))
+    backends = getattr(args, "backend", None) or ["eager"]
+    precision = getattr(args, "precision", "fp32")
+    if args.runs > 0 or frames > 0:
+        try:
+            speed = compare_backends(cfg, model, backends, args.runs, frames, precision, args.device)
+        except BackendError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        # Top-level model_fps / tracking_fps: the first backend named (each backend has its own below).
+        first = speed["backends"][backend_label(backends[0], precision)]
+        for key in ("model_latency", "model_fps", "tracking_latency", "tracking_fps"):
+            if key in first:
+                report[key] = first[key]
+        report["speed"] = speed
     if args.json:
         print(json.dumps(report, default=_json_default))
     else:
         _print_human(report)
+        if "speed" in report:
+            print(format_comparison(report["speed"]))
     return 0
 
 

@@ -79,6 +79,8 @@ class RunSpec:
     int_boxes: bool = False
     device: str = "cpu"
     threads: int | None = None
+    backend: str = "eager"  # tracking/backends.py; only eager records firing rates
+    precision: str = "fp32"
 
 
 def sequence_files(out_dir: str | Path, name: str) -> tuple[Path, Path, Path]:
@@ -146,7 +148,10 @@ def _load(spec: RunSpec) -> tuple[OnlineTracker, Config]:
         torch.set_num_threads(spec.threads)
     cfg = from_dict(Config, spec.config, f"{spec.out_dir}/{RUN_INFO} (config)")
     model, cfg = load_inference_model(spec.checkpoint, cfg, map_location=spec.device)
-    return OnlineTracker(model, cfg.tracker, cfg.model, device=spec.device), cfg
+    from sbmvtrack.tracking.backends import build_backend
+
+    backend = build_backend(model, spec.backend, spec.precision)
+    return OnlineTracker(backend, cfg.tracker, cfg.model, device=spec.device), cfg
 
 
 def run_sequences(spec: RunSpec, names: list[str], on_frame: FrameHook | None = None,
@@ -258,6 +263,7 @@ def _device(name: str) -> str:
 def cmd_test(args: argparse.Namespace) -> int:
     from sbmvtrack.data.datasets import build_dataset
     from sbmvtrack.data.datasets.base import AnnotationError, DatasetLayoutError
+    from sbmvtrack.tracking.backends import BackendError
     from sbmvtrack.training.checkpoint import CheckpointError, load_inference_model, resolve_checkpoint
 
     try:
@@ -270,11 +276,13 @@ def cmd_test(args: argparse.Namespace) -> int:
         threads = args.threads or (max(1, (os.cpu_count() or 1) // max(1, args.workers))
                                    if args.workers > 1 else None)
         spec = RunSpec(checkpoint, to_dict(cfg), args.dataset, str(Path(args.root).resolve()), str(out_dir),
-                       args.int_boxes, device, threads)
+                       args.int_boxes, device, threads, getattr(args, "backend", "eager"),
+                       getattr(args, "precision", "fp32"))
         prepare_output(spec, model)
         del model
         fps = run_benchmark(spec, names, args.workers)
-    except (ConfigError, CheckpointError, RunnerError, DatasetLayoutError, AnnotationError, OSError) as err:
+    except (ConfigError, CheckpointError, RunnerError, DatasetLayoutError, AnnotationError, OSError,
+            BackendError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     skipped = len(names) - len(fps)

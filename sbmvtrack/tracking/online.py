@@ -164,9 +164,10 @@ class OnlineTracker:
 
     @torch.inference_mode()
     def _forward(self, x: torch.Tensor) -> dict:
-        if not self.record_rates:
+        # ``model`` may be a backend (tracking/backends.py); only the eager one runs PyTorch neurons.
+        if not self.record_rates or not getattr(self.model, "records_rates", True):
             return self.model(self.z1, self.z2, x)
-        with SpikeRecorder(self.model) as recorder:
+        with SpikeRecorder(getattr(self.model, "network", self.model)) as recorder:
             out = self.model(self.z1, self.z2, x)
         self.last_rates = recorder.rates()
         return out

@@ -67,3 +67,123 @@ def tracking_latency(cfg: Config, model: nn.Module, frames: int, device: str = "
         "tracking_note": "OnlineTracker.track per frame (crop + forward + decode + template update), batch 1, "
                          f"after {WARMUP} warm-up frames, rate recording off; fps = 1000 / mean_ms",
     }
+
+
+# ----------------------------------------------------------------------------------------------
+# Backends side by side (`sbmvtrack profile --backend ...`, benchmarks/bench_speed.py)
+# ----------------------------------------------------------------------------------------------
+
+BASELINE = "eager-unfused"  # the training graph in eager fp32: what every speed-up is relative to
+
+
+def latency_stats(times_ms: list[float]) -> dict[str, float]:
+    """Mean, median, p95 of per-call milliseconds, and the FPS each of them gives (1000 / ms)."""
+    ordered = sorted(times_ms)
+    p95 = ordered[min(len(ordered) - 1, int(round(0.95 * (len(ordered) - 1))))]
+    stats = {"mean_ms": float(np.mean(ordered)), "median_ms": float(np.median(ordered)), "p95_ms": p95,
+             "runs": len(ordered)}
+    stats.update({f"fps_{k}": 1e3 / stats[f"{k}_ms"] for k in ("mean", "median", "p95")})
+    return stats
+
+
+def matmul_peak_gflops(n: int = 2048, runs: int = 10) -> float:
+    """Best-of-``runs`` fp32 GFLOP/s of an n x n matmul: the ceiling a dense fp32 forward can reach here."""
+    import time
+
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    for _ in range(3):
+        a @ b
+    best = float("inf")
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t0)
+    return 2 * n**3 / best / 1e9
+
+
+def _interleaved(calls: dict[str, object], runs: int, warmup: int) -> dict[str, list[float]]:
+    """Round-robin timing: each round calls every entry once, so load drift hits all entries alike."""
+    import time
+
+    for _ in range(warmup):
+        for fn in calls.values():
+            fn()
+    times: dict[str, list[float]] = {k: [] for k in calls}
+    for _ in range(runs):
+        for name, fn in calls.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append((time.perf_counter() - t0) * 1e3)
+    return times
+
+
+def backend_label(name: str, precision: str) -> str:
+    return name if precision == "fp32" else f"{name}-{precision}"
+
+
+def compare_backends(cfg: Config, model: nn.Module, backends: list[str], runs: int, frames: int,
+                     precision: str = "fp32", device: str = "cpu") -> dict:
+    """Model-only and end-to-end latency of each backend beside the unfused eager baseline, interleaved.
+
+    Returns ``{"baseline", "matmul_peak_gflops_fp32", "backends": {label: {...}}}``; each entry has
+    ``model_latency``, ``model_fps`` (1000 / median), ``tracking_latency``, ``tracking_fps`` (1000 / mean,
+    as :func:`tracking_latency`), the setup (compile / export) seconds and the speed-ups over the baseline.
+    """
+    from sbmvtrack.profile import probe_inputs
+    from sbmvtrack.tracking.backends import build_backend
+
+    built = {BASELINE: build_backend(model, "eager", fuse=False)}
+    for name in backends:
+        built[backend_label(name, precision)] = build_backend(model, name, precision)
+    z1, z2, x = (t.to(device) for t in probe_inputs(cfg))
+    rows: dict[str, dict] = {}
+    if runs > 0:
+        with torch.inference_mode():
+            model_times = _interleaved({k: (lambda b=b: b(z1, z2, x)) for k, b in built.items()}, runs, WARMUP)
+        for label, times in model_times.items():
+            stats = latency_stats(times)
+            rows[label] = {**built[label].describe(), "model_latency": stats, "model_fps": stats["fps_median"]}
+    if frames > 0:
+        clip, box = synthetic_clip()
+        steps = {}
+        for label, backend in built.items():
+            tracker = OnlineTracker(backend, cfg.tracker, cfg.model, device=device, record_rates=False)
+            tracker.init(clip[0], box)
+            steps[label] = _clip_stepper(tracker, clip)
+        for label, times in _interleaved(steps, frames, WARMUP).items():
+            stats = latency_stats(times)
+            rows.setdefault(label, built[label].describe())
+            rows[label].update({"tracking_latency": stats, "tracking_fps": stats["fps_mean"]})
+    base = rows.get(BASELINE, {})
+    for row in rows.values():
+        for key in ("model_fps", "tracking_fps"):
+            if key in row and key in base:
+                row[f"speedup_{key.split('_')[0]}"] = row[key] / base[key]
+    return {"baseline": BASELINE, "matmul_peak_gflops_fp32": matmul_peak_gflops(), "backends": rows,
+            "frame_size": list(FRAME_SIZE), "threads": torch.get_num_threads()}
+
+
+def _clip_stepper(tracker: OnlineTracker, clip: list[np.ndarray]):
+    state = {"i": 0}
+
+    def step() -> None:
+        state["i"] += 1
+        tracker.track(clip[state["i"] % len(clip)])
+
+    return step
+
+
+def format_comparison(report: dict) -> str:
+    """The comparison as a text table (FPS from the mean / median / p95 latency)."""
+    lines = [f"fp32 matmul peak {report['matmul_peak_gflops_fp32']:.0f} GFLOP/s, {report['threads']} threads; "
+             f"speed-ups over {report['baseline']} (the training graph, eager fp32)",
+             f"{'backend':22s} {'setup s':>8s} {'model FPS mean/median/p95':>28s} {'x':>6s} "
+             f"{'end-to-end FPS mean/median/p95':>32s} {'x':>6s}"]
+    def fps(lat: dict | None) -> str:
+        return "-" if not lat else f"{lat['fps_mean']:.1f} / {lat['fps_median']:.1f} / {lat['fps_p95']:.1f}"
+
+    for label, row in report["backends"].items():
+        lines.append(f"{label:22s} {row['setup_s']:8.1f} {fps(row.get('model_latency')):>28s} "
+                     f"{row.get('speedup_model', float('nan')):6.2f} {fps(row.get('tracking_latency')):>32s} "
+                     f"{row.get('speedup_tracking', float('nan')):6.2f}")
+    return "\n".join(lines)

@@ -206,7 +206,8 @@ def track_source(tracker, source: FrameSource, init_box: np.ndarray, table, ener
             box, score, mj = np.asarray(init_box, dtype=np.float64), float("nan"), 0.0
         else:
             box, score = tracker.track(frame)
-            mj = estimate_energy(table, tracker.last_rates, *energy_args).energy_mj
+            # Backends other than eager record no firing rates, so no energy (NaN).
+            mj = estimate_energy(table, tracker.last_rates, *energy_args).energy_mj if tracker.last_rates else np.nan
         spent += time.perf_counter() - start
         boxes.append(box)
         scores.append(score)
@@ -232,6 +233,7 @@ def _first_frame_size(source: FrameSource) -> tuple[int, int]:
 
 def cmd_track(args: argparse.Namespace) -> int:
     from sbmvtrack.accounting import layer_table
+    from sbmvtrack.tracking.backends import BackendError, build_backend
     from sbmvtrack.tracking.online import OnlineTracker
     from sbmvtrack.training.checkpoint import CheckpointError, load_inference_model
 
@@ -246,7 +248,8 @@ def cmd_track(args: argparse.Namespace) -> int:
         device = getattr(args, "device", "cpu")
         cfg = load_config(args.config) if args.config else None
         model, cfg = load_inference_model(args.checkpoint, cfg, map_location=device)
-        tracker = OnlineTracker(model, cfg.tracker, cfg.model, device=device, record_rates=True)
+        backend = build_backend(model, getattr(args, "backend", "eager"), getattr(args, "precision", "fp32"))
+        tracker = OnlineTracker(backend, cfg.tracker, cfg.model, device=device, record_rates=True)
         energy_args = (cfg.energy.e_mac_pj, cfg.energy.e_ac_pj, cfg.model.neuron_levels, cfg.model.timesteps)
         if args.out:
             sink = VideoSink(args.out, args.fps or source.fps, size)
@@ -254,7 +257,7 @@ def cmd_track(args: argparse.Namespace) -> int:
         if sink is not None:
             sink.commit()
             sink = None
-    except (TrackSourceError, ConfigError, CheckpointError) as err:
+    except (TrackSourceError, ConfigError, CheckpointError, BackendError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     finally:
@@ -271,7 +274,7 @@ def cmd_track(args: argparse.Namespace) -> int:
 def _summary(args: argparse.Namespace, result: TrackResult, size: tuple[int, int]) -> None:
     n = len(result.boxes)
     tracked = result.energy_mj[1:]
-    energy = f", mean {tracked.mean():.3f} mJ/frame (estimated)" if len(tracked) else ""
+    energy = f", mean {tracked.mean():.3f} mJ/frame (estimated)" if len(tracked) and np.isfinite(tracked).all() else ""
     wrote = [p for p in (args.results, args.out) if p]
     print(f"tracked {n} frames ({size[0]}x{size[1]}) of {args.source} at {n / max(result.seconds, 1e-9):.1f} FPS"
           f"{energy}" + (f"; wrote {', '.join(wrote)}" if wrote else ""), file=sys.stderr)

@@ -1,0 +1,359 @@
+"""Inference-time transform of an SBMVTrack network: same outputs, fewer and cheaper ops.
+
+Applied to a network loaded for tracking (``sbmvtrack track / test / profile / export``), never in
+training: the result has no BatchNorm left to train and its neurons have no surrogate gradient.
+
+1. **BatchNorm folding.** Every BN (eval mode, running statistics) is folded into the conv or token-wise
+   linear it follows: ``W' = W * g / sqrt(var + eps)``, ``b' = (b - mean) * g / sqrt(var + eps) + beta``
+   (computed in float64, stored in the parameter dtype); the BN becomes ``nn.Identity`` so that every
+   module path (the layer table, the spike recorder, the ``feeds`` declarations) is unchanged.
+2. **Fused NI-LIF.** Each neuron emits the integer activation ``k = clip(round(u), 0, D)`` as two ops
+   (``round`` then an in-place ``clamp_``; torch.round rounds half to even, as in training) instead of
+   the training path's autograd function, clamp and division. The ``1/D`` scale of ``S = k / D`` is
+   folded into the weights of every synaptic layer the neuron feeds (exact for D a power of two).
+3. **Attention layout.** The two SDSA products run on the (B, C, N) token layout the convs produce:
+   ``kv = k vᵀ`` per head and ``y = kvᵀ q``, whose result is already laid out as (B, 4d, N), so the
+   training path's transposes and the copy before the reshape are gone; the SDSA scale and the 1/D
+   factors are applied to the small (c x c') ``kv`` matrix rather than to the (4d x N) output.
+4. **channels_last** (optional, off by default: see ``benchmarks/bench_speed.py`` for when it pays).
+
+Exactness: folding changes float rounding at the ulp level, so a pre-activation that lies within a
+few ulps of a rounding boundary (x.5) can round the other way; the tests bound how many do and check
+that they all lie that close to a boundary (see tests/test_fuse.py). Folding BN into a preceding layer
+is the standard inference transform (e.g. Jacob et al., CVPR 2018, Sec. 3.2).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from .layers import KeyValueProduct, QueryProduct, SynConv1d, SynConv2d
+from .neuron import NILIF, SpikeTrain
+
+PRECISIONS = ("fp32", "bf16")  # the same names as sbmvtrack.tracking.backend_options
+
+_CONVS = (SynConv1d, SynConv2d, nn.Conv1d, nn.Conv2d)
+_BNS = (nn.BatchNorm1d, nn.BatchNorm2d)
+
+
+class FusedNILIF(NILIF):
+    """NI-LIF for inference: emits the integer activation k (0..D); the next layer carries the 1/D."""
+
+    emits_integers = True
+
+    def __init__(self, levels: int = 4, timesteps: int = 1, leak: float = 0.5,
+                 out_dtype: torch.dtype | None = None) -> None:
+        super().__init__(levels, timesteps, leak)
+        self.out_dtype = out_dtype  # bf16 mode: the integers 0..D are exact in bf16, the next conv reads it
+
+    @classmethod
+    def from_neuron(cls, neuron: NILIF, out_dtype: torch.dtype | None = None) -> FusedNILIF:
+        fused = cls(neuron.levels, neuron.timesteps, neuron.leak, out_dtype)
+        fused.recorder = neuron.recorder
+        return fused
+
+    def forward(self, x: Tensor) -> Tensor:  # type: ignore[override]
+        if self.spike_mode:
+            raise RuntimeError("FusedNILIF has no spike-train mode: the fused network runs integer activations")
+        if x.dtype != torch.float32 and x.dtype != torch.float64:
+            x = x.float()  # NI-LIF rounds in fp32 (and torch's bf16 round is a slow scalar loop)
+        if self.timesteps == 1:
+            k = torch.round(x).clamp_(0, self.levels)
+        else:
+            k = self._integrate(x)
+        if self.recorder is not None:
+            self.recorder(self, k.float() / self.levels)
+        return k if self.out_dtype is None else k.to(self.out_dtype)
+
+    def _integrate(self, x: Tensor) -> Tensor:
+        steps = x.reshape(self.timesteps, -1, *x.shape[1:])
+        membrane = torch.zeros_like(steps[0])
+        out = []
+        for t in range(self.timesteps):
+            u = membrane + steps[t]
+            k = torch.round(u).clamp_(0, self.levels)
+            membrane = self.leak * (u - k)
+            out.append(k)
+        return torch.stack(out).reshape(x.shape)
+
+
+class FusedKeyValueProduct(KeyValueProduct):
+    """kvᵀ per head on (B, C, H, W) integer spikes -> (B, heads, c, c'), times ``factor``."""
+
+    def __init__(self, heads: int, factor: float) -> None:
+        super().__init__(heads)
+        self.factor = factor
+
+    def forward(self, k: Tensor, v: Tensor) -> Tensor:  # type: ignore[override]
+        if isinstance(k, SpikeTrain) or isinstance(v, SpikeTrain):
+            raise RuntimeError("FusedKeyValueProduct runs integer activations, not spike trains")
+        b = k.shape[0]
+        k, v = k.float(), v.float()  # no-ops in fp32; in bf16 mode the sums exceed bf16's exact integers
+        kh = k.reshape(b, self.heads, k.shape[1] // self.heads, -1)  # (B, h, c, N): a view
+        vh = v.reshape(b, self.heads, v.shape[1] // self.heads, -1)  # (B, h, c', N)
+        return (kh @ vh.transpose(-1, -2)).mul_(self.factor)  # (B, h, c, c'), small
+
+
+class FusedQueryProduct(QueryProduct):
+    """(kv)ᵀ q per head -> (B, h*c', N), already in the layout the next conv reads."""
+
+    def forward(self, q: Tensor, kv: Tensor) -> Tensor:  # type: ignore[override]
+        if isinstance(q, SpikeTrain):
+            raise RuntimeError("FusedQueryProduct runs integer activations, not spike trains")
+        b = q.shape[0]
+        q = q.float()
+        qh = q.reshape(b, self.heads, q.shape[1] // self.heads, -1)  # (B, h, c, N)
+        kv = kv * self.scale  # tiny (B, h, c, c')
+        out = kv.transpose(-1, -2) @ qh  # (B, h, c', N), contiguous
+        return out.reshape(b, -1, out.shape[-1])
+
+
+class CastingSynConv2d(SynConv2d):
+    """SynConv2d that first casts its input to its weight dtype and memory format.
+
+    bf16 mode: spikes are exact in bf16; the output is handed on in fp32. channels_last: the stem
+    converts the (NCHW) RPM canvas once, and every later conv then sees channels_last inputs.
+    """
+
+    input_format = torch.contiguous_format
+
+    def forward(self, x: Tensor) -> Tensor:  # type: ignore[override]
+        if self.input_format is torch.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        return super().forward(x.to(self.weight.dtype)).float()  # fp32 + bf16 sums take a slow path
+
+
+class CastingSynConv1d(SynConv1d):
+    def forward(self, x: Tensor) -> Tensor:  # type: ignore[override]
+        return super().forward(x.to(self.weight.dtype)).float().float()  # fp32 + bf16 sums take a slow path
+
+
+@torch.no_grad()
+def fold_batchnorm(conv: nn.Module, bn: nn.Module) -> None:
+    """Fold an eval-mode BN into the conv/linear before it (in place); the caller replaces the BN."""
+    if bn.running_mean is None or bn.running_var is None:
+        raise ValueError("fold_batchnorm: the BatchNorm tracks no running statistics")
+    dtype = conv.weight.dtype
+    inv_std = torch.rsqrt(bn.running_var.double() + bn.eps)
+    gamma = bn.weight.double() if bn.weight is not None else torch.ones_like(inv_std)
+    beta = bn.bias.double() if bn.bias is not None else torch.zeros_like(inv_std)
+    scale = gamma * inv_std
+    bias = conv.bias.double() if conv.bias is not None else torch.zeros_like(scale)
+    shape = (-1,) + (1,) * (conv.weight.dim() - 1)
+    conv.weight.copy_((conv.weight.double() * scale.view(shape)).to(dtype))
+    new_bias = ((bias - bn.running_mean.double()) * scale + beta).to(dtype)
+    if conv.bias is None:
+        conv.bias = nn.Parameter(new_bias.to(conv.weight.device), requires_grad=False)
+    else:
+        conv.bias.copy_(new_bias)
+
+
+def _fold_all_batchnorms(model: nn.Module) -> int:
+    """Fold each BN into the conv that directly precedes it in its parent's registration order."""
+    folded = 0
+    for parent in list(model.modules()):
+        previous: tuple[str, nn.Module] | None = None
+        for name, child in list(parent.named_children()):
+            if isinstance(child, _BNS):
+                if previous is None or not isinstance(previous[1], _CONVS):
+                    raise ValueError(f"BatchNorm '{name}' in {type(parent).__name__} does not follow a conv")
+                fold_batchnorm(previous[1], child)
+                setattr(parent, name, nn.Identity())
+                folded += 1
+            previous = (name, child)
+    return folded
+
+
+def _check_forward_order(model: nn.Module) -> None:
+    """Registration order is only a proxy for data flow: check it against the modules this code knows."""
+    from .espikeformer import ChannelMLP, ConvBlock, Downsample
+
+    expected = {Downsample: [("encode_conv", "encode_bn")], ConvBlock: [("conv1", "bn1"), ("conv2", "bn2")],
+                ChannelMLP: [("fc1_conv", "fc1_bn"), ("fc2_conv", "fc2_bn")]}
+    for module in model.modules():
+        for conv_name, bn_name in expected.get(type(module), []):
+            names = [n for n, _ in module.named_children()]
+            if names.index(bn_name) != names.index(conv_name) + 1:
+                raise ValueError(f"{type(module).__name__}: '{bn_name}' is not registered right after '{conv_name}'")
+        if isinstance(module, nn.Sequential) and any(isinstance(c, _BNS) for c in module):
+            kinds = [type(c) for c in module]
+            if len(kinds) != 2 or not issubclass(kinds[0], _CONVS):
+                raise ValueError(f"unexpected Sequential with BatchNorm: {kinds}")
+
+
+def _fuse_neurons(model: nn.Module, out_dtype: torch.dtype | None) -> dict[str, FusedNILIF]:
+    fused: dict[str, FusedNILIF] = {}
+    for parent in list(model.modules()):
+        for name, child in list(parent.named_children()):
+            if isinstance(child, NILIF) and not isinstance(child, FusedNILIF):
+                setattr(parent, name, FusedNILIF.from_neuron(child, out_dtype))
+    for name, module in model.named_modules():
+        if isinstance(module, FusedNILIF):
+            fused[name] = module
+    return fused
+
+
+@torch.no_grad()
+def _fold_neuron_scales(model: nn.Module, neurons: dict[str, FusedNILIF]) -> None:
+    """Move each neuron's 1/D into the weights of the synaptic layers it feeds."""
+    from sbmvtrack.accounting import feeder_map  # accounting imports models: no cycle at import time
+
+    from .espikeformer import SDSA
+
+    modules = dict(model.named_modules())
+    for layer_name, feeder in feeder_map(model).items():
+        layer = modules[layer_name]
+        if isinstance(layer, _CONVS) and feeder is not None:
+            layer.weight.mul_(1.0 / neurons[feeder].levels)
+    for module in model.modules():
+        if isinstance(module, SDSA):
+            levels = {n: getattr(module, n).levels for n in ("q_spike", "k_spike", "v_spike")}
+            old_q = module.q_product
+            module.kv_product = FusedKeyValueProduct(module.kv_product.heads,
+                                                     1.0 / (levels["k_spike"] * levels["v_spike"]))
+            module.q_product = FusedQueryProduct(old_q.heads, old_q.scale / levels["q_spike"])
+
+
+@torch.no_grad()
+def _to_bf16_synapses(model: nn.Module) -> None:
+    """bf16 weights for every conv fed by spikes; the stem (real pixels) and the head's output convs stay fp32.
+
+    Neurons, residual sums, the SDSA products and everything the tracker decodes stay fp32; the
+    neurons round in fp32 and hand the (exact) integers 0..D to the next conv in bf16.
+    """
+    from sbmvtrack.accounting import feeder_map
+
+    from .head import SpikingBranch
+
+    modules = dict(model.named_modules())
+    keep_fp32 = {id(m.out) for m in model.modules() if isinstance(m, SpikingBranch)}
+    for name, feeder in feeder_map(model).items():
+        conv = modules[name]
+        if not isinstance(conv, (SynConv1d, SynConv2d)):
+            continue
+        conv.__class__ = CastingSynConv1d if isinstance(conv, SynConv1d) else CastingSynConv2d
+        if feeder is not None and id(conv) not in keep_fp32:
+            conv.to(torch.bfloat16)
+
+
+def fuse_for_inference(model: nn.Module, channels_last: bool = False, inplace: bool = False,
+                       precision: str = "fp32") -> nn.Module:
+    """The inference transform (module docstring). Returns the fused network in eval mode.
+
+    ``inplace=False`` (the default) leaves ``model`` untouched and works on a deep copy.
+    ``precision="bf16"`` runs the spike-fed convs in bf16 (see :func:`_to_bf16_synapses`); whether the
+    CPU is fit for it is the caller's check (``sbmvtrack.tracking.backends``).
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got '{precision}'")
+    from sbmvtrack.accounting import feeder_map
+
+    if not inplace:
+        model = copy.deepcopy(model)
+    if any(isinstance(m, FusedNILIF) for m in model.modules()):
+        raise ValueError("fuse_for_inference: this network is already fused")
+    model.eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    _check_forward_order(model)
+    _fold_all_batchnorms(model)
+    neurons = _fuse_neurons(model, torch.bfloat16 if precision == "bf16" else None)
+    _fold_neuron_scales(model, neurons)
+    if precision == "bf16":
+        _to_bf16_synapses(model)
+    if channels_last:
+        model.to(memory_format=torch.channels_last)
+        for name, feeder in feeder_map(model).items():
+            stem = modules_by_name(model)[name]
+            if feeder is None and isinstance(stem, SynConv2d):
+                stem.__class__ = CastingSynConv2d
+                stem.input_format = torch.channels_last
+    model.fused_for_inference = True
+    model.channels_last = channels_last
+    model.precision = precision
+    return model
+
+
+def modules_by_name(model: nn.Module) -> dict[str, nn.Module]:
+    return dict(model.named_modules())
+
+
+def is_fused(model: nn.Module) -> bool:
+    return bool(getattr(model, "fused_for_inference", False))
+
+
+@dataclass
+class SpikeAgreement:
+    """Integer activations of a fused network against the reference (unfused) one, neuron by neuron."""
+
+    elements: int  # integer activations compared (all neurons)
+    flips: int  # of them, how many differ
+    max_flip_margin: float  # largest distance of a flipped element's reference pre-activation to x.5
+    neurons: int
+    silent_neurons: list[str]  # neurons that never fire in the reference (the comparison misses them)
+    flips_by_neuron: dict[str, int]
+
+    @property
+    def flip_fraction(self) -> float:
+        return self.flips / max(self.elements, 1)
+
+
+def _integer_taps(model: nn.Module, keep_input: bool) -> tuple[dict[str, list[Tensor]], dict[str, list[Tensor]], list]:
+    ks: dict[str, list[Tensor]] = {}
+    us: dict[str, list[Tensor]] = {}
+    handles = []
+    for name, m in model.named_modules():
+        if not isinstance(m, NILIF):
+            continue
+
+        def tap(module, inputs, output, name=name):
+            k = output.float() if isinstance(module, FusedNILIF) else torch.round(output.float() * module.levels)
+            ks.setdefault(name, []).append(k.flatten())
+            if keep_input:
+                us.setdefault(name, []).append(inputs[0].detach().float().flatten())
+
+        handles.append(m.register_forward_hook(tap))
+    return ks, us, handles
+
+
+@torch.no_grad()
+def compare_spikes(reference: nn.Module, fused: nn.Module, inputs: tuple[Tensor, ...]) -> SpikeAgreement:
+    """Run both networks on ``inputs``; count where a neuron's integer activation differs.
+
+    A flip of a correctly fused network comes from float rounding of a pre-activation that lies at
+    a rounding boundary (x.5); ``max_flip_margin`` is the largest distance of a flipped element's
+    *reference* pre-activation to the nearest x.5 (0 when there is no flip).
+    """
+    ref_k, ref_u, h1 = _integer_taps(reference, keep_input=True)
+    got_k, _, h2 = _integer_taps(fused, keep_input=False)
+    try:
+        reference.eval()(*inputs)
+        fused.eval()(*inputs)
+    finally:
+        for h in h1 + h2:
+            h.remove()
+    if set(ref_k) != set(got_k):
+        raise ValueError(f"the networks have different neurons: {sorted(set(ref_k) ^ set(got_k))[:5]}")
+    elements = flips = 0
+    margin = 0.0
+    by_neuron: dict[str, int] = {}
+    silent = []
+    for name in ref_k:
+        a, b, u = torch.cat(ref_k[name]), torch.cat(got_k[name]), torch.cat(ref_u[name])
+        if a.shape != b.shape:
+            raise ValueError(f"neuron '{name}': shapes differ ({tuple(a.shape)} vs {tuple(b.shape)})")
+        differ = a != b
+        n = int(differ.sum())
+        elements += a.numel()
+        flips += n
+        if not bool((a > 0).any()):
+            silent.append(name)
+        if n:
+            by_neuron[name] = n
+            off = u[differ]
+            margin = max(margin, float((off - torch.floor(off) - 0.5).abs().max()))
+    return SpikeAgreement(elements, flips, margin, len(ref_k), silent, by_neuron)
