@@ -31,15 +31,20 @@ OUTPUT_NAMES = ("score_map", "size_map", "offset_map")
 OPSET = 17
 
 
-def export_onnx(model: nn.Module, path: str | Path, opset: int = OPSET) -> Path:
-    """Write the ONNX graph of a fused fp32 network (see :func:`fuse_for_inference`) to ``path``."""
+def export_onnx(model: nn.Module, path: str | Path, opset: int = OPSET, with_spikes: bool = False) -> Path:
+    """Write the ONNX graph of a fused fp32 network (see :func:`fuse_for_inference`) to ``path``.
+
+    ``with_spikes`` adds every neuron's integer activation as an output named ``spike:<module path>``
+    (for parity checks; the tracker does not need them).
+    """
     from sbmvtrack.tracking.backends import InferenceNet, example_inputs
 
     if not getattr(model, "fused_for_inference", False):
         raise ValueError("export_onnx: pass the fused network (sbmvtrack.models.fuse.fuse_for_inference)")
     if getattr(model, "precision", "fp32") != "fp32":
         raise ValueError("export_onnx: only the fp32 network is exported")
-    net = InferenceNet(model).eval()
+    net = InferenceNet(model, with_spikes).eval()
+    outputs = list(OUTPUT_NAMES) + [f"spike:{n}" for n in net.neuron_names]
     buffer = io.BytesIO()
     with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
         # The TorchScript-based exporter is deprecated in favour of the torch.export one, which needs
@@ -47,7 +52,7 @@ def export_onnx(model: nn.Module, path: str | Path, opset: int = OPSET) -> Path:
         warnings.filterwarnings("ignore", category=DeprecationWarning)
         warnings.filterwarnings("ignore", category=torch.jit.TracerWarning)  # the layout check is static
         torch.onnx.export(net, example_inputs(model.cfg), buffer, dynamo=False, opset_version=opset,
-                          input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES), do_constant_folding=True)
+                          input_names=list(INPUT_NAMES), output_names=outputs, do_constant_folding=True)
     path = Path(path)
     with atomic_open(path, "wb") as f:
         f.write(buffer.getvalue())

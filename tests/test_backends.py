@@ -82,6 +82,27 @@ def test_onnx_export_runs_in_onnxruntime_and_matches(calibrated, clip_and_refere
     _assert_boxes_close(_track(backend, cfg, frames, box), reference)
 
 
+def test_onnxruntime_spikes_equal_eager(calibrated, tmp_path):
+    ort = pytest.importorskip("onnxruntime", reason="the onnx extra is part of `make` installs")
+    from sbmvtrack.export import export_onnx
+    from sbmvtrack.models.fuse import fuse_for_inference, reference_activations, spike_agreement
+
+    cfg, model = calibrated
+    path = export_onnx(fuse_for_inference(model), tmp_path / "spikes.onnx", with_spikes=True)
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    inputs = _inputs(cfg)
+    names = [o.name for o in session.get_outputs()]
+    outs = session.run(None, {n: t.numpy() for n, t in zip(("z1", "z2", "x"), inputs, strict=True)})
+    got = {n.removeprefix("spike:"): torch.from_numpy(v) for n, v in zip(names, outs, strict=True)
+           if n.startswith("spike:")}
+    ref_k, ref_u = reference_activations(model, inputs)
+    agreement = spike_agreement(ref_k, ref_u, got)
+    assert agreement.neurons == len(ref_k) > 0 and agreement.silent_neurons == []
+    assert agreement.flip_fraction < 1e-4, agreement.flips_by_neuron
+    assert agreement.flips == 0 or agreement.max_flip_margin < 1e-5
+    print(f"onnxruntime spike flips: {agreement.flips} of {agreement.elements}")
+
+
 @pytest.mark.slow
 def test_compile_backend_tracks_like_eager(calibrated, clip_and_reference):
     # torch.compile (inductor, C++ codegen) of the tiny network: 40-160 s on 2 busy cores the first
@@ -111,8 +132,7 @@ def test_bf16_refused_without_bf16_hardware(calibrated, monkeypatch):
 def test_bf16_refused_when_measured_slower(calibrated, monkeypatch):
     cfg, model = calibrated
     monkeypatch.setattr(backends_mod, "cpu_flags", lambda: {"amx_bf16", "avx512_bf16"})
-    calls = iter([10.0, 12.0])  # fp32 is timed first, then bf16
-    monkeypatch.setattr(backends_mod, "_median_ms", lambda fn, runs=5: next(calls))
+    monkeypatch.setattr(backends_mod, "_best_ms", lambda fp32, bf16, runs=7: (10.0, 12.0))
     with pytest.raises(BackendError, match=r"measured 12\.0 ms per forward against 10\.0 ms in fp32"):
         build_backend(model, "eager", "bf16")
 

@@ -5,7 +5,6 @@ import torch
 from torch import nn
 
 from sbmvtrack.accounting import SpikeRecorder, layer_table
-from sbmvtrack.models import build_model
 from sbmvtrack.models.fuse import FusedNILIF, compare_spikes, fold_batchnorm, fuse_for_inference
 from sbmvtrack.models.layers import SynConv1d, SynConv2d
 from sbmvtrack.models.neuron import NILIF
@@ -103,17 +102,15 @@ def test_fused_network_records_the_same_rates(calibrated):
         assert got.rates()[name] == pytest.approx(rate, abs=1e-7), name
 
 
-def test_fused_network_with_timesteps(tiny_cfg):
-    tiny_cfg.model.timesteps = 2
-    torch.manual_seed(0)
-    model = build_model(tiny_cfg.model).eval()
-    for m in model.modules():  # wide BN gains so that the membrane carries charge between steps
-        if isinstance(m, nn.modules.batchnorm._BatchNorm):
-            m.weight.data.fill_(3.0)
+def test_fused_network_with_timesteps(tiny_cfg, calibrated_tiny_model):
+    tiny_cfg.model.timesteps = 2  # the membrane carries charge from step to step
+    model = calibrated_tiny_model(tiny_cfg)
     inputs = _inputs(tiny_cfg, batch=1)
     fused = fuse_for_inference(model)
     agreement = compare_spikes(model, fused, inputs)
+    assert agreement.silent_neurons == []
     assert agreement.flip_fraction < 1e-4
+    assert agreement.flips == 0 or agreement.max_flip_margin < 1e-5
     with torch.no_grad():
         ref, got = model(*inputs), fused(*inputs)
     assert torch.allclose(got["score_map"], ref["score_map"], atol=1e-5)

@@ -59,8 +59,10 @@ class FusedNILIF(NILIF):
     def forward(self, x: Tensor) -> Tensor:  # type: ignore[override]
         if self.spike_mode:
             raise RuntimeError("FusedNILIF has no spike-train mode: the fused network runs integer activations")
-        if x.dtype != torch.float32 and x.dtype != torch.float64:
-            x = x.float()  # NI-LIF rounds in fp32 (and torch's bf16 round is a slow scalar loop)
+        if self.timesteps > 1 and x.dtype not in (torch.float32, torch.float64):
+            x = x.float()  # the membrane integrates in fp32
+        # A bf16 input (a bf16 conv's output) is rounded as it is: the integer nearest to a bf16 value is
+        # the one nearest to its fp32 value (torch computes bf16 round in fp32 lanes), so no cast is needed.
         if self.timesteps == 1:
             k = torch.round(x).clamp_(0, self.levels)
         else:
@@ -113,23 +115,29 @@ class FusedQueryProduct(QueryProduct):
 
 
 class CastingSynConv2d(SynConv2d):
-    """SynConv2d that first casts its input to its weight dtype and memory format.
+    """SynConv2d that casts its input to its weight dtype (and memory format), its output to ``output_dtype``.
 
-    bf16 mode: spikes are exact in bf16; the output is handed on in fp32. channels_last: the stem
+    bf16 mode: spikes are exact in bf16; an output that joins the fp32 residual stream is cast to fp32
+    (fp32 + bf16 sums take a slow path), one that feeds a neuron stays bf16. channels_last: the stem
     converts the (NCHW) RPM canvas once, and every later conv then sees channels_last inputs.
     """
 
     input_format = torch.contiguous_format
+    output_dtype: torch.dtype | None = torch.float32
 
     def forward(self, x: Tensor) -> Tensor:  # type: ignore[override]
         if self.input_format is torch.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        return super().forward(x.to(self.weight.dtype)).float()  # fp32 + bf16 sums take a slow path
+        out = super().forward(x.to(self.weight.dtype))
+        return out if self.output_dtype is None else out.to(self.output_dtype)
 
 
 class CastingSynConv1d(SynConv1d):
+    output_dtype: torch.dtype | None = torch.float32
+
     def forward(self, x: Tensor) -> Tensor:  # type: ignore[override]
-        return super().forward(x.to(self.weight.dtype)).float().float()  # fp32 + bf16 sums take a slow path
+        out = super().forward(x.to(self.weight.dtype))
+        return out if self.output_dtype is None else out.to(self.output_dtype)
 
 
 @torch.no_grad()
@@ -222,15 +230,23 @@ def _fold_neuron_scales(model: nn.Module, neurons: dict[str, FusedNILIF]) -> Non
 def _to_bf16_synapses(model: nn.Module) -> None:
     """bf16 weights for every conv fed by spikes; the stem (real pixels) and the head's output convs stay fp32.
 
-    Neurons, residual sums, the SDSA products and everything the tracker decodes stay fp32; the
-    neurons round in fp32 and hand the (exact) integers 0..D to the next conv in bf16.
+    Residual sums, the SDSA products and everything the tracker decodes stay fp32; the neurons round
+    (exactly, see FusedNILIF.forward) and hand the integers 0..D, exact in bf16, to the next conv.
     """
     from sbmvtrack.accounting import feeder_map
 
+    from .espikeformer import SDSA, ChannelMLP, ConvBlock, Downsample, SepConv
     from .head import SpikingBranch
 
     modules = dict(model.named_modules())
     keep_fp32 = {id(m.out) for m in model.modules() if isinstance(m, SpikingBranch)}
+    # Convs whose output joins the residual stream (or starts it) hand it on in fp32; the rest feed a neuron.
+    to_residual = set()
+    for m in model.modules():
+        conv = {SepConv: lambda b: b.pwconv2[0], ConvBlock: lambda b: b.conv2, SDSA: lambda b: b.proj_conv[0],
+                ChannelMLP: lambda b: b.fc2_conv, Downsample: lambda b: b.encode_conv}.get(type(m))
+        if conv is not None:
+            to_residual.add(id(conv(m)))
     for name, feeder in feeder_map(model).items():
         conv = modules[name]
         if not isinstance(conv, (SynConv1d, SynConv2d)):
@@ -238,6 +254,8 @@ def _to_bf16_synapses(model: nn.Module) -> None:
         conv.__class__ = CastingSynConv1d if isinstance(conv, SynConv1d) else CastingSynConv2d
         if feeder is not None and id(conv) not in keep_fp32:
             conv.to(torch.bfloat16)
+            if id(conv) not in to_residual:
+                conv.output_dtype = None
 
 
 def fuse_for_inference(model: nn.Module, channels_last: bool = False, inplace: bool = False,
@@ -321,21 +339,31 @@ def _integer_taps(model: nn.Module, keep_input: bool) -> tuple[dict[str, list[Te
 
 
 @torch.no_grad()
-def compare_spikes(reference: nn.Module, fused: nn.Module, inputs: tuple[Tensor, ...]) -> SpikeAgreement:
-    """Run both networks on ``inputs``; count where a neuron's integer activation differs.
-
-    A flip of a correctly fused network comes from float rounding of a pre-activation that lies at
-    a rounding boundary (x.5); ``max_flip_margin`` is the largest distance of a flipped element's
-    *reference* pre-activation to the nearest x.5 (0 when there is no flip).
-    """
-    ref_k, ref_u, h1 = _integer_taps(reference, keep_input=True)
-    got_k, _, h2 = _integer_taps(fused, keep_input=False)
+def reference_activations(reference: nn.Module, inputs: tuple[Tensor, ...]
+                          ) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+    """Integer activation and pre-activation of every neuron of ``reference`` on ``inputs`` (flattened)."""
+    ks, us, handles = _integer_taps(reference, keep_input=True)
     try:
         reference.eval()(*inputs)
+    finally:
+        for h in handles:
+            h.remove()
+    return {n: torch.cat(v) for n, v in ks.items()}, {n: torch.cat(v) for n, v in us.items()}
+
+
+@torch.no_grad()
+def fused_activations(fused: nn.Module, inputs: tuple[Tensor, ...]) -> dict[str, Tensor]:
+    ks, _, handles = _integer_taps(fused, keep_input=False)
+    try:
         fused.eval()(*inputs)
     finally:
-        for h in h1 + h2:
+        for h in handles:
             h.remove()
+    return {n: torch.cat(v) for n, v in ks.items()}
+
+
+def spike_agreement(ref_k: dict[str, Tensor], ref_u: dict[str, Tensor], got_k: dict[str, Tensor]) -> SpikeAgreement:
+    """Compare integer activations neuron by neuron (see :func:`compare_spikes`)."""
     if set(ref_k) != set(got_k):
         raise ValueError(f"the networks have different neurons: {sorted(set(ref_k) ^ set(got_k))[:5]}")
     elements = flips = 0
@@ -343,7 +371,7 @@ def compare_spikes(reference: nn.Module, fused: nn.Module, inputs: tuple[Tensor,
     by_neuron: dict[str, int] = {}
     silent = []
     for name in ref_k:
-        a, b, u = torch.cat(ref_k[name]), torch.cat(got_k[name]), torch.cat(ref_u[name])
+        a, b, u = ref_k[name], got_k[name].float().flatten(), ref_u[name]
         if a.shape != b.shape:
             raise ValueError(f"neuron '{name}': shapes differ ({tuple(a.shape)} vs {tuple(b.shape)})")
         differ = a != b
@@ -357,3 +385,14 @@ def compare_spikes(reference: nn.Module, fused: nn.Module, inputs: tuple[Tensor,
             off = u[differ]
             margin = max(margin, float((off - torch.floor(off) - 0.5).abs().max()))
     return SpikeAgreement(elements, flips, margin, len(ref_k), silent, by_neuron)
+
+
+def compare_spikes(reference: nn.Module, fused: nn.Module, inputs: tuple[Tensor, ...]) -> SpikeAgreement:
+    """Run both networks on ``inputs``; count where a neuron's integer activation differs.
+
+    A flip of a correctly fused network comes from float rounding of a pre-activation that lies at
+    a rounding boundary (x.5); ``max_flip_margin`` is the largest distance of a flipped element's
+    *reference* pre-activation to the nearest x.5 (0 when there is no flip).
+    """
+    ref_k, ref_u = reference_activations(reference, inputs)
+    return spike_agreement(ref_k, ref_u, fused_activations(fused, inputs))

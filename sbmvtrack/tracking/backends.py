@@ -23,7 +23,6 @@ Firing rates: only the eager backend runs the PyTorch neurons, so only it can fe
 
 from __future__ import annotations
 
-import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -33,6 +32,7 @@ from torch import Tensor, nn
 
 from sbmvtrack.models.fuse import fuse_for_inference
 from sbmvtrack.models.head import decode_boxes
+from sbmvtrack.models.neuron import NILIF
 from sbmvtrack.tracking.backend_options import BACKENDS, PRECISIONS
 
 MAP_KEYS = ("score_map", "size_map", "offset_map")
@@ -61,16 +61,32 @@ def bf16_hardware() -> list[str]:
 
 
 class InferenceNet(nn.Module):
-    """(z1, z2, x) -> (score_map, size_map, offset_map): the part of the network a backend runs."""
+    """(z1, z2, x) -> (score_map, size_map, offset_map): the part of the network a backend runs.
 
-    def __init__(self, model: nn.Module) -> None:
+    ``with_spikes``: every neuron's integer activation follows the maps as an output, in
+    ``neuron_names`` order (the export's parity check; not for tracking).
+    """
+
+    def __init__(self, model: nn.Module, with_spikes: bool = False) -> None:
         super().__init__()
         self.model = model
-        self.channels_last = bool(getattr(model, "channels_last", False))
+        self.with_spikes = with_spikes
+        self.neuron_names = [n for n, m in model.named_modules() if isinstance(m, NILIF)] if with_spikes else []
 
-    def forward(self, z1: Tensor, z2: Tensor, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        out = self.model(z1, z2, x)
-        return tuple(out[k].float() for k in MAP_KEYS)
+    def forward(self, z1: Tensor, z2: Tensor, x: Tensor) -> tuple[Tensor, ...]:
+        if not self.with_spikes:
+            out = self.model(z1, z2, x)
+            return tuple(out[k].float() for k in MAP_KEYS)
+        modules = dict(self.model.named_modules())
+        spikes: dict[str, Tensor] = {}
+        handles = [modules[n].register_forward_hook(lambda m, i, o, n=n: spikes.setdefault(n, o))
+                   for n in self.neuron_names]
+        try:
+            out = self.model(z1, z2, x)
+        finally:
+            for h in handles:
+                h.remove()
+        return tuple(out[k].float() for k in MAP_KEYS) + tuple(spikes[n].float() for n in self.neuron_names)
 
 
 def _with_boxes(score: Tensor, size: Tensor, offset: Tensor) -> dict[str, Tensor]:
@@ -153,17 +169,21 @@ def example_inputs(cfg, batch: int = 1, seed: int = 0) -> tuple[Tensor, Tensor, 
     return tuple(torch.randn(batch, 3, n, n, generator=g) for n in (t, t, s))  # type: ignore[return-value]
 
 
-def _median_ms(fn, runs: int = 5) -> float:
-    fn()
-    times = []
+def _best_ms(first, second, runs: int = 7) -> tuple[float, float]:
+    """Best-of-``runs`` ms of two calls timed alternately: on a shared machine the best run of each is
+    the least disturbed one, and alternating exposes both to the same load."""
+    first()
+    second()
+    best = [float("inf"), float("inf")]
     for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
+        for i, fn in enumerate((first, second)):
+            t0 = time.perf_counter()
+            fn()
+            best[i] = min(best[i], (time.perf_counter() - t0) * 1e3)
+    return best[0], best[1]
 
 
-def check_bf16(model: nn.Module, fp32_model: nn.Module, runs: int = 5) -> dict:
+def check_bf16(model: nn.Module, fp32_model: nn.Module, runs: int = 7) -> dict:
     """Refuse bf16 unless the CPU reports a bf16 matrix unit and the bf16 network is measured faster."""
     hardware = bf16_hardware()
     if not hardware:
@@ -171,8 +191,7 @@ def check_bf16(model: nn.Module, fp32_model: nn.Module, runs: int = 5) -> dict:
                            "(/proc/cpuinfo flags amx_bf16, avx512_bf16); bf16 would run emulated and slower")
     inputs = example_inputs(model.cfg)
     with torch.inference_mode():
-        fp32_ms = _median_ms(lambda: fp32_model(*inputs), runs)
-        bf16_ms = _median_ms(lambda: model(*inputs), runs)
+        fp32_ms, bf16_ms = _best_ms(lambda: fp32_model(*inputs), lambda: model(*inputs), runs)
     if bf16_ms >= fp32_ms:
         raise BackendError(f"precision bf16 refused: measured {bf16_ms:.1f} ms per forward against {fp32_ms:.1f} ms "
                            f"in fp32 on this CPU ({', '.join(hardware)}, {torch.get_num_threads()} threads)")
@@ -194,6 +213,9 @@ def build_backend(model: nn.Module, name: str = "eager", precision: str = "fp32"
         raise BackendError(f"unknown precision '{precision}' (known: {', '.join(PRECISIONS)})")
     if precision == "bf16" and name == "onnxruntime":
         raise BackendError("precision bf16 refused: the onnxruntime backend runs the fp32 export only")
+    device = next(model.parameters()).device
+    if device.type != "cpu" and (name == "onnxruntime" or precision == "bf16"):
+        raise BackendError(f"backend '{name}' with precision {precision} runs on the CPU only (model on {device})")
     if not fuse and (name != "eager" or precision != "fp32"):
         raise BackendError("the unfused training graph runs only as backend 'eager' in fp32")
     start = time.perf_counter()
