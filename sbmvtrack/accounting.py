@@ -69,7 +69,7 @@ def layer_table(model: nn.Module) -> list[LayerCost]:
     def hook(name: str):
         def record(module: nn.Module, inputs: tuple, output: Tensor) -> None:
             if isinstance(module, (SynConv2d, SynConv1d)):
-                macs, kind = module.dense_macs(output), type(module).__name__.lower().replace("syn", "")
+                macs, kind = module.dense_macs(output), "conv2d" if isinstance(module, SynConv2d) else "conv1d"
             elif isinstance(module, KeyValueProduct):
                 macs, kind = module.dense_macs(output, inputs[0].shape[-1] * inputs[0].shape[-2]), "kv_product"
             else:  # QueryProduct: inner dimension = per-head query width

@@ -53,6 +53,7 @@ def test_fused_network_has_no_batchnorm_and_the_same_accounting(calibrated):
     assert neurons and all(isinstance(m, FusedNILIF) for m in neurons)
     # The module paths, and so the layer table and the energy accounting, are those of the original.
     assert layer_table(fused) == layer_table(model)
+    assert layer_table(fuse_for_inference(model, channels_last=True, precision="bf16")) == layer_table(model)
     # The original is untouched (fuse works on a copy) and can still be trained.
     assert any(isinstance(m, nn.BatchNorm2d) for m in model.modules())
     assert not any(isinstance(m, FusedNILIF) for m in model.modules())

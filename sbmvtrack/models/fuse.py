@@ -15,7 +15,8 @@ training: the result has no BatchNorm left to train and its neurons have no surr
    ``kv = k vᵀ`` per head and ``y = kvᵀ q``, whose result is already laid out as (B, 4d, N), so the
    training path's transposes and the copy before the reshape are gone; the SDSA scale and the 1/D
    factors are applied to the small (c x c') ``kv`` matrix rather than to the (4d x N) output.
-4. **channels_last** (optional, off by default: see ``benchmarks/bench_speed.py`` for when it pays).
+4. **Token-wise linears** (the 1x1 Conv1d of the channel MLP) run as one GEMM with the bias (``addmm``).
+5. **channels_last** (optional, off by default for fp32, on for bf16: see the README benchmark section).
 
 Exactness: folding changes float rounding at the ulp level, so a pre-activation that lies within a
 few ulps of a rounding boundary (x.5) can round the other way; the tests bound how many do and check
@@ -133,10 +134,22 @@ class CastingSynConv2d(SynConv2d):
 
 
 class CastingSynConv1d(SynConv1d):
+    """The token-wise linear (1x1 Conv1d) of the fused network: one GEMM with the bias, on (1, C, N).
+
+    Measured here: as fast as conv1d in fp32 on 1 thread, ~1.4x faster on 2, and ~3x faster in bf16,
+    where conv1d reorders its input. Casts like :class:`CastingSynConv2d`.
+    """
+
     output_dtype: torch.dtype | None = torch.float32
 
     def forward(self, x: Tensor) -> Tensor:  # type: ignore[override]
-        out = super().forward(x.to(self.weight.dtype))
+        x = x.to(self.weight.dtype)
+        pointwise = self.kernel_size == (1,) and self.stride == (1,) and self.padding == (0,) and self.groups == 1
+        if pointwise and not isinstance(x, SpikeTrain) and x.dim() == 3 and x.shape[0] == 1:
+            w = self.weight.view(self.weight.shape[0], -1)
+            out = (torch.mm(w, x[0]) if self.bias is None else torch.addmm(self.bias[:, None], w, x[0])).unsqueeze(0)
+        else:
+            out = super().forward(x)
         return out if self.output_dtype is None else out.to(self.output_dtype)
 
 
@@ -281,6 +294,9 @@ def fuse_for_inference(model: nn.Module, channels_last: bool = False, inplace: b
     _fold_all_batchnorms(model)
     neurons = _fuse_neurons(model, torch.bfloat16 if precision == "bf16" else None)
     _fold_neuron_scales(model, neurons)
+    for m in model.modules():
+        if type(m) is SynConv1d:
+            m.__class__ = CastingSynConv1d
     if precision == "bf16":
         _to_bf16_synapses(model)
     if channels_last:
