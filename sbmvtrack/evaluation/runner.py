@@ -280,6 +280,9 @@ def cmd_test(args: argparse.Namespace) -> int:
                        getattr(args, "precision", "fp32"))
         prepare_output(spec, model)
         del model
+        if spec.backend != "eager":
+            print(f"note: backend {spec.backend} records no firing rates; `sbmvtrack energy` needs a run with "
+                  "--backend eager", file=sys.stderr)
         fps = run_benchmark(spec, names, args.workers)
     except (ConfigError, CheckpointError, RunnerError, DatasetLayoutError, AnnotationError, OSError,
             BackendError) as err:
