@@ -15,7 +15,7 @@ Precision: ``fp32`` (default) or ``bf16`` (spike-fed convs in bf16, NI-LIF round
 in fp32; see fuse.py). bf16 is only accepted where the CPU reports AMX-BF16 or AVX512-BF16 (the
 ``/proc/cpuinfo`` flags) and where a side-by-side timing at build measures it faster than fp32;
 otherwise :class:`BackendError` says why. bf16 changes the network's rounding, so its outputs are not
-the fp32 network's (``benchmarks/bench_speed.py`` reports by how much).
+the fp32 network's (the README's benchmark section gives the flip rate measured on the tiny config).
 
 Firing rates: only the eager backend runs the PyTorch neurons, so only it can feed the spike recorder
 (``records_rates``); the online tracker records no rates with the other two.
