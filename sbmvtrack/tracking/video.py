@@ -249,6 +249,9 @@ def cmd_track(args: argparse.Namespace) -> int:
         cfg = load_config(args.config) if args.config else None
         model, cfg = load_inference_model(args.checkpoint, cfg, map_location=device)
         backend = build_backend(model, getattr(args, "backend", "eager"), getattr(args, "precision", "fp32"))
+        if backend.name != "eager":
+            print(f"backend {backend.name} ({backend.precision}) built in {backend.setup_s:.1f} s (compile / export; "
+                  "not in the FPS below)", file=sys.stderr)
         tracker = OnlineTracker(backend, cfg.tracker, cfg.model, device=device, record_rates=True)
         energy_args = (cfg.energy.e_mac_pj, cfg.energy.e_ac_pj, cfg.model.neuron_levels, cfg.model.timesteps)
         if args.out:
