@@ -87,6 +87,8 @@ class RunSpec:
     device: str = "cpu"
     threads: int | None = None
     result_names: str = "plain"
+    backend: str = "eager"  # tracking/backends.py; only eager records firing rates
+    precision: str = "fp32"
 
     def stem(self, name: str) -> str:
         """File stem of sequence ``name``'s results under this run's name style."""
@@ -159,7 +161,10 @@ def _load(spec: RunSpec) -> tuple[OnlineTracker, Config]:
         torch.set_num_threads(min(spec.threads, available_cores()))
     cfg = from_dict(Config, spec.config, f"{spec.out_dir}/{RUN_INFO} (config)")
     model, cfg = load_inference_model(spec.checkpoint, cfg, map_location=spec.device)
-    return OnlineTracker(model, cfg.tracker, cfg.model, device=spec.device), cfg
+    from sbmvtrack.tracking.backends import build_backend
+
+    backend = build_backend(model, spec.backend, spec.precision)
+    return OnlineTracker(backend, cfg.tracker, cfg.model, device=spec.device), cfg
 
 
 def run_sequences(spec: RunSpec, names: list[str], on_frame: FrameHook | None = None,
@@ -296,6 +301,7 @@ def cmd_test(args: argparse.Namespace) -> int:
     from sbmvtrack.checkpoint import CheckpointError, load_inference_model, resolve_checkpoint
     from sbmvtrack.data.datasets import build_benchmark
     from sbmvtrack.data.datasets.base import AnnotationError, DatasetLayoutError
+    from sbmvtrack.tracking.backends import BackendError
 
     try:
         cfg = load_config(args.config, args.set)
@@ -307,11 +313,16 @@ def cmd_test(args: argparse.Namespace) -> int:
         # --workers > 1: single-threaded workers unless --threads asks for more (sbmvtrack.runtime)
         threads = args.threads or (1 if args.workers > 1 else None)
         spec = RunSpec(checkpoint, to_dict(cfg), args.dataset, str(Path(args.root).resolve()), str(out_dir),
-                       args.int_boxes, device, threads, result_names=getattr(args, "result_names", "plain"))
+                       args.int_boxes, device, threads, result_names=getattr(args, "result_names", "plain"),
+                       backend=getattr(args, "backend", "eager"), precision=getattr(args, "precision", "fp32"))
         prepare_output(spec, model)
         del model
+        if spec.backend != "eager":
+            print(f"note: backend {spec.backend} records no firing rates; `sbmvtrack energy` needs a run with "
+                  "--backend eager", file=sys.stderr)
         fps = run_benchmark(spec, names, args.workers)
-    except (ConfigError, CheckpointError, RunnerError, DatasetLayoutError, AnnotationError, OSError) as err:
+    except (ConfigError, CheckpointError, RunnerError, DatasetLayoutError, AnnotationError, OSError,
+            BackendError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     skipped = len(names) - len(fps)
