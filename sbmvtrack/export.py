@@ -71,9 +71,9 @@ def check_onnx(model: nn.Module, path: str | Path, threads: int | None = None) -
 
 
 def cmd_export(args: argparse.Namespace) -> int:
+    from sbmvtrack.checkpoint import CheckpointError, load_inference_model
     from sbmvtrack.config import ConfigError, load_config
     from sbmvtrack.models.fuse import fuse_for_inference
-    from sbmvtrack.checkpoint import CheckpointError, load_inference_model
 
     try:
         cfg = load_config(args.config) if args.config else None
