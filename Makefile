@@ -11,14 +11,15 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q torch==2.13.0
 	# The contrib build (same cv2 plus the classic trackers) cannot sit beside the plain one.
 	$(PY) -m pip uninstall -y -q opencv-python-headless 2>/dev/null || true
-	$(PY) -m pip install -q -e ".[dev]"
+	$(PY) -m pip install -q -e ".[dev,onnx]"
 	touch $(STAMP)
 
 # Writes only under runs/demo/ (the report is runs/demo/report/summary.md).
 demo: $(STAMP)
 	$(VENV)/bin/sbmvtrack demo --output runs/demo
 
-# Maintainers: run the demo and publish its measured table into README.md (and docs/demo/success.png).
+# Maintainers: publish the measured table of the demo into README.md (and docs/demo/success.png). It reuses
+# a finished runs/demo (keeping that run's phase times), else runs the demo first.
 readme-demo: $(STAMP)
 	$(VENV)/bin/sbmvtrack demo --output runs/demo --readme README.md
 

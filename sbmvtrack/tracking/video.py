@@ -295,7 +295,9 @@ def track_source(tracker, source: FrameSource, init_box: np.ndarray, table, ener
                 box, score, mj = np.asarray(init_box, dtype=np.float64), float("nan"), 0.0
             else:
                 box, score = tracker.track(frame)
-                mj = estimate_energy(table, tracker.last_rates, *energy_args).energy_mj
+                # Backends other than eager record no firing rates, so no energy (NaN).
+                mj = (estimate_energy(table, tracker.last_rates, *energy_args).energy_mj if tracker.last_rates
+                      else np.nan)
             spent += time.perf_counter() - start
             shown = frame
         boxes.append(box)
@@ -333,6 +335,7 @@ def cmd_track(args: argparse.Namespace) -> int:
     from sbmvtrack.accounting import layer_table
     from sbmvtrack.checkpoint import load_inference_model
     from sbmvtrack.preflight import PreflightError, check_device, check_output_file
+    from sbmvtrack.tracking.backends import build_backend
     from sbmvtrack.tracking.online import OnlineTracker
 
     device = _resolve_device(check_device(getattr(args, "device", "cpu")))
@@ -349,7 +352,11 @@ def cmd_track(args: argparse.Namespace) -> int:
         apply_policy(args.threads)
     cfg = load_config(args.config) if args.config else None
     model, cfg = load_inference_model(args.checkpoint, cfg, map_location=device)
-    tracker = OnlineTracker(model, cfg.tracker, cfg.model, device=device, record_rates=True)
+    backend = build_backend(model, getattr(args, "backend", "eager"), getattr(args, "precision", "fp32"))
+    if backend.name != "eager":
+        print(f"backend {backend.name} ({backend.precision}) built in {backend.setup_s:.1f} s (compile / export; "
+              "not in the FPS below)", file=sys.stderr)
+    tracker = OnlineTracker(backend, cfg.tracker, cfg.model, device=device, record_rates=True)
     energy_args = (cfg.energy.e_mac_pj, cfg.energy.e_ac_pj, cfg.model.neuron_levels, cfg.model.timesteps)
     sink = VideoSink(args.out, args.fps or source.fps, size) if args.out else None
     stream = BoxStream(args.results)
@@ -373,8 +380,9 @@ def cmd_track(args: argparse.Namespace) -> int:
 
 def _summary(args: argparse.Namespace, result: TrackResult, size: tuple[int, int]) -> None:
     n = len(result.boxes)
-    tracked = result.energy_mj[1:][np.isfinite(result.scores[1:])]  # frames skipped as unreadable have no pass
-    energy = f", mean {tracked.mean():.3f} mJ/frame (estimated)" if len(tracked) else ""
+    # frames skipped as unreadable have no pass; backends other than eager record no rates (NaN)
+    tracked = result.energy_mj[1:][np.isfinite(result.scores[1:])]
+    energy = f", mean {tracked.mean():.3f} mJ/frame (estimated)" if len(tracked) and np.isfinite(tracked).all() else ""
     wrote = [p for p in (args.results, args.out) if p]
     print(f"tracked {n} frames ({size[0]}x{size[1]}) of {args.source} at {n / max(result.seconds, 1e-9):.1f} FPS"
           f"{energy}" + (f"; wrote {', '.join(wrote)}" if wrote else ""), file=sys.stderr)
