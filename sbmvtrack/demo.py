@@ -27,7 +27,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from .config import Config, load_config, save_config, to_dict, write_text_atomic
@@ -215,7 +214,6 @@ def _row(name: str, m: dict, extra: str) -> str:
 def summary_table(metrics: dict, energy_run: dict, fps: dict[str, float], info: dict) -> str:
     t = metrics["trackers"]
     rate = info["size_rate"]
-    tiny_fps = float(np.mean(list(fps[TINY].values()))) if fps.get(TINY) else float("nan")
     mj, ann, sfr = energy_run["energy_mj"], energy_run["dense_ann_mj"], energy_run["avg_sfr"]
     lines = [
         f"Synthetic UAV benchmark, held-out **test** split ({metrics['sequences']} sequences x "
@@ -226,7 +224,7 @@ def summary_table(metrics: dict, energy_run: dict, fps: dict[str, float], info: 
         "| FPS (CPU, 1 thread) |",
         "|---|---|---|---|---|---|---|---|",
         _row(f"{TINY} (trained here; size_update_rate {rate:g}, chosen on validation)", t[TINY],
-             f"{mj:.4f} | {ann:.4f} | {sfr:.3f} | {tiny_fps:.1f}"),
+             f"{mj:.4f} | {ann:.4f} | {sfr:.3f} | {fps[TINY]:.1f}"),
         _row("same weights, size_update_rate 1.0 (paper inference)", t[PAPER_INFERENCE], "- | - | - | -"),
     ]
     for name in sorted(k for k in t if k.startswith("opencv_")):
@@ -280,7 +278,7 @@ def earlier_seconds(report: Path, checkpoint: Path) -> dict[str, float]:
 
 
 def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | None = None) -> dict:
-    from .evaluation.baselines import write_static_baseline
+    from .evaluation.baselines import results_fps, write_static_baseline
 
     start = time.perf_counter()
     seconds: dict[str, float] = {}
@@ -303,18 +301,20 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     seconds["val"] = time.perf_counter() - t
     t = _step("4/5 the test split: spiking tracker (chosen and paper inference), OpenCV trackers, static box")
     results = output / "results"
-    fps = {TINY: run_tracker(chosen, checkpoint, data / "test", results / TINY, settings.workers)}
+    run_tracker(chosen, checkpoint, data / "test", results / TINY, settings.workers)
     if rate == 1.0:  # the chosen setting is the paper's: the same run serves both rows
         shutil.copytree(results / TINY, results / PAPER_INFERENCE, dirs_exist_ok=True)
     else:
         run_tracker(with_size_rate(cfg, 1.0), checkpoint, data / "test", results / PAPER_INFERENCE, settings.workers)
     seconds["test"] = time.perf_counter() - t
     t = time.perf_counter()
-    fps.update(run_opencv_trackers(settings.opencv, data / "test", results, settings.workers))
+    fps = run_opencv_trackers(settings.opencv, data / "test", results, settings.workers)
     seconds["opencv"] = time.perf_counter() - t
     from .data.datasets import build_dataset
 
-    write_static_baseline(list(build_dataset("synthetic", data / "test")), results / STATIC)
+    test_sequences = list(build_dataset("synthetic", data / "test"))
+    fps[TINY] = results_fps(results / TINY, test_sequences)  # from the per-frame times, also when reused
+    write_static_baseline(test_sequences, results / STATIC)
     _step(f"5/5 evaluation, energy report, size bias and annotated video -> {report}")
     names = [TINY, PAPER_INFERENCE, *(k for k in fps if k.startswith("opencv_")), STATIC]
     metrics = evaluate({name: results / name for name in names}, data / "test", report)
