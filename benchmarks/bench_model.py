@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 
 from sbmvtrack.runtime import apply_policy, set_wait_policy
 
@@ -21,18 +20,7 @@ from sbmvtrack.accounting import layer_table
 from sbmvtrack.config import load_config
 from sbmvtrack.models import build_model
 from sbmvtrack.profile import hardware_stamp, measure_latency, probe_inputs
-
-
-def matmul_peak_gflops(n: int = 2048, runs: int = 10) -> float:
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    for _ in range(3):
-        a @ b
-    best = float("inf")
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        a @ b
-        best = min(best, time.perf_counter() - t0)
-    return 2 * n**3 / best / 1e9
+from sbmvtrack.tracking.speed import matmul_peak_gflops
 
 
 def bench_config(path: str, runs: int) -> dict:
