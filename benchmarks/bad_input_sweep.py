@@ -612,8 +612,20 @@ def _track_cases() -> list[Case]:
         Case("track: checkpoint of another config", lambda c, d: Tr(c, "--config", c.tiny, ckpt=c.asset("other.pt")),
              "it was trained with model.embed_dims"),
         Case("track: checkpoint missing", lambda c, d: Tr(c, ckpt=d / "none.pt"), "none.pt"),
+        Case("track: unknown backend", lambda c, d: Tr(c, "--backend", "tensorrt"), "--backend"),
         Case("track: interrupted keeps its boxes", None, "", kind="custom", run=interrupt),
         Case("track: annotated video file mode", None, "", kind="custom", run=mode_of_video),
+    ]
+
+
+def _export_cases() -> list[Case]:
+    return [
+        Case("export: checkpoint missing", lambda c, d: ["export", str(d / "none.pt"), "--onnx", str(d / "m.onnx")],
+             "none.pt"),
+        Case("export: --onnx is a folder", lambda c, d: ["export", str(c.asset("tiny.pt")), "--onnx", str(d)],
+             "--onnx"),
+        Case("export: malicious checkpoint", lambda c, d: ["export", str(c.asset("evil.pt")), "--onnx",
+                                                           str(d / "m.onnx")], "holds pickled code"),
     ]
 
 
@@ -627,7 +639,7 @@ def _cli_cases() -> list[Case]:
 
 def all_cases() -> list[Case]:
     return [*_profile_cases(), *_verify_cases(), *_synth_cases(), *_train_cases(), *_test_cases(), *_eval_cases(),
-            *_energy_cases(), *_track_cases(), *_cli_cases()]
+            *_energy_cases(), *_track_cases(), *_export_cases(), *_cli_cases()]
 
 
 # ----------------------------------------------------------------------------------------------
