@@ -15,6 +15,13 @@ import sys
 import tarfile
 from pathlib import Path
 
+try:  # a --baseline child runs older code, which may predate the thread policy
+    from sbmvtrack.runtime import apply_policy, set_wait_policy
+except ImportError:
+    apply_policy = set_wait_policy = None
+if set_wait_policy is not None:
+    set_wait_policy()  # torch's OpenMP runtime reads the wait policy once, when torch loads it
+
 REPO = Path(__file__).resolve().parents[1]
 
 

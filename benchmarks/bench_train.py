@@ -24,14 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
-try:  # a --baseline child runs older code, which may predate the thread policy
-    from sbmvtrack.runtime import apply_policy, set_wait_policy
-except ImportError:
-    apply_policy = set_wait_policy = None
-if set_wait_policy is not None:
-    set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
-
-import _baseline
+import _baseline  # first: it sets the thread policy's wait settings before torch loads
+from _baseline import apply_policy
 
 HERE = Path(__file__).resolve()
 
