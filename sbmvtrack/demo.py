@@ -21,9 +21,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import multiprocessing
 import shutil
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -247,7 +249,7 @@ def summary_table(metrics: dict, energy_run: dict, fps: dict[str, float], info: 
         f"Training: {info['train'].get('steps', '?')} steps (fixed), batch {info['batch']}, {info['precision']}, "
         f"{info['seconds']['train']:.0f} s; whole demo {info['seconds']['total']:.0f} s (data "
         f"{info['seconds']['data']:.0f} s, validation {info['seconds']['val']:.0f} s, test "
-        f"{info['seconds']['test']:.0f} s, OpenCV {info['seconds']['opencv']:.0f} s)"
+        f"{info['seconds']['test']:.0f} s, OpenCV beyond training {info['seconds']['opencv']:.0f} s)"
         + ("; times of the earlier run whose outputs this one reused." if info.get("times_reused") else "."),
         f"Firing rates on the normalized 0..1 scale; energy {FORMULA} (E_MAC {info['e_mac_pj']} pJ, "
         f"E_AC {info['e_ac_pj']} pJ).",
@@ -290,6 +292,10 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     data = make_data(output / "data", settings)
     seconds["data"] = time.perf_counter() - t
     cfg = training_config(config, data, settings)
+    # The OpenCV trackers need no training: they run on the core that training leaves to its one loader
+    # worker, in a process of their own, while the network trains (the weights do not depend on load).
+    opencv_pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+    opencv_job = opencv_pool.submit(run_opencv_trackers, settings.opencv, data / "test", output / "results", 1)
     t = _step(f"2/5 training {config} ({cfg.train.epochs} epochs x {cfg.data.pairs_per_epoch} pairs) -> "
               f"{output / 'train'}")
     checkpoint, train_summary = train_tiny(cfg, output / "train")
@@ -308,8 +314,9 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
         run_tracker(with_size_rate(cfg, 1.0), checkpoint, data / "test", results / PAPER_INFERENCE, settings.workers)
     seconds["test"] = time.perf_counter() - t
     t = time.perf_counter()
-    fps = run_opencv_trackers(settings.opencv, data / "test", results, settings.workers)
-    seconds["opencv"] = time.perf_counter() - t
+    fps = opencv_job.result()
+    opencv_pool.shutdown()
+    seconds["opencv"] = time.perf_counter() - t  # what is left of it once training and testing are done
     from .data.datasets import build_dataset
 
     test_sequences = list(build_dataset("synthetic", data / "test"))
