@@ -125,7 +125,7 @@ def test_power_accuracy_plot_with_paper_points(tmp_path):
     run.dataset, run.success_auc = "visdrone2018", 0.5
     points = paper_points("visdrone2018")
     assert {label for label, _, _ in points} == {"SBMVTrack (paper)", "SBMVTrack-S (paper)", "SpikeTrack (paper)"}
-    assert ("SBMVTrack (paper)", 4.4, 70.0) in points  # FACTS.md: 4.4 mJ, VisDrone2018 success 70.0
+    assert ("SBMVTrack (paper)", 4.4, 70.0) in points  # paper Table 1: 4.4 mJ, VisDrone2018 success 70.0
     assert paper_points("synthetic") == []
     power_accuracy_plot([run], "visdrone2018", tmp_path / "pa.png", with_paper=True)
     assert (tmp_path / "pa.png").read_bytes().startswith(PNG_MAGIC)

@@ -53,7 +53,7 @@ TEMPLATE_ACCOUNTING = (
 RUN_INFO = "run_info.json"
 RATES_SUFFIX = "_rates.json"
 
-# Paper Table 1 / FACTS.md (success AUC %, power mJ): reference points only, never measured here.
+# Paper Table 1 (success AUC %, power mJ): reference points only, never measured here.
 PAPER_SUCCESS = {
     "SBMVTrack": {"uavtrack112": 70.1, "uavdt": 64.8, "visdrone2018": 70.0, "uav123": 68.0},
     "SBMVTrack-S": {"uavtrack112": 70.1, "uavdt": 63.8, "visdrone2018": 66.5, "uav123": 66.6},

@@ -3,7 +3,7 @@
 Everything here is training-only: the objective owns the projection head and builds the masked views;
 the inference model has none of it.
 
-Cox-process masks (ORTrack's recipe, FACTS.md "Cox-process masks"), per sample of a view of side s px:
+Cox-process masks (the recipe of ORTrack's public code), per sample of a view of side s px:
 - the image is cut into a (s/16) x (s/16) block grid (``mask_block`` = 16 px, one block per token);
 - the intensity is an isotropic Gaussian centred on the crop with std = s/2 px, evaluated at the block
   centres (the discrete equivalent of resizing the pixel-level Gaussian to the block grid) and normalized

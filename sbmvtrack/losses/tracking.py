@@ -2,7 +2,7 @@
 
 L_track = L_cls + lambda_GIoU * L_GIoU + lambda_L1 * L_L1, with lambda_GIoU = 2 and lambda_L1 = 5.
 
-Conventions (OSTrack family, see FACTS.md "Heatmap" and "Decoding"):
+Conventions (OSTrack family: OSTrack's public heatmap and box-decoding code):
 - The target heatmap lives on the s/16 search grid. The box (x, y, w, h), normalized to the crop, is
   scaled to grid cells; the peak (value 1) sits on ``round(c * grid)`` (torch.round, half-to-even),
   clamped into the grid so that a centre on the far edge still gives one positive cell.

@@ -1,6 +1,6 @@
 """The online tracker: ``init(frame, box)`` then ``track(frame) -> (box, score)`` per frame.
 
-Inference settings (paper, "Inference settings"; FACTS.md, "Tracker"):
+Inference settings (paper, "Inference settings"; OSTrack's public tracker for the rest):
 
 - **Templates.** Z1 is the crop of the first frame at the given box (factor ``template_factor``,
   resized to ``model.template_size``) and is never replaced. Z2 starts as a copy of Z1. On every frame
