@@ -31,6 +31,15 @@ def _inputs(cfg, seed=3):
     return tuple(torch.randn(1, 3, n, n, generator=g) for n in (t, t, s))
 
 
+def _assert_maps_equal_eager(backend, model, cfg):
+    inputs = _inputs(cfg)
+    with torch.no_grad():
+        ref = model(*inputs)
+    got = backend(*inputs)
+    for key in MAPS:
+        assert torch.allclose(got[key], ref[key], atol=1e-5), key
+
+
 def _track(net, cfg, frames, box):
     tracker = OnlineTracker(net, cfg.tracker, cfg.model, record_rates=False)
     tracker.init(frames[0], box)
@@ -72,12 +81,7 @@ def test_onnx_export_runs_in_onnxruntime_and_matches(calibrated, clip_and_refere
     assert [i.name for i in graph.input] == ["z1", "z2", "x"]
     assert [o.name for o in graph.output] == list(MAPS)
     backend = backends_mod.OnnxRuntimeBackend(model, path, threads=1)
-    inputs = _inputs(cfg)
-    with torch.no_grad():
-        ref = model(*inputs)
-    got = backend(*inputs)
-    for key in MAPS:
-        assert torch.allclose(got[key], ref[key], atol=1e-5), key
+    _assert_maps_equal_eager(backend, model, cfg)
     frames, box, reference = clip_and_reference
     _assert_boxes_close(_track(backend, cfg, frames, box), reference)
 
@@ -113,12 +117,7 @@ def test_compile_backend_tracks_like_eager(calibrated, clip_and_reference):
     backend = build_backend(model, "compile")
     print(f"compile backend built in {time.perf_counter() - start:.1f} s (setup_s {backend.setup_s:.1f})")
     assert not backend.records_rates and backend.setup_s > 0
-    inputs = _inputs(cfg)
-    with torch.no_grad():
-        ref = model(*inputs)
-    got = backend(*inputs)
-    for key in MAPS:
-        assert torch.allclose(got[key], ref[key], atol=1e-5), key
+    _assert_maps_equal_eager(backend, model, cfg)
     _assert_boxes_close(_track(backend, cfg, frames, box), reference)
 
 

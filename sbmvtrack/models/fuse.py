@@ -354,13 +354,12 @@ def _integer_taps(model: nn.Module, keep_input: bool) -> tuple[dict[str, list[Te
     return ks, us, handles
 
 
-@torch.no_grad()
-def reference_activations(reference: nn.Module, inputs: tuple[Tensor, ...]
-                          ) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
-    """Integer activation and pre-activation of every neuron of ``reference`` on ``inputs`` (flattened)."""
-    ks, us, handles = _integer_taps(reference, keep_input=True)
+def _run_taps(model: nn.Module, inputs: tuple[Tensor, ...], keep_input: bool
+              ) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+    """One eval-mode forward with the integer taps on; (activations, pre-activations) per neuron."""
+    ks, us, handles = _integer_taps(model, keep_input=keep_input)
     try:
-        reference.eval()(*inputs)
+        model.eval()(*inputs)
     finally:
         for h in handles:
             h.remove()
@@ -368,14 +367,15 @@ def reference_activations(reference: nn.Module, inputs: tuple[Tensor, ...]
 
 
 @torch.no_grad()
+def reference_activations(reference: nn.Module, inputs: tuple[Tensor, ...]
+                          ) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+    """Integer activation and pre-activation of every neuron of ``reference`` on ``inputs`` (flattened)."""
+    return _run_taps(reference, inputs, keep_input=True)
+
+
+@torch.no_grad()
 def fused_activations(fused: nn.Module, inputs: tuple[Tensor, ...]) -> dict[str, Tensor]:
-    ks, _, handles = _integer_taps(fused, keep_input=False)
-    try:
-        fused.eval()(*inputs)
-    finally:
-        for h in handles:
-            h.remove()
-    return {n: torch.cat(v) for n, v in ks.items()}
+    return _run_taps(fused, inputs, keep_input=False)[0]
 
 
 def spike_agreement(ref_k: dict[str, Tensor], ref_u: dict[str, Tensor], got_k: dict[str, Tensor]) -> SpikeAgreement:
