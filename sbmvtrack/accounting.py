@@ -116,8 +116,9 @@ StatFn = Callable[[Tensor], Tensor]
 class SpikeRecorder:
     """Context manager collecting every NI-LIF neuron's firing rate (and optional element-wise stats).
 
-    ``rates()`` returns name -> mean(S) on the normalized 0..1 scale: graph-connected tensors when
-    ``differentiable`` is True, plain floats otherwise. ``stats={"sat": fn}`` also averages ``fn(S)``
+    ``rates()`` returns name -> mean(S) on the normalized 0..1 scale: device tensors when
+    ``differentiable`` is True (graph-connected unless ``track_grad`` is False, which monitors without
+    a host copy and without gradient), plain floats otherwise. ``stats={"sat": fn}`` also averages ``fn(S)``
     (element-wise) per neuron; read it with ``stat("sat")``.
 
     Sums stay on the model's device while recording; the plain-float ``rates()`` / ``stat()`` read
@@ -126,9 +127,10 @@ class SpikeRecorder:
     """
 
     def __init__(self, model: nn.Module, differentiable: bool = False,
-                 stats: dict[str, StatFn] | None = None) -> None:
+                 stats: dict[str, StatFn] | None = None, track_grad: bool = True) -> None:
         self.neurons = {name: m for name, m in model.named_modules() if isinstance(m, NILIF)}
         self.differentiable = differentiable
+        self.track_grad = differentiable and track_grad
         self.stat_fns = stats or {}
         self._names = {m: name for name, m in self.neurons.items()}
         self.reset()
@@ -140,7 +142,7 @@ class SpikeRecorder:
 
     def _on_spike(self, neuron: NILIF, s: Tensor) -> None:
         name = self._names[neuron]
-        src = s if self.differentiable else s.detach()
+        src = s if self.track_grad else s.detach()
         total = src.sum(dtype=torch.float32) if src.dtype != torch.float64 else src.sum()
         self._sums[name] = self._sums[name] + total if name in self._sums else total
         self._counts[name] = self._counts.get(name, 0) + s.numel()

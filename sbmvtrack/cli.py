@@ -41,6 +41,7 @@ COMMANDS = {
     "track": "sbmvtrack.tracking.video:cmd_track",
     "demo": "sbmvtrack.demo:cmd_demo",
     "export": "sbmvtrack.export:cmd_export",
+    "study": "sbmvtrack.study:cmd_study",
 }
 
 # Errors whose message is the whole story (module:class); only modules already imported can have
@@ -61,12 +62,13 @@ KNOWN_ERRORS = (
     "sbmvtrack.evaluation.energy_report:EnergyReportError",
     "sbmvtrack.tracking.video:TrackSourceError",
     "sbmvtrack.tracking.backends:BackendError",
+    "sbmvtrack.study:StudyError",
 )
 LOG_DIR_VAR = "SBMVTRACK_LOG_DIR"
 DEBUG_VAR = "SBMVTRACK_DEBUG"
 MAX_MESSAGE = 600  # characters of one error line; the log file (on --debug, the traceback) has the rest
 # Commands that run torch: the CLI entry sets their intra-op threads (every command gets the wait policy).
-TORCH_COMMANDS = ("profile", "train", "test", "track", "demo")
+TORCH_COMMANDS = ("profile", "train", "test", "track", "demo", "study")
 
 BENCHMARKS = ["uav123", "uav123_10fps", "uav20l", "uavdt", "visdrone2018", "visdrone2019", "uavtrack112",
               "uavtrack112_l", "synthetic", "lasot", "got10k"]
@@ -219,6 +221,19 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
                    help="torch CPU threads (default: the cores it may use)")
 
 
+def _add_study(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("study", help="train and test the ablation variants of a study plan (CONFIG_DIR/study.yaml)")
+    p.add_argument("config_dir", help="folder with study.yaml and the ablation configs it names")
+    p.add_argument("--output", default="runs/study")
+    p.add_argument("--seeds", type=positive_int, default=2, help="training seeds per variant (0 .. N-1)")
+    p.add_argument("--jobs", type=positive_int, default=1, help="(variant, seed) runs in parallel, 1 thread each")
+    p.add_argument("--only", default=None, help="comma-separated variant keys (default: all)")
+    p.add_argument("--data", default=None, help="an existing synthetic benchmark folder (default: generate one)")
+    p.add_argument("--smoke", action="store_true", help="a seconds-long run at a tiny setting (tests)")
+    p.add_argument("--threads", type=positive_int, default=None,
+                   help="torch CPU threads (training runs 1 per job regardless)")
+
+
 class Parser(argparse.ArgumentParser):
     """argparse with one-line usage errors (subcommand parsers are made of the same class)."""
 
@@ -236,7 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     _debug_flag(parser, False)
     sub = parser.add_subparsers(dest="command", required=True)
     for add in (_add_profile, _add_data, _add_train, _add_test, _add_eval, _add_energy, _add_track, _add_demo,
-                _add_export):
+                _add_export, _add_study):
         add(sub)
     for choice in {id(p): p for p in sub.choices.values()}.values():
         # SUPPRESS: a subcommand's default must not hide `sbmvtrack --debug CMD`

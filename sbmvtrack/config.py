@@ -205,6 +205,9 @@ class MVTMConfig:
     tap_sigma: float = checked(0.25, above(0))
     proj_hidden: int = checked(256, at_least(1))
     proj_dim: int = checked(128, at_least(1))
+    # stop-gradient (not in the paper, whose equations let gradients flow through both sides): 'none',
+    # 'clean' (L_rec's clean targets q_i), 'anchor' (L_con's Z1 anchor q_1) or 'both'
+    stop_grad: str = checked("none", one_of_names("sbmvtrack.losses.mvtm", "STOP_GRAD_MODES"))
 
 
 @dataclass
@@ -490,17 +493,22 @@ def _override_of(key: str | None, overrides: list[str]) -> str | None:
     return None
 
 
+def apply_overrides(tree: dict, overrides: list[str]) -> None:
+    """Set each ``key=value`` override (YAML-parsed value) in a config tree, in place."""
+    for text in overrides:
+        key, value = parse_override(text)
+        _set_dotted(tree, key, value, f"--set {text}")
+
+
 def load_config(path: str | os.PathLike | None = None, overrides: list[str] | None = None) -> Config:
     """Load a YAML config (or the defaults when ``path`` is None) and apply ``key=value`` overrides."""
     tree: dict = to_dict(Config())
     source = "<defaults>"
     if path is not None:
         source = str(path)
-        tree = _merge(tree, _read_config_file(Path(path), []))
+        tree = merge_tree(tree, _read_config_file(Path(path), []))
     overrides = list(overrides or [])
-    for text in overrides:
-        key, value = parse_override(text)
-        _set_dotted(tree, key, value, f"--set {text}")
+    apply_overrides(tree, overrides)
     try:
         return from_dict(Config, tree, source if not overrides else f"{source} + --set")
     except ConfigError as err:
@@ -547,14 +555,15 @@ def _read_config_file(path: Path, chain: list[Path]) -> dict:
     if base_path.resolve() in seen:
         cycle = " -> ".join(str(p) for p in (*chain, path, base_path))
         raise ConfigError(f"{path}: '{BASE_KEY}' chain loops: {cycle}")
-    return _merge(_read_config_file(base_path, [*chain, path]), user)
+    return merge_tree(_read_config_file(base_path, [*chain, path]), user)
 
 
-def _merge(base: dict, update: dict) -> dict:
+def merge_tree(base: dict, update: dict) -> dict:
+    """``update`` merged onto ``base``: mappings merge key by key, lists and scalars replace."""
     out = dict(base)
     for key, value in update.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+            out[key] = merge_tree(out[key], value)
         else:
             out[key] = value
     return out

@@ -6,11 +6,13 @@ import pytest
 import torch
 
 from sbmvtrack.losses.mvtm import (
+    VIEWS,
     ProjectionHead,
     apply_block_masks,
     con_loss,
     cox_block_masks,
     cox_intensity,
+    embedding_spread,
     masked_views,
     rec_loss,
     tap_weights,
@@ -136,3 +138,43 @@ def test_rec_and_con_hand_computed():
     masked = {"z1": e0, "z2": 5 * e0, "x": e0}
     assert rec_loss(masked, clean).item() == pytest.approx((0 + 2 + 4) / 3, rel=1e-6)
     assert con_loss(clean).item() == pytest.approx(0.5 * (2 + 4), rel=1e-6)
+
+
+def _views(seed: int, batch: int = 6, dim: int = 8) -> dict:
+    g = torch.Generator().manual_seed(seed)
+    return {v: torch.randn(batch, dim, generator=g, requires_grad=True) for v in VIEWS}
+
+
+@pytest.mark.parametrize("stop", [False, True])
+def test_rec_stop_gradient_cuts_exactly_the_clean_targets(stop):
+    masked, clean = _views(0), _views(1)
+    loss = rec_loss(masked, clean, stop_clean=stop)
+    assert loss.item() == pytest.approx(rec_loss(masked, clean).item(), rel=1e-7)  # same value
+    loss.backward()
+    assert all(masked[v].grad.abs().sum() > 0 for v in VIEWS)  # the masked branch always learns
+    for v in VIEWS:
+        assert (clean[v].grad is None) == stop
+        if not stop:
+            assert clean[v].grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("stop", [False, True])
+def test_con_stop_gradient_cuts_exactly_the_anchor(stop):
+    q, q_ref = _views(2), _views(2)
+    loss = con_loss(q, stop_anchor=stop)
+    ref = con_loss(q_ref)
+    assert loss.item() == pytest.approx(ref.item(), rel=1e-7)
+    loss.backward()
+    ref.backward()
+    assert (q["z1"].grad is None) == stop
+    for v in ("z2", "x"):  # the pulled views get the same gradient either way
+        assert torch.allclose(q[v].grad, q_ref[v].grad)
+
+
+def test_embedding_spread_is_zero_when_collapsed_and_about_one_when_random():
+    row = torch.randn(1, 16)
+    collapsed = {v: row.expand(32, 16) * (i + 1) for i, v in enumerate(VIEWS)}  # scale does not matter
+    assert embedding_spread(collapsed).item() == pytest.approx(0.0, abs=1e-6)
+    g = torch.Generator().manual_seed(3)
+    spread = embedding_spread({v: torch.randn(4096, 16, generator=g) for v in VIEWS}).item()
+    assert spread == pytest.approx(1.0, abs=0.02)

@@ -11,8 +11,9 @@ from sbmvtrack.losses.ewsb import EWSBLoss
 from sbmvtrack.losses.objective import STAT_KEYS, build_objective
 from sbmvtrack.models import build_model
 
-EWSB_KEYS = ("loss_ewsb", "loss_budget", "loss_sat", "r_ew")
-MVTM_KEYS = ("loss_mvtm", "loss_rec", "loss_con")
+EWSB_KEYS = ("loss_ewsb", "loss_budget", "loss_sat")
+MONITOR_KEYS = ("r_ew", "saturation")  # measured in every EWSB mode, off included
+MVTM_KEYS = ("loss_mvtm", "loss_rec", "loss_con", "mvtm_spread")
 TRACK_KEYS = ("loss_track", "loss_cls", "loss_giou", "loss_l1")
 
 
@@ -91,14 +92,20 @@ def test_each_mode_changes_exactly_its_terms(tiny):
         assert all(stats[k] == pytest.approx(base[k], rel=1e-6) for k in TRACK_KEYS)
         assert stats["loss"] == pytest.approx(stats["loss_track"] + stats["loss_ewsb"] + stats["loss_mvtm"], rel=1e-5)
     assert all(base[k] == 0.0 for k in EWSB_KEYS + MVTM_KEYS)
+    # r_ew and the saturation statistic are the same measurement of the same clean branch in every mode
+    assert base["r_ew"] > 0 and base["saturation"] > 0
+    for stats in runs.values():
+        assert all(stats[k] == pytest.approx(base[k], rel=1e-6) for k in MONITOR_KEYS)
     # EWSB modes (MVTM off)
     unw, wei, full = runs["unweighted", "off"], runs["weighted", "off"], runs["full", "off"]
     for stats in (unw, wei, full):
         assert all(stats[k] == 0.0 for k in MVTM_KEYS)
-        assert stats["r_ew"] > 0 and stats["loss_budget"] == pytest.approx((stats["r_ew"] - 0.12) ** 2, rel=1e-4)
+    for stats in (wei, full):
+        assert stats["loss_budget"] == pytest.approx((stats["r_ew"] - 0.12) ** 2, rel=1e-4)
+    # the unweighted budget reads the plain mean rate (1/L weights), not the energy-weighted r_ew
+    assert unw["loss_budget"] > 0 and unw["loss_budget"] != pytest.approx((unw["r_ew"] - 0.12) ** 2, rel=1e-3)
     assert unw["loss_sat"] == 0.0 and wei["loss_sat"] == 0.0 and full["loss_sat"] > 0
-    assert unw["r_ew"] != pytest.approx(wei["r_ew"], rel=1e-3)  # 1/L vs. energy weights
-    assert full["r_ew"] == pytest.approx(wei["r_ew"], rel=1e-6)
+    assert full["loss_sat"] == pytest.approx(full["saturation"], rel=1e-6)
     assert full["loss_ewsb"] == pytest.approx(full["loss_budget"] + 0.5 * full["loss_sat"], rel=1e-5)
     # MVTM modes (EWSB off)
     rec, con, both = runs["off", "rec"], runs["off", "con"], runs["off", "both"]
@@ -237,3 +244,18 @@ def test_missing_batch_key_is_named(tiny):
     del batch["z2_box"]
     with pytest.raises(KeyError, match="z2_box"):
         _objective(cfg, model, "off", "off")(model, batch)
+
+
+def test_mvtm_stop_gradient_keeps_the_loss_and_changes_the_gradient(tiny):
+    cfg, model = tiny
+    batch = make_batch(cfg, seed=4)
+    grads, stats = {}, {}
+    for stop in ("none", "anchor"):
+        model.zero_grad()
+        loss, stats[stop] = _run(_objective(cfg, model, "off", "con", stop_grad=stop), model, batch)
+        loss.backward()
+        grads[stop] = torch.cat([p.grad.flatten() for p in model.backbone.parameters() if p.grad is not None])
+    model.zero_grad()
+    assert stats["anchor"]["loss"] == pytest.approx(stats["none"]["loss"], rel=1e-6)
+    assert stats["none"]["mvtm_spread"] > 0
+    assert not torch.allclose(grads["anchor"], grads["none"])

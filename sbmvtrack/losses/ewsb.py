@@ -20,10 +20,15 @@ Rates come only from the clean (inference) branch of a training step: the MVTM m
 outside the recorder, because it does not exist at inference.
 
 Modes (Table 3):
-- ``off``: no recorder, every EWSB statistic is 0;
-- ``unweighted``: omega_l = 1/L, budget term only;
+- ``off``: no loss term (every EWSB loss is 0);
+- ``unweighted``: omega_l = 1/L, budget term only (the budget reads the plain mean rate);
 - ``weighted``: energy weights, budget term only;
 - ``full``: energy weights, budget and saturation terms.
+
+Monitoring, in every mode (so runs with and without EWSB compare from their logs): ``r_ew`` is always the
+energy-weighted rate of Eq. 6 and ``saturation`` always Eq. 7's energy-weighted saturation statistic. Where
+the loss does not use them (EWSB off, or L_sat outside ``full``) they are computed from a non-differentiable
+recording of the same clean branch, so they add no gradient.
 """
 
 from __future__ import annotations
@@ -90,8 +95,9 @@ def saturation_fn(alpha: float, tau: float) -> Callable[[Tensor], Tensor]:
 class EWSBTerms:
     total: Tensor
     budget: Tensor
-    sat: Tensor
-    r_ew: Tensor
+    sat: Tensor  # the L_sat loss term (0 outside full mode)
+    r_ew: Tensor  # Eq. 6, energy-weighted, in every mode
+    saturation: Tensor  # Eq. 7's statistic, energy-weighted, in every mode
 
 
 class EWSBLoss:
@@ -102,7 +108,8 @@ class EWSBLoss:
             raise ValueError(f"loss.ewsb.mode: unknown mode '{cfg.mode}' (choose from {', '.join(EWSB_MODES)})")
         self.cfg = cfg
         self.mode = cfg.mode
-        self.weights = energy_weights(costs, weighted=cfg.mode != "unweighted") if cfg.mode != "off" else {}
+        self.energy_weights = energy_weights(costs, weighted=True)
+        self.weights = energy_weights(costs, weighted=False) if cfg.mode == "unweighted" else self.energy_weights
 
     @property
     def enabled(self) -> bool:
@@ -112,35 +119,41 @@ class EWSBLoss:
     def uses_saturation(self) -> bool:
         return self.mode == "full"
 
-    def recorder_stats(self) -> dict[str, Callable[[Tensor], Tensor]] | None:
-        """The ``stats`` argument for the SpikeRecorder (the saturation term only in full mode)."""
-        if not self.uses_saturation:
-            return None
+    def recorder_stats(self) -> dict[str, Callable[[Tensor], Tensor]]:
+        """The ``stats`` argument for the SpikeRecorder: the saturation statistic (a loss term in full mode,
+        monitored otherwise)."""
         return {"sat": saturation_fn(self.cfg.alpha, self.cfg.tau_sat)}
 
     def r_ew(self, rates: Mapping[str, Tensor]) -> Tensor:
-        return self._weighted_sum(rates, "rate")
+        """Eq. 6: the energy-weighted firing rate."""
+        return _weighted_sum(self.energy_weights, rates, "rate")
 
     def __call__(self, rates: Mapping[str, Tensor], sat: Mapping[str, Tensor] | None = None) -> EWSBTerms:
-        if not self.enabled:
+        """The loss terms and the monitored statistics (``sat``: the recorder's saturation statistic)."""
+        if not self.enabled and not rates:  # nothing recorded, nothing to monitor
             zero = torch.zeros(())
-            return EWSBTerms(zero, zero, zero, zero)
+            return EWSBTerms(zero, zero, zero, zero, zero)
+        if sat is None and self.uses_saturation:
+            raise ValueError("EWSB full mode needs the recorder's 'sat' statistics")
         r_ew = self.r_ew(rates)
-        budget = (r_ew - self.cfg.r_tar) ** 2
+        zero = torch.zeros((), device=r_ew.device)
+        saturation = zero if sat is None else _weighted_sum(self.energy_weights, sat, "saturation statistic")
+        if not self.enabled:
+            return EWSBTerms(zero, zero, zero, r_ew.detach(), saturation.detach())
+        r_budget = r_ew if self.mode != "unweighted" else _weighted_sum(self.weights, rates, "rate")
+        budget = (r_budget - self.cfg.r_tar) ** 2
         total = self.cfg.lambda_budget * budget
+        l_sat = zero
         if self.uses_saturation:
-            if sat is None:
-                raise ValueError("EWSB full mode needs the recorder's 'sat' statistics")
-            l_sat = self._weighted_sum(sat, "saturation statistic")
+            l_sat = saturation
             total = total + self.cfg.lambda_sat * l_sat
-        else:
-            l_sat = torch.zeros((), device=r_ew.device)
-        return EWSBTerms(total, budget, l_sat, r_ew)
+        return EWSBTerms(total, budget, l_sat, r_ew, saturation)
 
-    def _weighted_sum(self, values: Mapping[str, Tensor], what: str) -> Tensor:
-        missing = [name for name in self.weights if name not in values]
-        if missing:
-            raise KeyError(f"EWSB: no {what} recorded for neuron(s) {', '.join(missing[:5])}"
-                           f"{' ...' if len(missing) > 5 else ''}; did the forward pass run inside the recorder?")
-        terms = [w * torch.as_tensor(values[name]).float() for name, w in self.weights.items()]
-        return torch.stack([t.reshape(()) for t in terms]).sum()
+
+def _weighted_sum(weights: Mapping[str, float], values: Mapping[str, Tensor], what: str) -> Tensor:
+    missing = [name for name in weights if name not in values]
+    if missing:
+        raise KeyError(f"EWSB: no {what} recorded for neuron(s) {', '.join(missing[:5])}"
+                       f"{' ...' if len(missing) > 5 else ''}; did the forward pass run inside the recorder?")
+    terms = [w * torch.as_tensor(values[name]).float() for name, w in weights.items()]
+    return torch.stack([t.reshape(()) for t in terms]).sum()

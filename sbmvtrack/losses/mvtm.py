@@ -40,6 +40,15 @@ Losses (l2n = L2 normalization, squared distances averaged over the batch):
   as the equations are written;
 - L_MVTM = L_rec + lambda_con L_con. Modes (Table 5): off / rec / con / both. ``con`` needs no masked
   branch, so it costs no extra forward pass.
+
+Stop-gradient (``loss.mvtm.stop_grad``, not in the paper): with gradients through both sides the cheapest
+way to lower L_rec and L_con is to map every view to one constant embedding (collapse; at CPU scale the
+loss falls to ~1e-3 within ~50 steps). ``clean`` detaches L_rec's clean targets q_i (the masked branch is
+pulled to the clean one, not the reverse), ``anchor`` detaches L_con's anchor q_1 (Z2 and X are pulled
+to Z1), ``both`` does both; the loss values are unchanged, only the gradient flow. ``embedding_spread``
+is the collapse statistic the trainer logs (``mvtm_spread``): the variance across the batch of the
+L2-normalized clean embeddings, summed over dimensions and averaged over views (0 = collapsed; for
+random unit vectors in d dimensions it is about 1).
 """
 
 from __future__ import annotations
@@ -54,6 +63,7 @@ from torch import Tensor
 
 MVTM_MODES = ("off", "rec", "con", "both")
 SEARCH_MASKS = ("cox", "none")
+STOP_GRAD_MODES = ("none", "clean", "anchor", "both")
 VIEWS = ("z1", "z2", "x")
 
 
@@ -178,14 +188,21 @@ def _sq_dist(a: Tensor, b: Tensor) -> Tensor:
     return (F.normalize(a.float(), dim=-1) - F.normalize(b.float(), dim=-1)).pow(2).sum(-1).mean()
 
 
-def rec_loss(q_masked: Mapping[str, Tensor], q_clean: Mapping[str, Tensor]) -> Tensor:
-    """Eq. 11: mean over the three views of the masked-to-clean distance."""
-    return sum(_sq_dist(q_masked[v], q_clean[v]) for v in VIEWS) / len(VIEWS)
+def rec_loss(q_masked: Mapping[str, Tensor], q_clean: Mapping[str, Tensor], stop_clean: bool = False) -> Tensor:
+    """Eq. 11: mean over the three views of the masked-to-clean distance (clean targets detached if asked)."""
+    return sum(_sq_dist(q_masked[v], q_clean[v].detach() if stop_clean else q_clean[v]) for v in VIEWS) / len(VIEWS)
 
 
-def con_loss(q_clean: Mapping[str, Tensor]) -> Tensor:
-    """Eq. 12: Z2 and X against the identity anchor Z1."""
-    return 0.5 * (_sq_dist(q_clean["z2"], q_clean["z1"]) + _sq_dist(q_clean["x"], q_clean["z1"]))
+def con_loss(q_clean: Mapping[str, Tensor], stop_anchor: bool = False) -> Tensor:
+    """Eq. 12: Z2 and X against the identity anchor Z1 (detached if asked)."""
+    anchor = q_clean["z1"].detach() if stop_anchor else q_clean["z1"]
+    return 0.5 * (_sq_dist(q_clean["z2"], anchor) + _sq_dist(q_clean["x"], anchor))
+
+
+def embedding_spread(q_clean: Mapping[str, Tensor]) -> Tensor:
+    """Collapse statistic: batch variance of the L2-normalized embeddings, summed over dims, mean over views."""
+    spreads = [F.normalize(q_clean[v].detach().float(), dim=-1).var(dim=0, unbiased=False).sum() for v in VIEWS]
+    return torch.stack(spreads).mean()
 
 
 @dataclass
@@ -193,6 +210,7 @@ class MVTMTerms:
     total: Tensor
     rec: Tensor
     con: Tensor
+    spread: Tensor  # embedding_spread of the clean embeddings (0 when MVTM is off)
 
 
 def check_mode(mode: str) -> str:
@@ -207,3 +225,11 @@ def uses_rec(mode: str) -> bool:
 
 def uses_con(mode: str) -> bool:
     return mode in ("con", "both")
+
+
+def stops_clean(stop_grad: str) -> bool:
+    return stop_grad in ("clean", "both")
+
+
+def stops_anchor(stop_grad: str) -> bool:
+    return stop_grad in ("anchor", "both")

@@ -25,8 +25,11 @@ seeded alike on every rank, then draws each sample's orientation; the placement 
 still come from the per-rank generator.
 
 ``stats`` holds a 0-dim tensor on the loss's device for every key in STAT_KEYS (detached, float32; a term
-that is off is 0, r_ew too when EWSB is off). Nothing is copied to the host: the trainer sums them on
-the device and reads them once per logged step; call ``float(v)`` to read one.
+that is off is 0). ``r_ew`` and ``saturation`` (Eqs. 6 and 7, energy-weighted) are measured in every EWSB
+mode, without gradient where the loss does not use them, so runs with and without EWSB compare from their
+logs; ``mvtm_spread`` is MVTM's collapse statistic (losses/mvtm.py), 0 when MVTM is off. Nothing is
+copied to the host: the trainer sums them on the device and reads them once per logged step; call
+``float(v)`` to read one.
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ from sbmvtrack.accounting import SpikeRecorder, layer_table, neuron_costs
 from sbmvtrack.config import LossConfig, MVTMConfig
 from sbmvtrack.models.head import decode_at
 
-from .ewsb import EWSBLoss
+from .ewsb import EWSBLoss, EWSBTerms
 from .mvtm import (
     SEARCH_MASKS,
     VIEWS,
@@ -49,16 +52,19 @@ from .mvtm import (
     ProjectionHead,
     check_mode,
     con_loss,
+    embedding_spread,
     masked_views,
     rec_loss,
+    stops_anchor,
+    stops_clean,
     target_aware_pool,
     uses_con,
     uses_rec,
 )
-from .tracking import heatmap_params, tracking_loss
+from .tracking import TrackingTerms, heatmap_params, tracking_loss
 
 STAT_KEYS = ("loss", "loss_track", "loss_cls", "loss_giou", "loss_l1", "loss_ewsb", "loss_budget",
-             "loss_sat", "loss_mvtm", "loss_rec", "loss_con", "r_ew")
+             "loss_sat", "loss_mvtm", "loss_rec", "loss_con", "r_ew", "saturation", "mvtm_spread")
 BATCH_KEYS = ("z1", "z2", "x", "z1_box", "z2_box", "x_box")
 
 
@@ -116,7 +122,7 @@ class SBMVTrackObjective(nn.Module):
         net = _unwrap(model)
         self.mvtm_mode = check_mode(cfg.mvtm.mode)
         check_mvtm_settings(cfg.mvtm)
-        costs = neuron_costs(layer_table(net)) if cfg.ewsb.mode != "off" else {}
+        costs = neuron_costs(layer_table(net))  # also with EWSB off: r_ew is monitored in every mode
         self.ewsb = EWSBLoss(cfg.ewsb, costs)
         self.proj = (ProjectionHead(net.feature_dim, cfg.mvtm.proj_hidden, cfg.mvtm.proj_dim)
                      if self.mvtm_mode != "off" else None)
@@ -147,6 +153,17 @@ class SBMVTrackObjective(nn.Module):
     # ------------------------------------------------------------------------------------------
 
     def forward(self, model: nn.Module, batch: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, Tensor]]:
+        track, ew, mv = self.loss_terms(model, batch)
+        loss = track.total + self.cfg.ewsb.weight * ew.total + self.cfg.mvtm.weight * mv.total
+        values = [loss, track.total, track.cls, track.giou, track.l1, ew.total, ew.budget, ew.sat,
+                  mv.total, mv.rec, mv.con, ew.r_ew, ew.saturation, mv.spread]
+        # One stacked device tensor for all statistics; no host copy here (see the module docstring).
+        device = track.total.device
+        flat = torch.stack([v.detach().float().reshape(()).to(device, non_blocking=True) for v in values])
+        return loss, dict(zip(STAT_KEYS, flat.unbind(), strict=True))
+
+    def loss_terms(self, model: nn.Module, batch: Mapping[str, Tensor]) -> tuple[TrackingTerms, EWSBTerms, MVTMTerms]:
+        """The three unweighted terms of Eq. 14, graph-connected (e.g. to compare their gradients)."""
         b = check_batch(batch)
         net = _unwrap(model)
         generator = self.generator
@@ -157,20 +174,10 @@ class SBMVTrackObjective(nn.Module):
         out, rates, sat = self._clean_branch(model, net, batch, layouts)
         track = tracking_loss(out["score_map"], self._regressed_boxes(out, batch["x_box"]), batch["x_box"],
                               **self._tracking_kwargs())
-        device = track.total.device
-        zero = torch.zeros((), device=device)
-        if self.ewsb.enabled:
-            ew = self.ewsb(rates, sat)
-            ewsb_total, budget, l_sat, r_ew = ew.total, ew.budget, ew.sat, ew.r_ew
-        else:
-            ewsb_total = budget = l_sat = r_ew = zero
+        zero = torch.zeros((), device=track.total.device)
+        ew = self.ewsb(rates, sat)
         mv = self._mvtm(net, batch, out["features"], layouts, generator, zero)
-        loss = track.total + self.cfg.ewsb.weight * ewsb_total + self.cfg.mvtm.weight * mv.total
-        values = [loss, track.total, track.cls, track.giou, track.l1, ewsb_total, budget, l_sat,
-                  mv.total, mv.rec, mv.con, r_ew]
-        # One stacked device tensor for all statistics; no host copy here (see the module docstring).
-        flat = torch.stack([v.detach().float().reshape(()).to(device, non_blocking=True) for v in values])
-        return loss, dict(zip(STAT_KEYS, flat.unbind(), strict=True))
+        return track, ew, mv
 
     def _regressed_boxes(self, out: Mapping[str, Tensor], gt_xywh: Tensor) -> Tensor:
         """The boxes GIoU and L1 train: at the predicted peak (paper) or at the target's own cell."""
@@ -185,14 +192,14 @@ class SBMVTrackObjective(nn.Module):
                 "focal_beta": t.focal_beta, "min_overlap": t.heatmap_min_overlap}
 
     def _clean_branch(self, model: nn.Module, net: nn.Module, batch: Mapping[str, Tensor], layouts: list[str]
-                      ) -> tuple[dict, dict[str, Tensor], dict[str, Tensor] | None]:
-        if not self.ewsb.enabled:
-            return model(batch["z1"], batch["z2"], batch["x"], layouts=layouts), {}, None
-        recorder = SpikeRecorder(net, differentiable=True, stats=self.ewsb.recorder_stats())
+                      ) -> tuple[dict, dict[str, Tensor], dict[str, Tensor]]:
+        """The clean forward pass inside a SpikeRecorder: graph-connected rates when EWSB is on, detached
+        (monitoring only) when it is off."""
+        recorder = SpikeRecorder(net, differentiable=True, stats=self.ewsb.recorder_stats(),
+                                 track_grad=self.ewsb.enabled)
         with recorder:
             out = model(batch["z1"], batch["z2"], batch["x"], layouts=layouts)
-        sat = recorder.stat("sat") if self.ewsb.uses_saturation else None
-        return out, recorder.rates(), sat
+        return out, recorder.rates(), recorder.stat("sat")
 
     def _embed(self, features: Mapping[str, Tensor], batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
         sigma = self.cfg.mvtm.tap_sigma
@@ -201,7 +208,7 @@ class SBMVTrackObjective(nn.Module):
     def _mvtm(self, net: nn.Module, batch: Mapping[str, Tensor], features: Mapping[str, Tensor],
               layouts: list[str], generator: torch.Generator, zero: Tensor) -> MVTMTerms:
         if self.mvtm_mode == "off":
-            return MVTMTerms(zero, zero, zero)
+            return MVTMTerms(zero, zero, zero, zero)
         cfg = self.cfg.mvtm
         q = self._embed(features, batch)
         rec = con = zero
@@ -211,10 +218,10 @@ class SBMVTrackObjective(nn.Module):
             bn_guard = frozen_bn_stats(net) if net.training else nullcontext()
             with bn_guard:
                 masked = net.forward_features(images["z1"], images["z2"], images["x"], layouts=layouts)
-            rec = rec_loss(self._embed(masked, batch), q)
+            rec = rec_loss(self._embed(masked, batch), q, stop_clean=stops_clean(cfg.stop_grad))
         if uses_con(self.mvtm_mode):
-            con = con_loss(q)
-        return MVTMTerms(rec + cfg.lambda_con * con, rec, con)
+            con = con_loss(q, stop_anchor=stops_anchor(cfg.stop_grad))
+        return MVTMTerms(rec + cfg.lambda_con * con, rec, con, embedding_spread(q))
 
 
 def build_objective(cfg: LossConfig, model: nn.Module, seed: int = 0) -> SBMVTrackObjective:

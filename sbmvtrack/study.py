@@ -1,0 +1,468 @@
+"""`sbmvtrack study`: the paper's ablations (Tables 2-6) at CPU scale, on the synthetic UAV benchmark.
+
+A study is described by ``study.yaml`` in the ablation folder (configs/ablations/study.yaml): a recipe
+(the demo's fixed-step tiny config), the variants (each = one ablation config's ``loss`` section merged on
+the recipe, plus overrides) and the tables that list them. For every variant and seed it
+
+1. trains the recipe for its fixed number of optimizer steps (1 torch thread, so the weights depend on the
+   seed only, never on the machine's load), into ``OUTPUT/runs/<variant>/seed<k>/train``;
+2. tracks the held-out **test** split of the synthetic benchmark (nothing in the study is chosen on it:
+   the tracker setting is the demo's validation choice, the scaled lambda is a fixed gradient fraction);
+3. scores it (success AUC, precision, success on the POC / FOC occlusion sequences) and estimates its
+   energy from the measured firing rates, for the tiny model and for the full model at those rates;
+
+and writes ``tables.md`` (one table per paper table, mean +- sample s.d. over seeds), ``study.json`` and
+``power_accuracy.png``. A finished (variant, seed) leaves ``result.json`` and is never retrained; an
+interrupted training resumes from its last checkpoint.
+
+Scaled lambda_EWSB: a few hundred CPU steps are too few for the paper's lambda_EWSB = 1 to move the rates
+(its gradient is ~1e-4 of the tracking loss's), so the study also runs EWSB with lambda chosen such that,
+at step 0 of one calibration run, ||grad(lambda L_EWSB)|| = ``ewsb_grad_fraction`` x ||grad(L_track)||
+(gradients over the network's parameters, first training batch). Rows say which lambda they use.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import multiprocessing
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .config import (
+    Config,
+    ConfigError,
+    apply_overrides,
+    from_dict,
+    load_config,
+    merge_tree,
+    read_yaml,
+    to_dict,
+    write_text_atomic,
+)
+
+PLAN_FILE = "study.yaml"
+RESULT = "result.json"
+LAMBDA_FILE = "ewsb_lambda.json"
+OCCLUSION = ("POC", "FOC")  # UAV123 partial / full occlusion attributes
+CALIBRATION_VARIANT = "ewsb"
+TRAIN_THREADS = 1  # as the demo: the weights do not depend on the core count
+
+
+@dataclass(frozen=True)
+class Variant:
+    key: str
+    config: Path
+    ewsb_lambda: str  # 'paper' | 'scaled'
+    overrides: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Table:
+    name: str
+    title: str
+    rows: tuple[tuple[str, str], ...]  # (label, variant key)
+
+
+@dataclass(frozen=True)
+class Plan:
+    folder: Path
+    recipe: Path
+    full_model: Path
+    overrides: tuple[str, ...]
+    tracker_overrides: tuple[str, ...]
+    ewsb_grad_fraction: float
+    variants: dict[str, Variant]
+    tables: tuple[Table, ...]
+
+
+class StudyError(ValueError):
+    """A study plan that cannot be run; the message names the file and key."""
+
+
+def _need(tree: dict, key: str, kind: type | tuple, where: str):
+    if key not in tree:
+        raise StudyError(f"{where}: missing key '{key}'")
+    if not isinstance(tree[key], kind):
+        raise StudyError(f"{where}: '{key}' must be {getattr(kind, '__name__', kind)}, got {tree[key]!r}")
+    return tree[key]
+
+
+def _strings(value, where: str) -> tuple[str, ...]:
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise StudyError(f"{where}: must be a list of 'key=value' strings, got {value!r}")
+    return tuple(value)
+
+
+def read_plan(folder: str | Path) -> Plan:
+    """The study plan ``folder/study.yaml``, every file it names checked to exist."""
+    folder = Path(folder)
+    path = folder / PLAN_FILE
+    tree = read_yaml(path, StudyError, f"{path}: no study plan (see configs/ablations/{PLAN_FILE})")
+    if not isinstance(tree, dict):
+        raise StudyError(f"{path}: must be a mapping")
+    variants = {}
+    for key, spec in _need(tree, "variants", dict, str(path)).items():
+        where = f"{path}: variants.{key}"
+        if not isinstance(spec, dict):
+            raise StudyError(f"{where}: must be a mapping")
+        unknown = set(spec) - {"config", "ewsb_lambda", "set"}
+        if unknown:
+            raise StudyError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} "
+                             "(allowed: config, ewsb_lambda, set)")
+        config = folder / _need(spec, "config", str, where)
+        if not config.is_file():
+            raise StudyError(f"{where}.config: file not found: {config}")
+        lam = spec.get("ewsb_lambda", "paper")
+        if lam not in ("paper", "scaled"):
+            raise StudyError(f"{where}.ewsb_lambda: must be 'paper' or 'scaled', got {lam!r}")
+        variants[str(key)] = Variant(str(key), config, lam, _strings(spec.get("set", []), f"{where}.set"))
+    tables = []
+    for i, t in enumerate(_need(tree, "tables", list, str(path))):
+        where = f"{path}: tables.{i}"
+        rows = []
+        for j, row in enumerate(_need(t, "rows", list, where)):
+            if not (isinstance(row, list) and len(row) == 2 and all(isinstance(v, str) for v in row)):
+                raise StudyError(f"{where}.rows.{j}: must be [label, variant], got {row!r}")
+            if row[1] not in variants:
+                raise StudyError(f"{where}.rows.{j}: unknown variant '{row[1]}' (have: {', '.join(variants)})")
+            rows.append((row[0], row[1]))
+        tables.append(Table(_need(t, "name", str, where), _need(t, "title", str, where), tuple(rows)))
+    if CALIBRATION_VARIANT not in variants and any(v.ewsb_lambda == "scaled" for v in variants.values()):
+        raise StudyError(f"{path}: scaled lambda needs the calibration variant '{CALIBRATION_VARIANT}'")
+    fraction = _need(tree, "ewsb_grad_fraction", (int, float), str(path))
+    if not fraction > 0:
+        raise StudyError(f"{path}: ewsb_grad_fraction must be > 0, got {fraction}")
+    where = str(path)
+    recipe, full = (folder / _need(tree, key, str, where) for key in ("recipe", "full_model"))
+    return Plan(folder, recipe, full, _strings(tree.get("set", []), f"{where}: set"),
+                _strings(tree.get("tracker_set", []), f"{where}: tracker_set"), float(fraction), variants,
+                tuple(tables))
+
+
+# ----------------------------------------------------------------------------------------------
+# Configs
+# ----------------------------------------------------------------------------------------------
+
+
+def variant_config(plan: Plan, variant: Variant, data_root: Path, seed: int, extra: tuple[str, ...] = (),
+                   ewsb_weight: float | None = None) -> Config:
+    """The recipe with the variant's own ``loss`` keys merged on top, then the plan's and the variant's overrides."""
+    own = read_yaml(variant.config, StudyError) or {}
+    if not isinstance(own, dict):
+        raise StudyError(f"{variant.config}: must be a mapping")
+    overrides = [f"data.datasets.0.root={data_root}", "train.max_minutes=null", f"train.seed={seed}",
+                 *plan.overrides, *plan.tracker_overrides, *variant.overrides, *extra]
+    tree = merge_tree(to_dict(load_config(plan.recipe)), {"loss": own.get("loss", {}), "name": f"study_{variant.key}"})
+    try:
+        apply_overrides(tree, overrides)  # after the ablation's loss keys: a row's `set` wins over its file
+        cfg = from_dict(Config, tree, f"{plan.recipe} + loss of {variant.config} + overrides")
+    except ConfigError as err:
+        raise StudyError(str(err)) from err
+    if variant.ewsb_lambda == "scaled" and cfg.loss.ewsb.mode != "off":
+        if ewsb_weight is None:
+            raise StudyError(f"variant '{variant.key}' needs the calibrated lambda_EWSB")
+        cfg = dataclasses.replace(cfg, loss=dataclasses.replace(
+            cfg.loss, ewsb=dataclasses.replace(cfg.loss.ewsb, weight=ewsb_weight)))
+    return cfg
+
+
+# ----------------------------------------------------------------------------------------------
+# Scaled lambda_EWSB
+# ----------------------------------------------------------------------------------------------
+
+
+def gradient_norms(cfg: Config) -> dict[str, float]:
+    """||grad L_track|| and ||grad L_EWSB|| (lambda 1) over the network's parameters at step 0.
+
+    The network, its firing-band init and the first training batch are exactly those of a training run
+    of ``cfg`` (same seeds); nothing is trained.
+    """
+    from .training.distributed import DistInfo
+    from .training.trainer import build_components, epoch_batches, rank_seed, seed_everything
+
+    seed_everything(cfg.train.seed)
+    info = DistInfo(rank=0, world_size=1, local_rank=0, device=torch.device(cfg.train.device))
+    comps = build_components(cfg, None, info, cfg.train.batch_size)
+    seed_everything(rank_seed(cfg.train.seed, 0))
+    comps.objective.set_seed(rank_seed(cfg.train.seed, 0))
+    batch = next(iter(epoch_batches(comps.loader, comps.dataset, 0, 0)))
+    track, ewsb, _ = comps.objective.loss_terms(comps.model, batch)
+    params = [p for p in comps.model.parameters() if p.requires_grad]
+
+    def norm(loss: torch.Tensor) -> float:
+        grads = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
+        return float(torch.sqrt(sum((g.double() ** 2).sum() for g in grads if g is not None)))
+
+    return {"track": norm(track.total), "ewsb": norm(ewsb.total)}
+
+
+def calibrated_lambda(plan: Plan, data_root: Path, out: Path) -> dict:
+    """The scaled lambda_EWSB (cached in ``out/ewsb_lambda.json``)."""
+    path = out / LAMBDA_FILE
+    if path.is_file():
+        return json.loads(path.read_text())
+    cfg = variant_config(plan, plan.variants[CALIBRATION_VARIANT], data_root, seed=0, ewsb_weight=1.0)
+    before = torch.get_num_threads()
+    torch.set_num_threads(TRAIN_THREADS)
+    try:
+        norms = gradient_norms(cfg)
+    finally:
+        torch.set_num_threads(before)
+    if not norms["ewsb"] > 0:
+        raise StudyError("EWSB has no gradient at step 0 (every rate at its target?): cannot scale lambda")
+    blob = {"fraction": plan.ewsb_grad_fraction, "grad_norm_track": norms["track"], "grad_norm_ewsb": norms["ewsb"],
+            "lambda_scaled": plan.ewsb_grad_fraction * norms["track"] / norms["ewsb"],
+            "lambda_paper": load_config(plan.recipe).loss.ewsb.weight,
+            "calibrated_on": f"variant '{CALIBRATION_VARIANT}', seed 0, first training batch, step 0"}
+    write_text_atomic(path, json.dumps(blob, indent=1) + "\n")
+    return blob
+
+
+# ----------------------------------------------------------------------------------------------
+# One (variant, seed)
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Job:
+    variant: str
+    seed: int
+    config: dict  # to_dict(Config), picklable
+    run_dir: str
+    data_root: str
+    full_table: list  # the full model's layer table rows (accounting.LayerCost as dicts)
+
+
+def _train(cfg: Config, run_dir: Path) -> Path:
+    from .training.trainer import train
+
+    final = run_dir / "model_final.pt"
+    if not final.is_file():
+        torch.set_num_threads(TRAIN_THREADS)
+        train(cfg, run_dir, resume=True)
+    return final
+
+
+def full_model_energy(full_table: list, tiny_rates: dict[str, float], cfg: Config) -> float:
+    """mJ / frame of the full model with every neuron at the tiny model's rate for the same position.
+
+    Names match position by position, except transformer blocks, which the full model has more of: a
+    block neuron takes the mean rate of that neuron over the tiny model's blocks of the same stage.
+    """
+    from .accounting import LayerCost
+    from .energy import estimate_energy
+
+    def role(name: str) -> str:
+        parts = name.split(".")
+        if len(parts) > 2 and parts[1].startswith("block") and parts[2].isdigit():
+            return ".".join(parts[:2] + parts[3:])
+        return name
+
+    by_role: dict[str, list[float]] = {}
+    for name, r in tiny_rates.items():
+        by_role.setdefault(role(name), []).append(r)
+    table = [LayerCost(**row) for row in full_table]
+    rates = {}
+    for row in table:
+        if row.fed_by is not None:
+            found = by_role.get(role(row.fed_by))
+            if not found:
+                raise StudyError(f"no tiny-model rate for the full model's neuron '{row.fed_by}'")
+            rates[row.fed_by] = sum(found) / len(found)
+    est = estimate_energy(table, rates, cfg.energy.e_mac_pj, cfg.energy.e_ac_pj, cfg.model.neuron_levels,
+                          cfg.model.timesteps)
+    return est.energy_mj
+
+
+def _last_logged(run_dir: Path) -> dict:
+    from .training.logger import LOG_NAME, read_log
+
+    records = [r for r in read_log(run_dir / LOG_NAME) if "r_ew" in r]
+    last = records[-1] if records else {}
+    return {k: last.get(k) for k in ("step", "r_ew", "saturation", "mvtm_spread", "loss_mvtm", "loss_track")}
+
+
+def run_job(job: Job) -> dict:
+    """Train, test and score one (variant, seed); resumable, and a no-op once ``result.json`` exists."""
+    from .demo import run_tracker, score
+    from .evaluation import energy_report as er
+    from .evaluation.metrics import summarize
+
+    run_dir = Path(job.run_dir)
+    done = run_dir / RESULT
+    if done.is_file():
+        return json.loads(done.read_text())
+    cfg = from_dict(Config, job.config, f"study variant {job.variant}")
+    checkpoint = _train(cfg, run_dir / "train")
+    test_root = Path(job.data_root) / "test"
+    results = run_dir / "results"
+    run_tracker(cfg, checkpoint, test_root, results, workers=1)
+    (ev,), sequences = score({job.variant: results}, test_root)
+    occluded = [ev.sequences[s.name] for s in sequences if any(s.attributes.get(a) for a in OCCLUSION)]
+    run = er.analyze_run(results, job.variant)
+    result = {
+        "variant": job.variant, "seed": job.seed,
+        "success_auc": 100 * ev.summary.success_auc, "precision": 100 * ev.summary.precision,
+        "occlusion_success_auc": 100 * summarize(occluded).success_auc if occluded else None,
+        "occlusion_sequences": len(occluded),
+        "avg_sfr": run.avg_sfr, "energy_mj": run.estimate.energy_mj,
+        "energy_mj_full_model": full_model_energy(job.full_table, run.rates, cfg),
+        "ewsb_weight": cfg.loss.ewsb.weight, "train_last_log": _last_logged(run_dir / "train"),
+    }
+    write_text_atomic(done, json.dumps(result, indent=1) + "\n")
+    return result
+
+
+# ----------------------------------------------------------------------------------------------
+# Tables
+# ----------------------------------------------------------------------------------------------
+
+COLUMNS = (("success_auc", "success AUC", 1), ("precision", "P@20", 1), ("occlusion_success_auc", "AUC POC/FOC", 1),
+           ("avg_sfr", "Avg SFR", 3), ("energy_mj", "mJ tiny", 4), ("energy_mj_full_model", "mJ full", 2))
+
+
+def mean_sd(values: list[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (0 for one value)."""
+    arr = np.asarray(values, dtype=float)
+    return float(arr.mean()), float(arr.std(ddof=1)) if arr.size > 1 else 0.0
+
+
+def aggregate(results: list[dict]) -> dict[str, dict]:
+    """variant -> {column: (mean, sd), 'seeds': n, ...} over its seeds."""
+    by_variant: dict[str, list[dict]] = {}
+    for r in results:
+        by_variant.setdefault(r["variant"], []).append(r)
+    out = {}
+    for key, rs in by_variant.items():
+        row = {"seeds": sorted(r["seed"] for r in rs), "ewsb_weight": rs[0]["ewsb_weight"]}
+        for col, _, _ in COLUMNS:
+            vals = [r[col] for r in rs if r[col] is not None]
+            row[col] = mean_sd(vals) if vals else None
+        logged = [r["train_last_log"].get("r_ew") for r in rs if r["train_last_log"].get("r_ew") is not None]
+        row["train_r_ew"] = mean_sd(logged) if logged else None
+        out[key] = row
+    return out
+
+
+def _cell(value: tuple[float, float] | None, digits: int) -> str:
+    return "-" if value is None else f"{value[0]:.{digits}f} ± {value[1]:.{digits}f}"
+
+
+def format_tables(plan: Plan, agg: dict[str, dict], lam: dict | None, seeds: int) -> str:
+    head = "| row | lambda_EWSB | " + " | ".join(c[1] for c in COLUMNS) + " | train r_ew (last log) |"
+    lines = [f"Mean ± sample s.d. over {seeds} seeds; held-out synthetic **test** split; energy per frame "
+             "(tiny: the trained model; full: the paper's 10M configuration at the tiny model's measured rates)."]
+    if lam:
+        lines.append(f"Scaled lambda_EWSB = {lam['lambda_scaled']:.4g}: at step 0 its gradient norm is "
+                     f"{lam['fraction']:g} x the tracking loss's ({lam['grad_norm_ewsb']:.4g} vs "
+                     f"{lam['grad_norm_track']:.4g} at lambda 1; {lam['calibrated_on']}); paper lambda_EWSB = "
+                     f"{lam['lambda_paper']:g}.")
+    for table in plan.tables:
+        lines += ["", f"### {table.title}", "", head, "|" + "---|" * (len(COLUMNS) + 3)]
+        for label, key in table.rows:
+            row = agg.get(key)
+            if row is None:
+                lines.append(f"| {label} | (not run) |" + " |" * (len(COLUMNS) + 1))
+                continue
+            variant = plan.variants[key]
+            weight = row["ewsb_weight"]
+            lam_text = "off" if _ewsb_off(row) else f"{weight:.4g} ({variant.ewsb_lambda})"
+            cells = " | ".join(_cell(row[c], d) for c, _, d in COLUMNS)
+            lines.append(f"| {label} | {lam_text} | {cells} | {_cell(row['train_r_ew'], 3)} |")
+    return "\n".join(lines)
+
+
+def _ewsb_off(row: dict) -> bool:
+    return row.get("ewsb_mode") == "off"
+
+
+def power_accuracy_plot(plan: Plan, agg: dict[str, dict], path: Path) -> None:
+    from .evaluation.plots import scatter_plot
+
+    points = [(key, row["energy_mj"][0], row["success_auc"][0]) for key, row in agg.items()]
+    scatter_plot(points, path, "Study: accuracy vs. estimated energy (tiny model, test split)",
+                 "energy per frame (mJ)", "success AUC (%)", highlight=("baseline",))
+
+
+# ----------------------------------------------------------------------------------------------
+# The whole study
+# ----------------------------------------------------------------------------------------------
+
+
+def full_layer_table(plan: Plan) -> list[dict]:
+    from .accounting import layer_table
+    from .models import build_model
+
+    model = build_model(load_config(plan.full_model).model).eval()
+    return [dataclasses.asdict(row) for row in layer_table(model)]
+
+
+def run_study(folder: Path, output: Path, seeds: int, jobs: int = 1, only: list[str] | None = None,
+              data: Path | None = None, smoke: bool = False) -> dict:
+    from .demo import FULL, SMOKE, make_data
+
+    plan = read_plan(folder)
+    keys = list(plan.variants) if not only else only
+    unknown = [k for k in keys if k not in plan.variants]
+    if unknown:
+        raise StudyError(f"--only: unknown variant(s) {', '.join(unknown)} (have: {', '.join(plan.variants)})")
+    settings = SMOKE if smoke else FULL
+    extra = settings.overrides
+    output.mkdir(parents=True, exist_ok=True)
+    data_root = data if data is not None else make_data(output / "data", settings)
+    needs_scale = any(plan.variants[k].ewsb_lambda == "scaled" for k in keys)
+    lam = calibrated_lambda(dataclasses.replace(plan, overrides=plan.overrides + extra), data_root, output) \
+        if needs_scale else None
+    full_table = full_layer_table(plan)
+    todo = []
+    modes = {}
+    for key in keys:
+        for seed in range(seeds):
+            cfg = variant_config(plan, plan.variants[key], data_root, seed, extra,
+                                 lam["lambda_scaled"] if lam else None)
+            modes[key] = cfg.loss.ewsb.mode
+            todo.append(Job(key, seed, to_dict(cfg), str(output / "runs" / key / f"seed{seed}"), str(data_root),
+                            full_table))
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            results = list(pool.map(run_job, todo))
+    else:
+        results = [run_job(job) for job in todo]
+    agg = aggregate(results)
+    for key, row in agg.items():
+        row["ewsb_mode"] = modes[key]
+    text = format_tables(plan, agg, lam, seeds)
+    blob = {"plan": str(folder / PLAN_FILE), "seeds": seeds, "smoke": smoke, "ewsb_lambda": lam,
+            "variants": agg, "runs": results}
+    write_text_atomic(output / "study.json", json.dumps(blob, indent=1, default=_json_default) + "\n")
+    write_text_atomic(output / "tables.md", text + "\n")
+    power_accuracy_plot(plan, agg, output / "power_accuracy.png")
+    print(text)
+    return blob
+
+
+def _json_default(obj):
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serializable: {type(obj).__name__}")
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    only = [k for k in args.only.split(",") if k] if args.only else None
+    try:
+        run_study(Path(args.config_dir), Path(args.output), args.seeds, args.jobs, only,
+                  Path(args.data) if args.data else None, args.smoke)
+    except StudyError as err:
+        print(f"sbmvtrack study: {err}", file=sys.stderr)
+        return 2
+    return 0
