@@ -3,7 +3,13 @@
 Training ("integer mode") emits S = clip(round(U), 0, D) / D with a straight-through gradient inside
 [0, D]. Inference can instead emit the equivalent binary spike train ("spike mode"): an integer
 activation k becomes k spikes out of D slots, and the following synaptic layer accumulates over the
-binary train (see layers.py). Both modes give the same network output.
+binary train (see layers.py). In exact arithmetic both modes give the same network output; in fp32 the
+two sum in a different order, so a membrane within ~1e-7 of a rounding boundary (x.5) can round the
+other way, and the changed spike feeds every later layer. Measured on the demo's trained tiny model over
+the 177 ground-truth search crops of the synthetic test split (benchmarks/spike_train_flips.py): 11
+frames had any flip, 0.15 % of all spike values differed, 4 frames moved the box by more than 0.5 px
+(at most 3.4 px in the 128-px crop). Integer mode (the tracker's default) is the reference; spike mode
+shows the spike-driven computation and is exact only up to these boundary flips.
 
 With T > 1 timesteps the input is expected as (T*B, ...) and the membrane follows
 U[t] = H[t-1] + X[t], H[t] = beta * (U[t] - S[t] * D); at T = 1 no membrane carries over and the
