@@ -20,7 +20,7 @@ import torch
 from torch import Tensor, nn
 
 from .models.espikeformer import STAGE_OF_PREFIX
-from .models.layers import KeyValueProduct, QueryProduct, SynConv1d, SynConv2d
+from .models.layers import KeyValueProduct, QueryProduct, SynConv1d, SynConv2d, feeder_map
 from .models.neuron import NILIF
 
 
@@ -33,23 +33,6 @@ class LayerCost:
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-def _resolve(owner: str, path: str) -> str:
-    """A `feeds` path is relative to its owning module; a leading '^' makes it relative to the parent."""
-    base = owner
-    while path.startswith("^"):
-        base, path = base.rpartition(".")[0], path[1:]
-    return f"{base}.{path}" if base else path
-
-
-def feeder_map(model: nn.Module) -> dict[str, str | None]:
-    """Synaptic layer name -> the name of the neuron that feeds it, from each module's ``feeds`` list."""
-    mapping: dict[str, str | None] = {}
-    for name, module in model.named_modules():
-        for neuron, layer in getattr(module, "feeds", []):
-            mapping[_resolve(name, layer)] = None if neuron is None else _resolve(name, neuron)
-    return mapping
 
 
 def _dummy_inputs(model: nn.Module, device: torch.device) -> tuple[Tensor, Tensor, Tensor]:

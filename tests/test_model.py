@@ -1,4 +1,5 @@
 import json
+import time
 
 import pytest
 import torch
@@ -80,7 +81,7 @@ def test_checkpoint_loader_reports_missing_and_unexpected(tmp_path):
 def test_backbone_runs_on_plain_image_and_returns_stage_features():
     feats = espikeformer_5m()(torch.zeros(1, 3, 64, 96)).shape
     assert feats == (1, 192, 4, 6)
-    stages = espikeformer_5m().forward_features(torch.zeros(1, 3, 64, 64))
+    stages = espikeformer_5m().forward_stage_outputs(torch.zeros(1, 3, 64, 64))
     assert [f.shape[1:] for f in stages] == [(16, 32, 32), (32, 16, 16), (64, 8, 8), (128, 4, 4), (192, 4, 4)]
 
 
@@ -154,8 +155,10 @@ def test_profile_parameter_counts_match_the_paper(capsys, config, expected):
     assert report["params_total"] == report["params_backbone"] + report["params_head"] + report["params_embeddings"]
 
 
-def test_profile_json_keys(capsys):
+def test_profile_json_keys_and_latency(capsys):
+    start = time.perf_counter()
     assert main(["profile", "configs/sbmvtrack_tiny.yaml", "--json", "--runs", "2"]) == 0
+    wall_ms = 1e3 * (time.perf_counter() - start)
     report = json.loads(capsys.readouterr().out)
     for key in ("params_total", "params_backbone", "params_head", "macs_total", "energy_mj", "avg_firing_rate",
                 "layers"):
@@ -163,4 +166,9 @@ def test_profile_json_keys(capsys):
     assert {"name", "macs", "firing_rate", "energy_mj"} <= set(report["layers"][0])
     assert sum(layer["macs"] for layer in report["layers"]) == report["macs_total"]
     assert abs(sum(layer["energy_mj"] for layer in report["layers"]) - report["energy_mj"]) < 1e-9
-    assert report["model_latency"]["median_ms"] > 0
+    latency = report["model_latency"]
+    assert latency["runs"] == 2  # the --runs asked for, each one timed
+    assert latency["median_ms"] == pytest.approx(latency["mean_ms"])  # the median of two runs is their mean
+    assert 0 < latency["mean_ms"] <= latency["p95_ms"]  # p95 of two runs: the slower one
+    assert latency["runs"] * latency["mean_ms"] < wall_ms  # milliseconds, measured inside this call
+    assert report["model_fps"] == pytest.approx(1e3 / latency["median_ms"])

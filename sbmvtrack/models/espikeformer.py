@@ -235,8 +235,11 @@ class ESpikeFormer(nn.Module):
         outs.append(x)
         return outs
 
-    def forward_features(self, x: Tensor) -> list[Tensor]:
-        """Plain image in, the five stage outputs out (strides 2, 4, 8, 16, 16): for layer-wise comparison."""
+    def forward_stage_outputs(self, x: Tensor) -> list[Tensor]:
+        """Plain image in, the five stage outputs out (strides 2, 4, 8, 16, 16): for layer-wise comparison.
+
+        (Not the tracker's ``SBMVTrack.forward_features``, which returns the per-view token features.)
+        """
         outs = self._conv_stage_outputs(x)
         x = self.downsample3(outs[-1])
         for blk in self.block3:

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from .layers import KeyValueProduct, QueryProduct, SynConv1d, SynConv2d
+from .layers import KeyValueProduct, QueryProduct, SynConv1d, SynConv2d, feeder_map
 from .neuron import NILIF, SpikeTrain
 
 PRECISIONS = ("fp32", "bf16")  # the same names as sbmvtrack.tracking.backend_options
@@ -221,8 +221,6 @@ def _fuse_neurons(model: nn.Module, out_dtype: torch.dtype | None) -> dict[str, 
 @torch.no_grad()
 def _fold_neuron_scales(model: nn.Module, neurons: dict[str, FusedNILIF]) -> None:
     """Move each neuron's 1/D into the weights of the synaptic layers it feeds."""
-    from sbmvtrack.accounting import feeder_map  # accounting imports models: no cycle at import time
-
     from .espikeformer import SDSA
 
     modules = dict(model.named_modules())
@@ -246,8 +244,6 @@ def _to_bf16_synapses(model: nn.Module) -> None:
     Residual sums, the SDSA products and everything the tracker decodes stay fp32; the neurons round
     (exactly, see FusedNILIF.forward) and hand the integers 0..D, exact in bf16, to the next conv.
     """
-    from sbmvtrack.accounting import feeder_map
-
     from .espikeformer import SDSA, ChannelMLP, ConvBlock, Downsample, SepConv
     from .head import SpikingBranch
 
@@ -281,8 +277,6 @@ def fuse_for_inference(model: nn.Module, channels_last: bool = False, inplace: b
     """
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got '{precision}'")
-    from sbmvtrack.accounting import feeder_map
-
     if not inplace:
         model = copy.deepcopy(model)
     if any(isinstance(m, FusedNILIF) for m in model.modules()):

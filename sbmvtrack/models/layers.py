@@ -3,6 +3,10 @@
 In spike mode a layer receives a :class:`SpikeTrain` and accumulates its weights over each binary
 slot (an AC per spike), then divides by D and adds the bias once; this equals the layer applied to
 the integer activation. Each layer class also knows its dense MAC count for the accounting.
+
+Every module that owns synaptic layers declares, in ``feeds``, which neuron feeds each of them;
+:func:`feeder_map` resolves those declarations for the whole network (the layer table, the fused
+network's scale folding and its bf16 casting all read it).
 """
 
 from __future__ import annotations
@@ -114,3 +118,18 @@ def conv_bn(cin: int, cout: int, kernel: int = 1, stride: int = 1, groups: int =
     )
 
 
+def _resolve(owner: str, path: str) -> str:
+    """A `feeds` path is relative to its owning module; a leading '^' makes it relative to the parent."""
+    base = owner
+    while path.startswith("^"):
+        base, path = base.rpartition(".")[0], path[1:]
+    return f"{base}.{path}" if base else path
+
+
+def feeder_map(model: nn.Module) -> dict[str, str | None]:
+    """Synaptic layer name -> the name of the neuron that feeds it, from each module's ``feeds`` list."""
+    mapping: dict[str, str | None] = {}
+    for name, module in model.named_modules():
+        for neuron, layer in getattr(module, "feeds", []):
+            mapping[_resolve(name, layer)] = None if neuron is None else _resolve(name, neuron)
+    return mapping

@@ -77,7 +77,7 @@ class SBMVTrack(nn.Module):
 
     def forward_features(self, z1: Tensor, z2: Tensor, x: Tensor, layouts: list[str] | None = None
                          ) -> dict[str, Tensor]:
-        """Backbone on the RPM canvas; returns the (B, C, n, n) output tokens of z1, z2 and x."""
+        """Backbone on the RPM canvas, no head: the ``features`` dict of :meth:`forward`, region -> (B, C, n, n)."""
         return {r: f.mean(0) for r, f in self._features_time_major(z1, z2, x, layouts).items()}
 
     def forward(self, z1: Tensor, z2: Tensor, x: Tensor, layouts: list[str] | None = None) -> dict:
