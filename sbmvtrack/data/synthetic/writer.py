@@ -1,0 +1,184 @@
+"""Writing the synthetic benchmark: the GOT-10k and UAV123 layouts, the manifest, ``sbmvtrack data synth``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from sbmvtrack.config import write_text_atomic
+from sbmvtrack.lifetime import die_with_parent
+
+from .sequence import SequenceTask, render_sequence
+from .truth import UAV123_ATTRIBUTES
+
+DEFAULT_TRAIN = 40
+DEFAULT_TEST = 8
+TRAIN_FRAMES = 100
+DEFAULT_TEST_FRAMES = 250
+JPEG_QUALITY = 82
+MANIFEST = "synthetic.json"
+PARTIAL = ".synthetic-partial"  # present while a run writes: the folder's content is ours to replace
+EVAL_SPLITS = ("val", "test")  # UAV123 layout, evaluated with the test split's generator settings
+
+
+def write_jpeg(path: str, frame: np.ndarray) -> None:
+    """cv2.imwrite returns False on a full disk; this raises the OSError, naming the file."""
+    ok, data = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    if not ok:
+        raise ValueError(f"cannot encode frame {path} as JPEG")
+    try:
+        with open(path, "wb") as f:
+            f.write(data.tobytes())
+    except OSError as err:
+        raise OSError(err.errno, err.strerror, path) from err
+
+
+def _box_lines(boxes: np.ndarray, fmt: str) -> str:
+    lines = ["NaN,NaN,NaN,NaN" if not np.isfinite(b).all() else ",".join(fmt % v for v in b) for b in boxes]
+    return "\n".join(lines) + "\n"
+
+
+def test_name(index: int) -> str:
+    return f"synth_{index + 1:03d}"
+
+
+def train_name(index: int) -> str:
+    return f"GOT-10k_Train_{index + 1:06d}"
+
+
+def _make_task(out: Path, split: str, index: int, seed: int, frames: int) -> SequenceTask:
+    if split in EVAL_SPLITS:
+        folder = out / split / "data_seq" / "UAV123" / test_name(index)
+        paths = [str(folder / f"{k + 1:06d}.jpg") for k in range(frames)]
+    else:
+        folder = out / "train" / train_name(index)
+        paths = [str(folder / f"{k + 1:08d}.jpg") for k in range(frames)]
+    folder.mkdir(parents=True, exist_ok=True)
+    return SequenceTask(split, index, seed, frames, paths)
+
+
+def write_test_annotations(out: Path, split: str, index: int, result: dict) -> None:
+    anno = out / split / "anno" / "UAV123"
+    name = test_name(index)
+    write_text_atomic(anno / f"{name}.txt", _box_lines(result["truth"].box, "%d"))
+    flags = ",".join(str(int(result["attributes"][k])) for k in UAV123_ATTRIBUTES)
+    write_text_atomic(anno / "att" / f"{name}.txt", flags + "\n")
+
+
+def write_train_annotations(out: Path, index: int, result: dict) -> None:
+    folder = out / "train" / train_name(index)
+    truth = result["truth"]
+    absent = ~np.isfinite(truth.box[:, 0])
+    cover = np.where(absent, 0, np.clip(np.ceil(truth.unoccluded * 8), 1, 8)).astype(int)
+    cut = (truth.in_frame < 0.999) & ~absent
+    write_text_atomic(folder / "groundtruth.txt", _box_lines(truth.box, "%.4f"))
+    write_text_atomic(folder / "absence.label", "".join(f"{int(a)}\n" for a in absent))
+    write_text_atomic(folder / "cover.label", "".join(f"{c}\n" for c in cover))
+    write_text_atomic(folder / "cut_by_image.label", "".join(f"{int(c)}\n" for c in cut))
+    w, h = result["size"]
+    # The real files' line order: OSTrack's GOT-10k reader takes object_class from line index 5.
+    write_text_atomic(folder / "meta_info.ini", (
+        "[METAINFO]\nurl: synthetic\nbegin: 00:00:00\nend: 00:00:00\nanno_fps: 10Hz\n"
+        "object_class: synthetic target\nmotion_class: moving\nmajor_class: synthetic\nroot_class: object\n"
+        f"motion_adverb: smoothly\nresolution: ({w}, {h})\n"))
+
+
+def _run_task(args: tuple[str, SequenceTask]) -> tuple[str, int, dict]:
+    out, task = args
+    result = render_sequence(task, write_jpeg)
+    if task.split in EVAL_SPLITS:
+        write_test_annotations(Path(out), task.split, task.index, result)
+    else:
+        write_train_annotations(Path(out), task.index, result)
+    return task.split, task.index, {"size": list(result["size"]), "frames": task.frames,
+                                    "absent": int((~np.isfinite(result["truth"].box[:, 0])).sum()),
+                                    "attributes": result["attributes"]}
+
+
+def _prepare_out(out: Path) -> None:
+    """Make ``out`` ready; only this tool's output (a finished set with its manifest, or an unfinished
+    run's, marked by PARTIAL) is ever replaced."""
+    existing = [p for p in (out / "train", *(out / s for s in EVAL_SPLITS)) if p.exists() and any(p.iterdir())]
+    ours = (out / MANIFEST).is_file() or (out / PARTIAL).is_file()
+    if existing and not ours:
+        raise FileExistsError(f"{out} already holds {existing[0].name}/ and is not a synthetic set "
+                              f"(no {MANIFEST}); choose an empty or new folder")
+    if existing and not (out / MANIFEST).is_file():
+        print(f"note: {out} holds the unfinished output of an earlier run; replacing it", file=sys.stderr)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / PARTIAL, "sbmvtrack data synth is writing this folder\n")
+    (out / MANIFEST).unlink(missing_ok=True)  # the set is unfinished from now on
+    for p in existing:
+        shutil.rmtree(p)
+
+
+def generate_synthetic(out: Path, n_train: int = DEFAULT_TRAIN, n_test: int = DEFAULT_TEST, seed: int = 0,
+                       frames: int | None = None, train_frames: int = TRAIN_FRAMES,
+                       workers: int | None = None, n_val: int = 0) -> dict:
+    """Write the synthetic benchmark under ``out`` (layout in the module docstring); return its manifest.
+
+    ``frames`` is the length of each test sequence (default 250); training sequences have
+    ``train_frames`` frames. ``n_val`` validation sequences (``OUT/val``, UAV123 layout) are drawn with
+    the test split's settings from a random stream of their own, for choosing tracker settings.
+    ``workers`` processes render sequences in parallel (default: up to 2).
+    """
+    out = Path(out)
+    test_frames = frames or DEFAULT_TEST_FRAMES
+    if min(n_train, n_test, n_val) < 0 or test_frames < 2 or train_frames < 2:
+        raise ValueError("need n_train, n_val, n_test >= 0 and at least 2 frames per sequence")
+    _prepare_out(out)
+    tasks = [_make_task(out, "train", i, seed, train_frames) for i in range(n_train)]
+    tasks += [_make_task(out, "val", i, seed, test_frames) for i in range(n_val)]
+    tasks += [_make_task(out, "test", i, seed, test_frames) for i in range(n_test)]
+    workers = workers or min(2, os.cpu_count() or 1)
+    start = time.perf_counter()
+    jobs = [(str(out), t) for t in tasks]
+    if workers > 1 and len(tasks) > 1:
+        with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
+            results = list(pool.map(_run_task, jobs))
+    else:
+        results = [_run_task(j) for j in jobs]
+    if n_train:
+        write_text_atomic(out / "train" / "list.txt", "".join(f"{train_name(i)}\n" for i in range(n_train)))
+    manifest = {
+        "generator": "sbmvtrack.data.synthetic", "seed": seed,
+        "train": {"layout": "GOT-10k", "dataset": "synthetic_train", "root": str(out), "sequences": n_train,
+                  "frames": train_frames},
+        "test": {"layout": "UAV123", "dataset": "synthetic", "root": str(out / "test"), "sequences": n_test,
+                 "frames": test_frames},
+        "val": {"layout": "UAV123", "dataset": "synthetic", "root": str(out / "val"), "sequences": n_val,
+                "frames": test_frames},
+        "sequences": {f"{split}/{train_name(i) if split == 'train' else test_name(i)}": info
+                      for split, i, info in results},
+    }
+    write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=1) + "\n")
+    (out / PARTIAL).unlink(missing_ok=True)
+    manifest["seconds"] = round(time.perf_counter() - start, 2)
+    return manifest
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    """`sbmvtrack data synth OUT [--train N] [--test M] [--seed S] [--frames F]`."""
+    n_train = DEFAULT_TRAIN if args.train is None else args.train
+    n_test = DEFAULT_TEST if args.test is None else args.test
+    from sbmvtrack.preflight import check_output_dir
+
+    check_output_dir(args.out, "OUT")
+    try:
+        manifest = generate_synthetic(Path(args.out), n_train, n_test, args.seed, args.frames)
+    except (FileExistsError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"wrote {n_train} training sequences ({manifest['train']['frames']} frames, GOT-10k layout) to "
+          f"{Path(args.out) / 'train'} and {n_test} test sequences ({manifest['test']['frames']} frames, "
+          f"UAV123 layout, dataset 'synthetic') to {Path(args.out) / 'test'} in {manifest['seconds']} s")
+    return 0
