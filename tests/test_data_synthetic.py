@@ -30,10 +30,12 @@ def test_deterministic_for_a_seed(synth, tmp_path):
     again = tmp_path / "again"
     generate_synthetic(again, n_train=2, n_test=6, seed=3, frames=60, train_frames=16, workers=1)
     assert digest(synth) == digest(again)  # whatever the number of worker processes
-    other = tmp_path / "other"
-    generate_synthetic(other, n_train=2, n_test=6, seed=4, frames=60, train_frames=16, workers=1)
-    a, b = digest(synth), digest(other)
-    assert a.keys() == b.keys() and a != b
+    other = tmp_path / "other"  # another seed: one sequence is enough to see every frame change
+    generate_synthetic(other, n_train=0, n_test=1, seed=4, frames=60, workers=1)
+    theirs = digest(other / "test")
+    ours = {name: sha for name, sha in digest(synth / "test").items() if name in theirs}
+    assert ours.keys() == theirs.keys()
+    assert all(ours[name] != theirs[name] for name in theirs if name.endswith(".jpg"))
 
 
 def test_uav123_layout_reader_reads_the_test_set(synth):
@@ -77,9 +79,10 @@ def test_boxes_sit_on_the_saturated_target_and_the_target_moves(synth):
         assert np.mean(inside) > np.mean(outside) + 30  # targets are far more saturated than the ground
         b = seq.boxes[seq.visible]
         centres = b[:, :2] + b[:, 2:] / 2
-        assert np.linalg.norm(centres[-1] - centres[0]) > 0 or len(b) < 10
+        # the target travels: it gets at least two of its own sizes away from where it started
+        assert np.linalg.norm(centres - centres[0], axis=1).max() > 2 * b[:, 2:].mean()
         step = np.linalg.norm(np.diff(centres, axis=0), axis=1)
-        assert np.median(step) < 0.5 * b[:, 2:].max()  # smooth, learnable motion
+        assert 1.0 <= np.median(step) < 0.5 * b[:, 2:].max()  # it moves on most frames, smoothly (learnable)
         static_iou.append(iou(seq.boxes[0], seq.boxes[seq.visible]).mean())
     assert np.mean(static_iou) < 0.35  # a box that stays where it started scores low
 
@@ -96,8 +99,9 @@ def test_cli_synth_and_refusing_a_foreign_folder(tmp_path, capsys):
     assert main(["data", "synth", str(out), "--train", "1", "--test", "1", "--frames", "12"]) == 0
     assert "UAV123 layout" in capsys.readouterr().out
     assert len(build_dataset("synthetic", out / "test")[0]) == 12
-    assert main(["data", "synth", str(out), "--train", "1", "--test", "1", "--frames", "14"]) == 0  # regenerates
+    assert main(["data", "synth", str(out), "--train", "0", "--test", "1", "--frames", "14"]) == 0  # regenerates
     assert len(build_dataset("synthetic", out / "test")[0]) == 14
+    assert not (out / "train").exists()  # the whole earlier set was replaced
     foreign = tmp_path / "foreign"
     (foreign / "test").mkdir(parents=True)
     (foreign / "test" / "mine.txt").write_text("keep me")

@@ -18,6 +18,8 @@ from sbmvtrack.losses.mvtm import (
     tap_weights,
     target_aware_pool,
 )
+from sbmvtrack.losses.objective import build_objective
+from sbmvtrack.models import build_model
 
 
 def _expected_fraction(side: int) -> float:
@@ -116,12 +118,30 @@ def test_tap_pooling_is_weighted_average():
     assert torch.allclose(target_aware_pool(constant, boxes[:1]), torch.full((1, 5), 3.0))
 
 
-def test_projection_head_shape_and_structure():
+def test_projection_head_is_a_nonlinear_mlp_that_the_mvtm_losses_train():
+    torch.manual_seed(0)
     head = ProjectionHead(64, 32, 16)
     assert head(torch.randn(3, 64)).shape == (3, 16)
-    assert [type(m).__name__ for m in head.children()] == ["Linear", "Linear"]
-    x = torch.randn(1, 64)
-    assert torch.allclose(head(x), head.fc2(torch.relu(head.fc1(x))))
+    assert (head.fc1.in_features, head.fc1.out_features, head.fc2.in_features) == (64, 32, 32)
+    a, b = torch.randn(2, 1, 64)
+    affine_gap = head(a + b) + head(torch.zeros(1, 64)) - head(a) - head(b)  # zero for any affine map
+    assert affine_gap.abs().max() > 1e-3
+    clean = {v: head(torch.randn(4, 64)) for v in VIEWS}
+    masked = {v: head(torch.randn(4, 64)) for v in VIEWS}
+    (rec_loss(masked, clean) + con_loss(clean)).backward()
+    for layer in (head.fc1, head.fc2):
+        assert layer.weight.grad is not None and layer.weight.grad.abs().sum() > 0
+
+
+def test_projection_head_lives_on_the_objective_not_on_the_model(tiny_cfg):
+    tiny_cfg.loss.mvtm.mode = "both"
+    model = build_model(tiny_cfg.model)
+    objective = build_objective(tiny_cfg.loss, model)
+    assert isinstance(objective.proj, ProjectionHead)
+    assert objective.proj.fc1.in_features == model.feature_dim  # it embeds the backbone's pooled features
+    assert objective.proj.fc2.out_features == tiny_cfg.loss.mvtm.proj_dim
+    assert not any(isinstance(m, ProjectionHead) for m in model.modules())
+    assert not any("proj." in key for key in model.state_dict())  # inference checkpoints never carry it
 
 
 def test_rec_loss_zero_for_identical_embeddings_and_scale_invariant():

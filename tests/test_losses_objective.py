@@ -33,13 +33,20 @@ def make_batch(cfg, batch: int = 2, seed: int = 0) -> dict:
 
 
 @pytest.fixture(scope="module")
-def tiny():
+def pristine_tiny():
     from sbmvtrack.config import load_config
 
     cfg = load_config("configs/sbmvtrack_tiny.yaml")
     torch.manual_seed(0)
     model = build_model(cfg.model).train()
     return cfg, model
+
+
+@pytest.fixture
+def tiny(pristine_tiny):
+    """A fresh copy per test: training-mode forwards move BN statistics, backward passes leave gradients."""
+    cfg, model = pristine_tiny
+    return copy.deepcopy(cfg), copy.deepcopy(model)
 
 
 def _objective(cfg, model, ewsb="full", mvtm="both", **mvtm_fields):
@@ -62,7 +69,6 @@ def _run(objective, model, batch, seed: int = 3):
 def test_full_forward_backward_on_tiny_config(tiny):
     cfg, model = tiny
     obj = _objective(cfg, model)
-    model.zero_grad()
     loss, stats = _run(obj, model, make_batch(cfg))
     loss.backward()
     assert set(stats) == set(STAT_KEYS) and all(isinstance(v, float) for v in stats.values())
@@ -119,8 +125,7 @@ def test_each_mode_changes_exactly_its_terms(tiny):
 
 
 def test_r_ew_and_l_sat_match_recorded_spikes(tiny):
-    cfg, base = tiny
-    model = copy.deepcopy(base)
+    cfg, model = tiny
     model.rpm.train_layout = "row_top"  # pin the layout so that the reference pass below matches
     batch = make_batch(cfg, seed=2)
     obj = _objective(cfg, model, "full", "off")
@@ -210,8 +215,7 @@ def _r_ew_steps(cfg, model, r_tar: float, steps: int) -> list[float]:
 
 @pytest.mark.parametrize("direction", ["from_above", "from_below"])
 def test_optimizer_steps_move_r_ew_toward_target(tiny, direction):
-    cfg, base = tiny
-    model = copy.deepcopy(base)
+    cfg, model = tiny
     start = _r_ew_steps(cfg, copy.deepcopy(model), 0.5, 0)[0]
     r_tar = start - 0.05 if direction == "from_above" else start + 0.05
     history = _r_ew_steps(cfg, model, r_tar, steps=5)
@@ -255,7 +259,6 @@ def test_mvtm_stop_gradient_keeps_the_loss_and_changes_the_gradient(tiny):
         loss, stats[stop] = _run(_objective(cfg, model, "off", "con", stop_grad=stop), model, batch)
         loss.backward()
         grads[stop] = torch.cat([p.grad.flatten() for p in model.backbone.parameters() if p.grad is not None])
-    model.zero_grad()
     assert stats["anchor"]["loss"] == pytest.approx(stats["none"]["loss"], rel=1e-6)
     assert stats["none"]["mvtm_spread"] > 0
     assert not torch.allclose(grads["anchor"], grads["none"])

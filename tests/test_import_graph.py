@@ -1,0 +1,212 @@
+"""The import graph between sbmvtrack's packages: no cycle, and every import in the pipeline's direction.
+
+Nodes are the subpackages (``models``, ``losses``, ``data``, ``training``, ``tracking``, ``evaluation``)
+and the top-level modules (``config``, ``cli``, ...). Every ``import`` statement counts, function-level
+ones included, read with :mod:`ast` (nothing is imported). ``ALLOWED`` is the intended direction of
+docs/architecture.md written out: models -> losses -> data -> training and models -> tracking ->
+evaluation, the foundation modules below everything, the commands on top.
+"""
+
+from __future__ import annotations
+
+import ast
+import functools
+import re
+from collections import defaultdict
+from pathlib import Path
+
+import sbmvtrack
+
+ROOT = Path(sbmvtrack.__file__).parent
+PACKAGE = "sbmvtrack"
+
+_FOUNDATION = {"fileio", "lifetime", "runtime", "config", "preflight", "paths", "timing"}
+_MODEL_LEVEL = _FOUNDATION | {"models", "accounting", "energy", "checkpoint"}
+_BELOW_COMMANDS = _MODEL_LEVEL | {"losses", "data", "training", "tracking", "evaluation"}
+_COMMANDS = {"profile", "export", "demo", "study", "cli"}
+
+# node -> the nodes it may import. A node missing here fails the test: a new module gets its place.
+# Inside the foundation and inside the model level the order is left to the cycle check.
+ALLOWED: dict[str, set[str]] = {
+    "sbmvtrack": set(),  # the package's __init__: the version only
+    # foundation: imported by everything, imports none of the packages
+    **{name: _FOUNDATION - {name} for name in _FOUNDATION},
+    # model level: the network, and what reads it without training it; models imports none of the others
+    "models": _FOUNDATION,
+    **{name: _MODEL_LEVEL - {name} for name in ("accounting", "energy", "checkpoint")},
+    # learning: models -> losses -> data -> training (data needs nothing from losses)
+    "losses": _MODEL_LEVEL,
+    "data": _FOUNDATION,
+    "training": _MODEL_LEVEL | {"losses", "data"},
+    # inference and scoring: models -> tracking -> evaluation (neither imports training)
+    "tracking": _MODEL_LEVEL | {"data"},
+    "evaluation": _MODEL_LEVEL | {"data", "tracking"},
+    # commands, on top (the cycle check still applies among them)
+    "profile": _MODEL_LEVEL | {"tracking"},
+    "export": _MODEL_LEVEL | {"tracking"},
+    "demo": _BELOW_COMMANDS | (_COMMANDS - {"demo", "study"}),
+    "study": _BELOW_COMMANDS | (_COMMANDS - {"study"}),
+    "cli": _BELOW_COMMANDS | _COMMANDS | {"sbmvtrack"},
+}
+
+_MODULE_NAME = re.compile(rf"^{PACKAGE}(\.\w+)+(:\w+)?$")
+
+
+def _module_of(path: Path) -> str:
+    parts = path.relative_to(ROOT.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {_module_of(p): p for p in sorted(ROOT.rglob("*.py"))}
+
+
+def node_of(module: str) -> str:
+    """'sbmvtrack.models.fuse' -> 'models', 'sbmvtrack.config' -> 'config', 'sbmvtrack' -> 'sbmvtrack'."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else parts[0]
+
+
+def _known(module: str) -> str:
+    """The longest prefix of a dotted name that is one of the package's modules (the rest is an attribute)."""
+    while module not in MODULES and "." in module:
+        module = module.rpartition(".")[0]
+    return module
+
+
+def _imported(node: ast.Import | ast.ImportFrom, module: str, is_package: bool) -> list[str]:
+    """The modules one import statement in ``module`` reads (relative imports resolved)."""
+    if isinstance(node, ast.Import):
+        return [_known(alias.name) for alias in node.names]
+    base = node.module or ""
+    if node.level:
+        here = module.split(".") if is_package else module.split(".")[:-1]
+        anchor = ".".join(here[: len(here) - node.level + 1])
+        base = f"{anchor}.{base}" if base else anchor
+    return [_known(f"{base}.{alias.name}") for alias in node.names]
+
+
+def import_targets(tree: ast.AST, module: str, is_package: bool = False) -> list[tuple[int, str]]:
+    """(line, imported module) of every import statement anywhere in ``tree``, function bodies included."""
+    found = {(node.lineno, target) for node in ast.walk(tree) if isinstance(node, (ast.Import, ast.ImportFrom))
+             for target in _imported(node, module, is_package)}
+    return sorted(found)
+
+
+Edge = tuple[str, str]
+
+
+@functools.cache
+def _parse(path: Path) -> ast.AST:
+    return ast.parse(path.read_text(encoding="utf-8"), str(path))
+
+
+@functools.cache
+def static_edges() -> dict[Edge, list[str]]:
+    """(importer node, imported node) -> 'file:line imports module' of each import between two nodes."""
+    edges: dict[Edge, list[str]] = defaultdict(list)
+    for module, path in MODULES.items():
+        for line, target in import_targets(_parse(path), module, path.name == "__init__.py"):
+            if target.split(".")[0] == PACKAGE and node_of(target) != node_of(module):
+                where = f"{path.relative_to(ROOT.parent)}:{line} imports {target}"
+                edges[node_of(module), node_of(target)].append(where)
+    return edges
+
+
+@functools.cache
+def named_edges() -> dict[Edge, list[str]]:
+    """Modules named by a string literal ('sbmvtrack.x.y' or 'sbmvtrack.x.y:attr', for importlib): lazy
+    imports that the import statements do not show."""
+    edges: dict[Edge, list[str]] = defaultdict(list)
+    for module, path in MODULES.items():
+        for node in ast.walk(_parse(path)):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and _MODULE_NAME.match(node.value):
+                target = node.value.partition(":")[0]
+                if target in MODULES and node_of(target) != node_of(module):
+                    where = f"{path.relative_to(ROOT.parent)}:{node.lineno} names '{node.value}'"
+                    edges[node_of(module), node_of(target)].append(where)
+    return edges
+
+
+def _reachable(graph: dict[str, set[str]], start: str) -> set[str]:
+    seen, todo = set(), [start]
+    while todo:
+        for nxt in graph.get(todo.pop(), ()):
+            if nxt not in seen:
+                seen.add(nxt)
+                todo.append(nxt)
+    return seen
+
+
+def _shortest_cycle(graph: dict[str, set[str]], start: str) -> list[str]:
+    """start -> ... -> start, breadth first."""
+    paths, seen = [[start]], {start}
+    while paths:
+        path = paths.pop(0)
+        for nxt in sorted(graph.get(path[-1], ())):
+            if nxt == start:
+                return path + [start]
+            if nxt not in seen:
+                seen.add(nxt)
+                paths.append(path + [nxt])
+    return []
+
+
+def cycle_groups(edges: dict[Edge, list[str]]) -> list[tuple[set[str], list[str]]]:
+    """Each group of mutually dependent nodes (a strongly connected component), with its shortest cycle
+    through the group's first node."""
+    graph: dict[str, set[str]] = defaultdict(set)
+    for a, b in edges:
+        graph[a].add(b)
+    reach = {n: _reachable(graph, n) for n in list(graph)}
+    found, covered = [], set()
+    for n in sorted(graph):
+        if n in reach[n] and n not in covered:
+            group = {m for m in reach[n] if n in reach.get(m, set())}
+            covered |= group
+            found.append((group, _shortest_cycle(graph, n)))
+    return found
+
+
+def _describe(edge_list: list[Edge], edges: dict[Edge, list[str]]) -> str:
+    return "\n".join(f"  {a} -> {b}:\n" + "\n".join(f"      {w}" for w in edges[a, b]) for a, b in edge_list)
+
+
+def _describe_group(group: set[str], cycle: list[str], edges: dict[Edge, list[str]]) -> str:
+    inside = sorted(e for e in edges if e[0] in group and e[1] in group)
+    return f"{' -> '.join(cycle)} (all edges among {', '.join(sorted(group))}):\n" + _describe(inside, edges)
+
+
+def test_every_module_has_a_place_in_the_layers():
+    unplaced = sorted({node_of(m) for m in MODULES} - set(ALLOWED))
+    assert not unplaced, f"add {unplaced} to ALLOWED in {Path(__file__).name} (which nodes may each import)"
+
+
+def test_no_import_cycle_between_packages():
+    edges = static_edges()
+    found = cycle_groups(edges)
+    report = "\n".join(_describe_group(group, cycle, edges) for group, cycle in found)
+    assert not found, "import cycles between packages:\n" + report
+
+
+def test_imports_follow_the_pipeline_direction():
+    edges = static_edges()
+    forbidden = sorted(e for e in edges if e[1] not in ALLOWED.get(e[0], set()))
+    assert not forbidden, "imports against the layer direction (ALLOWED):\n" + _describe(forbidden, edges)
+
+
+def test_modules_named_for_a_lazy_import_follow_the_pipeline_direction():
+    edges = named_edges()
+    forbidden = sorted(e for e in edges if e[1] not in ALLOWED.get(e[0], set()))
+    assert not forbidden, "modules named by string against the layer direction:\n" + _describe(forbidden, edges)
+
+
+def test_the_graph_reader_sees_relative_function_level_and_named_imports():
+    source = "import torch\nfrom .. import config\n\ndef f():\n    from ..models.fuse import fuse_for_inference\n"
+    assert import_targets(ast.parse(source), "sbmvtrack.data.loader") == [
+        (1, "torch"), (2, "sbmvtrack.config"), (5, "sbmvtrack.models.fuse")]
+    assert import_targets(ast.parse("from .writer import MANIFEST"), "sbmvtrack.data.synthetic", True) == [
+        (1, "sbmvtrack.data.synthetic.writer")]
+    assert ("training", "losses") in static_edges()
+    assert any("cmd_synth" in w for w in named_edges()["cli", "data"])  # 'sbmvtrack.data.synthetic:cmd_synth'
+    graph = {("a", "b"): [], ("b", "c"): [], ("c", "a"): [], ("c", "d"): [], ("d", "e"): []}
+    assert cycle_groups(graph) == [({"a", "b", "c"}, ["a", "b", "c", "a"])]
