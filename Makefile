@@ -3,7 +3,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sbmvtrack-installed
 
-.PHONY: demo readme-demo test lint bench clean
+.PHONY: demo readme-demo study publish-study test lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -22,6 +22,15 @@ demo: $(STAMP)
 # a finished runs/demo (keeping that run's phase times), else runs the demo first.
 readme-demo: $(STAMP)
 	$(VENV)/bin/sbmvtrack demo --output runs/demo --readme README.md
+
+# The CPU-scale ablation study (configs/ablations/study.yaml; ~1 h on 2 cores); writes only under runs/study/.
+study: $(STAMP)
+	$(VENV)/bin/sbmvtrack study configs/ablations --output runs/study --seeds 2 --jobs 2
+
+# Maintainers: publish a finished study's tables, JSON and plot into docs/study/.
+publish-study:
+	test -f runs/study/study.json || { echo "no finished study in runs/study: run 'make study' first"; exit 2; }
+	cp runs/study/tables.md runs/study/study.json runs/study/power_accuracy.png runs/study/ewsb_lambda.json docs/study/
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -5,7 +5,9 @@ Both modes compute the same sums in exact arithmetic (a layer fed k/D accumulate
 binary slots), but in fp32 the summation order differs, so a membrane within ~1e-7 of a rounding boundary
 (x.5) can round the other way; the changed spike then feeds every later layer.
 
-    python benchmarks/spike_train_flips.py --checkpoint RUN/train/model_final.pt --root DATA/test
+    python benchmarks/spike_train_flips.py [--checkpoint RUN/train/model_final.pt --root DATA/test]
+
+(default: the model and the test split of a finished `make demo`, under runs/demo)
 
 Inputs: for every sequence of the (UAV123-layout synthetic) split, the first frame's template and the search
 crop centred on the ground truth of every ``--stride``-th frame, i.e. the network's real operating inputs
@@ -16,6 +18,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+from pathlib import Path
 
 from sbmvtrack.runtime import apply_policy, set_wait_policy
 
@@ -93,10 +97,12 @@ def measure(checkpoint: str, root: str, stride: int) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--checkpoint", required=True)
-    p.add_argument("--root", required=True, help="a synthetic split folder (UAV123 layout)")
+    p.add_argument("--checkpoint", default="runs/demo/train/model_final.pt")
+    p.add_argument("--root", default="runs/demo/data/test", help="a synthetic split folder (UAV123 layout)")
     p.add_argument("--stride", type=int, default=10)
     args = p.parse_args()
+    if not Path(args.checkpoint).is_file():
+        sys.exit(f"spike_train_flips: no checkpoint {args.checkpoint} (run `make demo` first, or pass --checkpoint)")
     apply_policy(1)
     print(json.dumps(measure(args.checkpoint, args.root, args.stride), indent=1))
 

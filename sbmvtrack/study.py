@@ -357,26 +357,27 @@ def _cell(value: tuple[float, float] | None, digits: int) -> str:
 
 
 def format_tables(plan: Plan, agg: dict[str, dict], lam: dict | None, seeds: int) -> str:
-    head = "| row | lambda_EWSB | " + " | ".join(c[1] for c in COLUMNS) + " | train r_ew (last log) |"
-    lines = [f"Mean ± sample s.d. over {seeds} seeds; held-out synthetic **test** split; energy per frame "
-             "(tiny: the trained model; full: the paper's 10M configuration at the tiny model's measured rates)."]
+    head = "| row | lambda_EWSB | seeds | " + " | ".join(c[1] for c in COLUMNS) + " | train r_ew (last log) |"
+    lines = [f"Mean ± sample s.d. over the seeds of each row ({seeds} unless the row says otherwise); held-out "
+             "synthetic **test** split; energy per frame (tiny: the trained model; full: the paper's 10M "
+             "configuration at the tiny model's measured rates)."]
     if lam:
         lines.append(f"Scaled lambda_EWSB = {lam['lambda_scaled']:.4g}: at step 0 its gradient norm is "
                      f"{lam['fraction']:g} x the tracking loss's ({lam['grad_norm_ewsb']:.4g} vs "
                      f"{lam['grad_norm_track']:.4g} at lambda 1; {lam['calibrated_on']}); paper lambda_EWSB = "
                      f"{lam['lambda_paper']:g}.")
     for table in plan.tables:
-        lines += ["", f"### {table.title}", "", head, "|" + "---|" * (len(COLUMNS) + 3)]
+        lines += ["", f"### {table.title}", "", head, "|" + "---|" * (len(COLUMNS) + 4)]
         for label, key in table.rows:
             row = agg.get(key)
             if row is None:
-                lines.append(f"| {label} | (not run) |" + " |" * (len(COLUMNS) + 1))
+                lines.append(f"| {label} | (not run) |" + " |" * (len(COLUMNS) + 2))
                 continue
             variant = plan.variants[key]
             weight = row["ewsb_weight"]
             lam_text = "off" if _ewsb_off(row) else f"{weight:.4g} ({variant.ewsb_lambda})"
             cells = " | ".join(_cell(row[c], d) for c, _, d in COLUMNS)
-            lines.append(f"| {label} | {lam_text} | {cells} | {_cell(row['train_r_ew'], 3)} |")
+            lines.append(f"| {label} | {lam_text} | {len(row['seeds'])} | {cells} | {_cell(row['train_r_ew'], 3)} |")
     return "\n".join(lines)
 
 

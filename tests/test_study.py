@@ -43,7 +43,7 @@ def test_study_writes_one_table_per_paper_table_with_every_run(study):
     lam = blob["ewsb_lambda"]
     assert lam["lambda_scaled"] == pytest.approx(lam["fraction"] * lam["grad_norm_track"] / lam["grad_norm_ewsb"])
     assert blob["variants"]["ewsb"]["ewsb_weight"] == pytest.approx(lam["lambda_scaled"])
-    assert "| baseline | off |" in text
+    assert "| baseline | off | 2 |" in text
 
 
 def test_r_ew_and_saturation_are_logged_with_ewsb_off(study):
