@@ -129,7 +129,7 @@ def test_r_ew_and_l_sat_match_recorded_spikes(tiny):
     model.rpm.train_layout = "row_top"  # pin the layout so that the reference pass below matches
     batch = make_batch(cfg, seed=2)
     obj = _objective(cfg, model, "full", "off")
-    plain_sat = {"sat": lambda s: torch.sigmoid(10.0 * (s - 0.9))}  # element-wise Eq. 7, alpha 10, tau 0.9
+    plain_sat = {"sat": lambda s: torch.sigmoid(10.0 * (s - 0.9))}  # element-wise Eq. 14, alpha 10, tau 0.9
     with torch.no_grad():
         _, stats = _run(obj, model, batch)
         with SpikeRecorder(model, stats=plain_sat) as rec:

@@ -1,4 +1,4 @@
-"""Energy-Weighted Spike Budgeting (EWSB, Eqs. 5-8).
+"""Energy-Weighted Spike Budgeting (EWSB, Sec. 3.3, Eqs. 12-15).
 
     r_l      = mean(S_l)                       (normalized 0..1 scale, from the differentiable SpikeRecorder)
     omega_l  = C_l / sum_j C_j
@@ -7,7 +7,7 @@
     L_sat    = sum_l (omega_l / N_l) sum_i sigmoid(alpha (S_{l,i} - tau_sat))
     L_EWSB   = lambda_budget L_budget + lambda_sat L_sat
 
-Which neurons form L in Eq. 5: every NI-LIF neuron of the inference network (backbone and head) that
+Which neurons form L in Eq. 12: every NI-LIF neuron of the inference network (backbone and head) that
 feeds at least one synaptic layer, i.e. every neuron that ``accounting.neuron_costs(layer_table(model))``
 lists with C_l > 0. C_l is the dense MACs (per frame) of all the synaptic layers that neuron feeds,
 attention products included, exactly the quantity that multiplies r_l in the energy estimate, so r_ew is
@@ -26,7 +26,7 @@ Modes (Table 3):
 - ``full``: energy weights, budget and saturation terms.
 
 Monitoring, in every mode (so runs with and without EWSB compare from their logs): ``r_ew`` is always the
-energy-weighted rate of Eq. 6 and ``saturation`` always Eq. 7's energy-weighted saturation statistic. Where
+energy-weighted rate of Eq. 12 and ``saturation`` always Eq. 14's energy-weighted saturation statistic. Where
 the loss does not use them (EWSB off, or L_sat outside ``full``) they are computed from a non-differentiable
 recording of the same clean branch, so they add no gradient.
 """
@@ -82,7 +82,7 @@ def saturation_fn(alpha: float, tau: float) -> Callable[[Tensor], Tensor]:
     """The recorder statistic of L_sat: S -> sum_i sigmoid(alpha (S_i - tau)), as a 0-d tensor.
 
     The SpikeRecorder sums ``fn(S)`` and divides by the element count N_l, so returning the sum (whose
-    own sum is itself) yields (1/N_l) sum_i sigmoid(alpha (S_{l,i} - tau)) per neuron, as Eq. 7 needs.
+    own sum is itself) yields (1/N_l) sum_i sigmoid(alpha (S_{l,i} - tau)) per neuron, as Eq. 14 needs.
     """
 
     def sat(s: Tensor) -> Tensor:
@@ -96,8 +96,8 @@ class EWSBTerms:
     total: Tensor
     budget: Tensor
     sat: Tensor  # the L_sat loss term (0 outside full mode)
-    r_ew: Tensor  # Eq. 6, energy-weighted, in every mode
-    saturation: Tensor  # Eq. 7's statistic, energy-weighted, in every mode
+    r_ew: Tensor  # Eq. 12, energy-weighted, in every mode
+    saturation: Tensor  # Eq. 14's statistic, energy-weighted, in every mode
 
 
 class EWSBLoss:
@@ -125,7 +125,7 @@ class EWSBLoss:
         return {"sat": saturation_fn(self.cfg.alpha, self.cfg.tau_sat)}
 
     def r_ew(self, rates: Mapping[str, Tensor]) -> Tensor:
-        """Eq. 6: the energy-weighted firing rate."""
+        """Eq. 12: the energy-weighted firing rate."""
         return _weighted_sum(self.energy_weights, rates, "rate")
 
     def __call__(self, rates: Mapping[str, Tensor], sat: Mapping[str, Tensor] | None = None) -> EWSBTerms:

@@ -1,4 +1,4 @@
-"""Masked Multi-View Target Modeling (MVTM, Eqs. 9-12): Cox masks, Target-Aware Pooling, projection head.
+"""Masked Multi-View Target Modeling (MVTM, Sec. 3.4, Eqs. 16-19): Cox masks, Target-Aware Pooling, projection head.
 
 Everything here is training-only: the objective owns the projection head and builds the masked views;
 the inference model has none of it.
@@ -28,7 +28,7 @@ the clean branch (only the image content differs), shared weights, no head. It r
 running-statistics updates switched off (batch statistics are still used, as in any training pass), so the
 inference model's BN statistics only ever see clean images.
 
-Target-Aware Pooling (Eq. 10): A_{i,p} is a Gaussian centred on view i's target box centre with per-axis
+Target-Aware Pooling (Eq. 16): A_{i,p} is a Gaussian centred on view i's target box centre with per-axis
 std = ``tap_sigma`` * box w, h (default 1/4: +-2 std spans the box), floored at half a token so tiny targets
 still spread over the token grid; it is normalized to sum 1 over the view's tokens (computed as a softmax of
 the log-Gaussian, so it never divides by 0).
@@ -160,7 +160,7 @@ def tap_weights(boxes_xywh: Tensor, grid_h: int, grid_w: int, sigma_factor: floa
 
 
 def target_aware_pool(features: Tensor, boxes_xywh: Tensor, sigma_factor: float = 0.25) -> Tensor:
-    """Eq. 10: (B, C, h, w) features -> (B, C) target-weighted average."""
+    """Eq. 16: (B, C, h, w) features -> (B, C) target-weighted average."""
     b, c, h, w = features.shape
     a = tap_weights(boxes_xywh, h, w, sigma_factor).to(features.dtype)
     return torch.einsum("bcp,bp->bc", features.flatten(2), a)
@@ -189,12 +189,12 @@ def _sq_dist(a: Tensor, b: Tensor) -> Tensor:
 
 
 def rec_loss(q_masked: Mapping[str, Tensor], q_clean: Mapping[str, Tensor], stop_clean: bool = False) -> Tensor:
-    """Eq. 11: mean over the three views of the masked-to-clean distance (clean targets detached if asked)."""
+    """Eq. 17: mean over the three views of the masked-to-clean distance (clean targets detached if asked)."""
     return sum(_sq_dist(q_masked[v], q_clean[v].detach() if stop_clean else q_clean[v]) for v in VIEWS) / len(VIEWS)
 
 
 def con_loss(q_clean: Mapping[str, Tensor], stop_anchor: bool = False) -> Tensor:
-    """Eq. 12: Z2 and X against the identity anchor Z1 (detached if asked)."""
+    """Eq. 18: Z2 and X against the identity anchor Z1 (detached if asked)."""
     anchor = q_clean["z1"].detach() if stop_anchor else q_clean["z1"]
     return 0.5 * (_sq_dist(q_clean["z2"], anchor) + _sq_dist(q_clean["x"], anchor))
 

@@ -1,4 +1,4 @@
-"""The SBMVTrack training objective (Eq. 14): L = L_track + lambda_EWSB L_EWSB + lambda_MVTM L_MVTM.
+"""The SBMVTrack training objective (Sec. 3.5, Eq. 21): L = L_track + lambda_EWSB L_EWSB + lambda_MVTM L_MVTM.
 
 One training step of ``objective(model, batch)``:
 1. RPM layouts are drawn once (from the objective's generator, see Randomness) and shared by both branches.
@@ -25,7 +25,7 @@ seeded alike on every rank, then draws each sample's orientation; the placement 
 still come from the per-rank generator.
 
 ``stats`` holds a 0-dim tensor on the loss's device for every key in STAT_KEYS (detached, float32; a term
-that is off is 0). ``r_ew`` and ``saturation`` (Eqs. 6 and 7, energy-weighted) are measured in every EWSB
+that is off is 0). ``r_ew`` and ``saturation`` (Eqs. 12 and 14, energy-weighted) are measured in every EWSB
 mode, without gradient where the loss does not use them, so runs with and without EWSB compare from their
 logs; ``mvtm_spread`` is MVTM's collapse statistic (losses/mvtm.py), 0 when MVTM is off. Nothing is
 copied to the host: the trainer sums them on the device and reads them once per logged step; call
@@ -163,7 +163,7 @@ class SBMVTrackObjective(nn.Module):
         return loss, dict(zip(STAT_KEYS, flat.unbind(), strict=True))
 
     def loss_terms(self, model: nn.Module, batch: Mapping[str, Tensor]) -> tuple[TrackingTerms, EWSBTerms, MVTMTerms]:
-        """The three unweighted terms of Eq. 14, graph-connected (e.g. to compare their gradients)."""
+        """The three unweighted terms of Eq. 21, graph-connected (e.g. to compare their gradients)."""
         b = check_batch(batch)
         net = _unwrap(model)
         generator = self.generator

@@ -1,4 +1,4 @@
-"""Tracking loss of the centre head: target heatmap, weighted focal loss, GIoU and L1 (Eq. 13).
+"""Tracking loss of the centre head: target heatmap, weighted focal loss, GIoU and L1 (Sec. 3.5, Eq. 20).
 
 L_track = L_cls + lambda_GIoU * L_GIoU + lambda_L1 * L_L1, with lambda_GIoU = 2 and lambda_L1 = 5.
 
