@@ -10,6 +10,8 @@ model:
   timesteps: 1
   template_size: 128
   search_size: 256
+  template_factor: 2.0  # crop side = factor x sqrt(w h) of the target, for training and tracking
+  search_factor: 4.0
   head_channels: 256
   train_layout: random
   eval_layout: column_left
@@ -28,8 +30,6 @@ data:
     - {name: trackingnet, ratio: 1.0, chunks: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11]}
   pairs_per_epoch: 60000
   max_gap: 200
-  template_factor: 2.0
-  search_factor: 4.0
   scale_jitter: 0.25
   center_jitter: 3.0
   num_workers: 8
@@ -45,8 +45,6 @@ train:
   grad_clip: 0.1
   amp: bf16
 tracker:
-  template_factor: 2.0
-  search_factor: 4.0
   update_interval: 25
   update_threshold: 0.7
 energy: {e_mac_pj: 4.6, e_ac_pj: 0.9}

@@ -8,7 +8,10 @@ repeated from its own directory.
 
 Values are checked when a config is loaded, not when they are first used: every field may carry a
 rule (``checked(default, rule)``, written beside the field) giving its range or choices, and a bad
-value fails naming the key, the value and the file or the ``--set`` that gave it.
+value fails naming the key, the value and the file or the ``--set`` that gave it. Types are strict
+too: YAML 1.1 reads a bare ``off``, ``on``, ``no`` or ``yes`` as a boolean, which a string key refuses
+(quote it: ``mode: "off"``); a boolean key takes it as the boolean. A key that moved (``MOVED_KEYS``)
+still loads from old files and stored configs, at its new home.
 """
 
 from __future__ import annotations
@@ -136,6 +139,16 @@ def _non_empty(value: str, _section: Any) -> str | None:
     return None if value.strip() else "must not be empty"
 
 
+def _trackingnet_chunks(value: list[int], spec: Any) -> str | None:
+    if spec.name != "trackingnet":  # the other readers take no chunks
+        return f"is for dataset trackingnet only, not {spec.name}"
+    return list_of(None, at_least(0), "chunk numbers >= 0")(value, spec)
+
+
+# torch.compile's modes (https://pytorch.org/docs/stable/generated/torch.compile.html)
+COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
+
+
 # ----------------------------------------------------------------------------------------------
 # Sections
 # ----------------------------------------------------------------------------------------------
@@ -155,6 +168,11 @@ class ModelConfig:
     neuron_leak: float = checked(0.5, between(0, 1))  # beta; irrelevant at T=1
     template_size: int = checked(128, _multiple_of(16, 16))  # the backbone's stride is 16
     search_size: int = checked(256, _twice_the_template)
+    # Crop factors (OSTrack's template / search area factors): a crop's side is factor x sqrt(w h) of the
+    # target box, resized to template_size / search_size. Training pairs and the online tracker both cut
+    # their crops with these, so the network sees the same geometry in both.
+    template_factor: float = checked(2.0, above(0))
+    search_factor: float = checked(4.0, above(0))
     head_channels: int = checked(256, _multiple_of(8, 8))  # first width of the centre head; later layers halve it
     # RPM canvas layout: 'random' draws one per sample; any fixed name pins it (see models/rpm.py).
     train_layout: str = checked("random", one_of_names("sbmvtrack.models.rpm", "LAYOUTS", "random"))
@@ -225,24 +243,23 @@ class DatasetSpec:
     split: str | None = None
     ratio: float = checked(1.0, above(0))
     # TrackingNet only: which TRAIN_k chunks to read.
-    chunks: list[int] | None = checked(None, optional(list_of(None, at_least(0), "chunk numbers >= 0")))
+    chunks: list[int] | None = checked(None, optional(_trackingnet_chunks))
 
 
 @dataclass
 class DataConfig:
     datasets: list[DatasetSpec] = field(default_factory=list)
     pairs_per_epoch: int = checked(60000, at_least(1))
-    max_gap: int = checked(200, at_least(1))
-    template_factor: float = checked(2.0, above(0))
-    search_factor: float = checked(4.0, above(0))
-    scale_jitter: float = checked(0.25, at_least(0))
-    center_jitter: float = checked(3.0, at_least(0))  # offset = sqrt(w h) * center_jitter * (U(0,1) - 0.5)
-    gray_prob: float = checked(0.05, between(0, 1))
+    max_gap: int = checked(200, at_least(1))  # frames between templates and search (data/sampler.py)
+    # Training-pair jitter and augmentation (data/processing.py; the crop geometry is model.*_size / *_factor).
+    scale_jitter: float = checked(0.25, at_least(0))  # search box w, h *= exp(N(0, 1) * scale_jitter), per axis
+    center_jitter: float = checked(3.0, at_least(0))  # offset = sqrt(w' h') * center_jitter * (U(0,1) - 0.5)
+    gray_prob: float = checked(0.05, between(0, 1))  # shared by the three views
     flip_prob: float = checked(0.5, between(0, 1))  # one horizontal flip drawn for all three views
     # then one more flip per view (OSTrack: 0.5), so templates and search are mirrored independently
     view_flip_prob: float = checked(0.5, between(0, 1))
-    brightness: float = checked(0.2, between(0, 1))
-    max_pad_fraction: float = checked(0.9, between(0, 1))
+    brightness: float = checked(0.2, between(0, 1))  # per crop, pixels *= U(1 - b, 1 + b)
+    max_pad_fraction: float = checked(0.9, between(0, 1))  # a view with more padding rejects the sample
     num_workers: int = checked(2, at_least(0))
     max_bad_image_rate: float = checked(0.05, between(0, 1))
     # Loader workers live for the whole run (their sequence caches too); items carry their epoch, so
@@ -293,8 +310,8 @@ class TrainConfig:
     channels_last: bool = False  # NHWC weights and images (faster convolutions on recent GPUs)
     compile: bool = False  # torch.compile each backbone block and the head (regional compilation)
     compile_backend: str = checked("inductor", _non_empty)
-    # torch.compile mode: null (default), 'reduce-overhead', 'max-autotune'
-    compile_mode: str | None = checked(None, optional(_non_empty))
+    # torch.compile mode: null (its default), or one of COMPILE_MODES
+    compile_mode: str | None = checked(None, optional(one_of(*COMPILE_MODES)))
     # Deterministic kernels (torch.use_deterministic_algorithms, no cuDNN autotuning): repeatable GPU
     # runs, at some speed. false lets cuDNN pick the fastest kernels (benchmark mode).
     deterministic: bool = False
@@ -302,12 +319,11 @@ class TrainConfig:
 
 @dataclass
 class TrackerConfig:
-    template_factor: float = checked(2.0, above(0))
-    search_factor: float = checked(4.0, above(0))
+    # The crop factors are model.template_factor / model.search_factor (one geometry for training and tracking).
     update_interval: int = checked(25, at_least(1))
     update_threshold: float = checked(0.7, at_least(0))  # > 1: never
     # px; OSTrack's 10 px floor inflates tiny UAV targets (see tracking/online.py)
-    min_box_size: float = checked(2.0, at_least(0))
+    min_box_size: float = checked(2.0, above(0))
     hann_window: bool = True
     # Fraction of the predicted (log) size change applied per frame: 1.0 takes the predicted size as is
     # (OSTrack, the paper); below 1 damps scale changes (SiamFC-style), 0 keeps the initial size.
@@ -389,8 +405,9 @@ def _coerce(value: Any, tp: Any, key: str, source: str, validate: bool = True) -
             raise _bad(source, key, f"must be true or false, got {value!r}")
         return value
     if tp is str:
-        if isinstance(value, bool):  # YAML 1.1 reads a bare off/on as a bool: mode: off means "off"
-            return "on" if value else "off"
+        if isinstance(value, bool):  # YAML 1.1 reads a bare off, on, no or yes as a bool
+            raise _bad(source, key, f"must be a string, got {value!r}; quote a word YAML reads as a boolean, "
+                                    "e.g. \"off\" or --set 'key=\"off\"'")
         if not isinstance(value, str):
             raise _bad(source, key, f"must be a string, got {value!r}")
         return value
@@ -409,11 +426,13 @@ def check_rules(obj: Any, source: str = "<dict>", prefix: str = "") -> None:
 
 def from_dict(cls: type, data: Any, source: str = "<dict>", prefix: str = "", validate: bool = True) -> Any:
     """Build dataclass ``cls`` from ``data``, failing on any unknown key (named in full) and, with
-    ``validate``, on any value its field's rule refuses."""
+    ``validate``, on any value its field's rule refuses. A whole ``Config`` may hold moved keys."""
     if data is None:
         data = {}
     if not isinstance(data, dict):
         raise _bad(source, prefix or "<root>", f"must be a mapping, got {data!r}")
+    if cls is Config:
+        data = migrate_moved_keys(data, source)
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     for key in data:
@@ -433,6 +452,49 @@ def from_dict(cls: type, data: Any, source: str = "<dict>", prefix: str = "", va
 
 def to_dict(cfg: Any) -> dict:
     return dataclasses.asdict(cfg)
+
+
+# Keys that moved: old dotted key -> its home now. A config tree that still holds an old key (a config
+# file, or the config stored in a checkpoint or run_info.json before issue 15) loads with the value at
+# its new home. The crop factors were kept twice, for training (data) and tracking (tracker): the copies
+# a tree holds must agree, since one value now serves both.
+MOVED_KEYS = {
+    "data.template_factor": "model.template_factor",
+    "tracker.template_factor": "model.template_factor",
+    "data.search_factor": "model.search_factor",
+    "tracker.search_factor": "model.search_factor",
+}
+
+
+def migrate_moved_keys(tree: dict, source: str = "<dict>") -> dict:
+    """A copy of config tree ``tree`` with each key of ``MOVED_KEYS`` at its new home."""
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in tree.items()}
+    stated: dict[str, list[tuple[str, Any]]] = {}
+    for old, new in MOVED_KEYS.items():
+        section, name = old.split(".")
+        if isinstance(out.get(section), dict) and name in out[section]:
+            stated.setdefault(new, []).append((old, out[section].pop(name)))
+    for new, copies in stated.items():
+        section, name = new.split(".")
+        if out.get(section) is None:
+            out[section] = {}
+        if not isinstance(out[section], dict):
+            continue  # from_dict names the bad section
+        if name in out[section]:
+            copies.append((new, out[section][name]))
+        clash = [f"{k}={v!r}" for k, v in copies if v != copies[0][1]]
+        if clash:
+            body = (f"key '{new}' is given twice with different values ({copies[0][0]}={copies[0][1]!r}, "
+                    f"{', '.join(clash)}); it is one value for training and tracking now")
+            raise ConfigError(f"{source}: {body}", new, body)
+        out[section][name] = copies[0][1]
+    return out
+
+
+def upgrade_config_dict(tree: dict, source: str = "<dict>") -> dict:
+    """A stored config dict in today's layout (moved keys at their new homes, missing keys at their
+    defaults), for comparing a stored config with the current one."""
+    return to_dict(from_dict(Config, tree, source, validate=False))
 
 
 def _set_dotted(tree: dict, dotted: str, value: Any, source: str) -> None:
@@ -488,16 +550,18 @@ def _override_of(key: str | None, overrides: list[str]) -> str | None:
     key = _dotted(key)
     for text in reversed(overrides):
         set_key = text.split("=", 1)[0].strip()
+        set_key = MOVED_KEYS.get(set_key, set_key)
         if key == set_key or key.startswith(set_key + ".") or set_key.startswith(key + "."):
             return text
     return None
 
 
 def apply_overrides(tree: dict, overrides: list[str]) -> None:
-    """Set each ``key=value`` override (YAML-parsed value) in a config tree, in place."""
+    """Set each ``key=value`` override (YAML-parsed value) in a config tree, in place; a moved key
+    sets its new home."""
     for text in overrides:
         key, value = parse_override(text)
-        _set_dotted(tree, key, value, f"--set {text}")
+        _set_dotted(tree, MOVED_KEYS.get(key, key), value, f"--set {text}")
 
 
 def load_config(path: str | os.PathLike | None = None, overrides: list[str] | None = None) -> Config:
@@ -542,7 +606,7 @@ def _read_config_file(path: Path, chain: list[Path]) -> dict:
     user = read_yaml(path, ConfigError, f"config file not found: {path}{where}")
     if user is not None and not isinstance(user, dict):
         raise ConfigError(f"{path}: a config file must be a mapping of keys, got {type(user).__name__}")
-    user = dict(user or {})
+    user = migrate_moved_keys(user or {}, str(path))
     base = user.pop(BASE_KEY, None)
     # Validate the file on its own first so that an unknown key names the file, then merge.
     from_dict(Config, user, str(path), validate=False)  # values are checked once merged

@@ -10,12 +10,14 @@ A YAML mapping, for example::
 
 It is found through ``--paths FILE`` or else the environment variable ``SBMVTRACK_PATHS``. A
 dataset in a config with ``root: null`` takes its root from this file. Relative roots are taken
-relative to the file's folder.
+relative to the file's folder. The caller passes the dataset names it knows (the registry of
+:mod:`sbmvtrack.data.datasets`), so that this module stays below the data package.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Collection
 from pathlib import Path
 
 from sbmvtrack.config import read_yaml
@@ -35,10 +37,9 @@ def paths_file_location(paths_file: str | os.PathLike | None = None) -> Path | N
     return Path(env) if env else None
 
 
-def load_paths(paths_file: str | os.PathLike | None = None) -> dict[str, str]:
-    """Read the paths file (see the module docstring); {} when there is none."""
-    from sbmvtrack.data.datasets import DATASET_NAMES
-
+def load_paths(paths_file: str | os.PathLike | None = None, *, known: Collection[str]) -> dict[str, str]:
+    """Read the paths file (see the module docstring); {} when there is none. A name outside
+    ``known`` fails (a misspelt dataset would otherwise be silently unused)."""
     path = paths_file_location(paths_file)
     if path is None:
         return {}
@@ -49,8 +50,8 @@ def load_paths(paths_file: str | os.PathLike | None = None) -> dict[str, str]:
         raise PathsError(f"{path}: expected a mapping 'dataset_name: /root/folder', got {type(data).__name__}")
     roots = {}
     for key, value in data.items():
-        if key not in DATASET_NAMES:
-            raise PathsError(f"{path}: unknown dataset '{key}' (known: {', '.join(DATASET_NAMES)})")
+        if key not in known:
+            raise PathsError(f"{path}: unknown dataset '{key}' (known: {', '.join(known)})")
         if not isinstance(value, str) or not value:
             raise PathsError(f"{path}: the root of '{key}' must be a folder path, got {value!r}")
         root = Path(os.path.expanduser(value))
@@ -58,11 +59,13 @@ def load_paths(paths_file: str | os.PathLike | None = None) -> dict[str, str]:
     return roots
 
 
-def resolve_root(name: str, root: str | None, paths_file: str | os.PathLike | None = None) -> str:
-    """``root`` if given, else the dataset's entry in the paths file."""
+def resolve_root(
+    name: str, root: str | None, paths_file: str | os.PathLike | None = None, *, known: Collection[str]
+) -> str:
+    """``root`` if given, else the dataset's entry in the paths file (which may name only ``known`` datasets)."""
     if root:
         return root
-    roots = load_paths(paths_file)
+    roots = load_paths(paths_file, known=known)
     if name in roots:
         return roots[name]
     where = paths_file_location(paths_file)

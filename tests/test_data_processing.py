@@ -2,22 +2,25 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 
 import numpy as np
 import pytest
 
+from sbmvtrack.config import DataConfig, ModelConfig
 from sbmvtrack.data.processing import (
     IMAGENET_MEAN,
     IMAGENET_STD,
-    PairSettings,
     box_from_crop,
     box_to_crop,
     build_training_sample,
     crop_side,
     crop_square,
+    finish_crop,
     flip_box_in_crop,
     jitter_box,
+    normalize_image,
 )
 
 
@@ -112,14 +115,17 @@ def test_flip_box_in_crop_is_an_involution_consistent_with_pixel_mirroring():
         fb[0] + fb[2])
 
 
-def sample(settings: PairSettings, seed: int, boxes=None) -> dict | None:
+GEOMETRY = ModelConfig(template_size=64, search_size=128)  # the paper's crop factors, small crops
+
+
+def sample(data_cfg: DataConfig, seed: int, boxes=None) -> dict | None:
     image, box = target_image()
     boxes = boxes if boxes is not None else [box, box, box]
-    return build_training_sample([image, image, image], boxes, settings, np.random.default_rng(seed))
+    return build_training_sample([image, image, image], boxes, data_cfg, GEOMETRY, np.random.default_rng(seed))
 
 
 def test_training_sample_fields_and_box_contents():
-    settings = PairSettings(template_size=64, search_size=128, gray_prob=0.0)  # gray: tested below
+    settings = DataConfig(gray_prob=0.0)  # gray: tested below
     seen_flip = set()
     for seed in range(40):
         s = sample(settings, seed)
@@ -144,33 +150,59 @@ def test_training_sample_fields_and_box_contents():
 
 
 def test_gray_is_shared_by_the_three_views_and_brightness_is_bounded():
-    s = sample(PairSettings(template_size=64, search_size=128, gray_prob=1.0, brightness=0.0), 3)
+    s = sample(DataConfig(gray_prob=1.0, brightness=0.0), 3)
     for view in ("z1", "z2", "x"):
         rgb = denormalize(s[view])
         assert np.abs(rgb[..., 0] - rgb[..., 1]).max() < 0.05 and np.abs(rgb[..., 1] - rgb[..., 2]).max() < 0.05
     grey = 90.0  # the ground level of target_image: brightness x U(0.8, 1.2) per crop
     for seed in range(20):
-        s = sample(PairSettings(template_size=64, search_size=128, gray_prob=0.0), seed)
+        s = sample(DataConfig(gray_prob=0.0), seed)
         levels = [denormalize(s[v])[0:4, 0:4].mean() for v in ("z1", "z2")]
         for level in levels:
             assert grey * 0.8 - 1 <= level <= grey * 1.2 + 1
 
 
 def test_rejection_of_degenerate_and_mostly_padded_views():
-    settings = PairSettings(template_size=64, search_size=128)
+    settings = DataConfig()
     _, box = target_image()
     bad = box.copy()
     bad[2] = 0.0
     assert sample(settings, 0, [box, bad, box]) is None
     corner = np.array([-18.0, -14.0, 20.0, 16.0])  # mostly outside the image
-    strict = PairSettings(template_size=64, search_size=128, max_pad_fraction=0.3)
+    strict = DataConfig(max_pad_fraction=0.3)
     assert sample(strict, 0, [corner, box, box]) is None
     assert sample(settings, 0, [box, box, box]) is not None
 
 
 def test_sample_is_a_function_of_the_generator_state():
-    settings = PairSettings(template_size=64, search_size=128)
+    settings = DataConfig()
     a, b, c = sample(settings, 7), sample(settings, 7), sample(settings, 8)
     for key in a:
         np.testing.assert_array_equal(a[key], b[key])
     assert not np.array_equal(a["x"], c["x"])
+
+
+def test_both_normalisations_give_the_bytes_they_gave_before_they_shared_one_function():
+    # sha256 of the float32 outputs, taken from the two separate implementations before issue 15: the
+    # tracker's input and the training crops, hence every trained weight, must not move by one ulp.
+    image = (np.arange(5 * 7 * 3, dtype=np.uint32).reshape(5, 7, 3) * 37 % 256).astype(np.uint8)
+    outputs = {
+        "c5c19ac6341a0978ca2684d99a2db2eafb14885d4c9335a9eeea4761fcbc0e59": normalize_image(image),
+        "59aea3a0c914269d35b7a9b6a77242a9b53c9c0987a9625e88446017ce9faf09": finish_crop(image, False, True, 1.13),
+        "73ac7bedf9440f8eb6ef059662d8100a86a5aea5fa984c020390a60c97d93d42": finish_crop(image, True, False, 0.85),
+    }
+    for digest, x in outputs.items():
+        assert x.dtype == np.float32 and x.shape == (3, 5, 7) and x.flags.c_contiguous
+        assert hashlib.sha256(x.tobytes()).hexdigest() == digest
+
+
+@pytest.mark.parametrize("factor", [4.0, 5.0])
+def test_crop_sizes_and_factors_come_from_the_model_config(factor):
+    geometry = ModelConfig(template_size=64, search_size=128, template_factor=factor / 2, search_factor=factor)
+    image, box = target_image()  # a 40 x 30 target
+    still = DataConfig(scale_jitter=0.0, center_jitter=0.0)
+    s = build_training_sample([image] * 3, [box] * 3, still, geometry, np.random.default_rng(0))
+    assert s["z1"].shape == (3, 64, 64) and s["x"].shape == (3, 128, 128)
+    side = math.ceil(math.sqrt(40 * 30) * factor)
+    assert s["x_box"][2] == pytest.approx(40 / side, rel=1e-5)
+    assert s["z1_box"][2] == pytest.approx(40 / math.ceil(math.sqrt(40 * 30) * factor / 2), rel=1e-5)

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import torch
 
-from sbmvtrack.config import DataConfig, DatasetSpec
+from sbmvtrack.config import DataConfig, DatasetSpec, ModelConfig
 from sbmvtrack.data import build_train_dataset, build_train_loader
 from sbmvtrack.data.images import BadImageRateError
 from sbmvtrack.data.sampler import dataset_probabilities, sample_frame_ids
 from sbmvtrack.data.synthetic import generate_synthetic
 
-SIZES = (64, 128)  # tiny template / search sizes keep the tests fast
+GEOMETRY = ModelConfig(template_size=64, search_size=128)  # tiny crops keep the tests fast
 
 
 @pytest.fixture(scope="module")
@@ -79,8 +79,8 @@ def assert_same(a: dict, b: dict) -> None:
 
 def test_items_depend_only_on_seed_epoch_and_index(synth_root):
     spec = DatasetSpec(name="synthetic_train", root=str(synth_root))
-    a = build_train_dataset(config(spec), *SIZES, seed=3)
-    b = build_train_dataset(config(spec), *SIZES, seed=3)
+    a = build_train_dataset(config(spec), GEOMETRY, seed=3)
+    b = build_train_dataset(config(spec), GEOMETRY, seed=3)
     assert len(a) == 16
     assert_same(a[5], b[5])
     b[2]  # another item in between changes nothing (no shared generator state)
@@ -88,7 +88,7 @@ def test_items_depend_only_on_seed_epoch_and_index(synth_root):
     assert not torch.equal(a[5]["x"], a[6]["x"])
     b.set_epoch(1)
     assert not torch.equal(a[5]["x"], b[5]["x"])
-    c = build_train_dataset(config(spec), *SIZES, seed=4)
+    c = build_train_dataset(config(spec), GEOMETRY, seed=4)
     assert not torch.equal(a[5]["x"], c[5]["x"])
     item = a[0]
     assert item["z1"].shape == (3, 64, 64) and item["x"].shape == (3, 128, 128)
@@ -97,7 +97,7 @@ def test_items_depend_only_on_seed_epoch_and_index(synth_root):
 
 def test_loader_batches_do_not_depend_on_workers_or_ranks(synth_root):
     spec = DatasetSpec(name="synthetic_train", root=str(synth_root))
-    ds = build_train_dataset(config(spec, pairs=8), *SIZES, seed=11)
+    ds = build_train_dataset(config(spec, pairs=8), GEOMETRY, seed=11)
     serial = list(build_train_loader(ds, batch_size=4, num_workers=0, seed=11))
     parallel = list(build_train_loader(ds, batch_size=4, num_workers=2, seed=11))
     assert len(serial) == len(parallel) == 2
@@ -124,7 +124,7 @@ def test_bad_images_are_logged_and_skipped(synth_root, tmp_path, caplog):
     root = tmp_path / "copy"
     shutil.copytree(synth_root, root)
     bad = corrupt(root / "train", every=25)
-    ds = build_train_dataset(config(DatasetSpec(name="synthetic_train", root=str(root)), pairs=40), *SIZES, seed=0)
+    ds = build_train_dataset(config(DatasetSpec(name="synthetic_train", root=str(root)), pairs=40), GEOMETRY, seed=0)
     ds.images.max_bad_rate = 0.5
     with caplog.at_level(logging.WARNING, logger="sbmvtrack.data"):
         items = [ds[i] for i in range(40)]
@@ -137,7 +137,7 @@ def test_too_many_bad_images_stop_with_a_clear_error(synth_root, tmp_path):
     root = tmp_path / "copy"
     shutil.copytree(synth_root, root)
     corrupt(root / "train", every=1)
-    ds = build_train_dataset(config(DatasetSpec(name="synthetic_train", root=str(root)), pairs=40), *SIZES, seed=0)
+    ds = build_train_dataset(config(DatasetSpec(name="synthetic_train", root=str(root)), pairs=40), GEOMETRY, seed=0)
     with pytest.raises(BadImageRateError, match="max_bad_image_rate"):
         for i in range(40):
             ds[i]
@@ -150,7 +150,7 @@ def test_roots_from_the_paths_file_and_ratio_zero(synth_root, tmp_path):
     paths = tmp_path / "paths.yaml"
     paths.write_text(f"synthetic_train: {synth_root}\ngot10k: {broken}\n")
     specs = [DatasetSpec(name="synthetic_train", root=None), DatasetSpec(name="got10k", root=None, ratio=0.0)]
-    ds = build_train_dataset(config(*specs, pairs=30), *SIZES, seed=0, paths_file=str(paths))
+    ds = build_train_dataset(config(*specs, pairs=30), GEOMETRY, seed=0, paths_file=str(paths))
     for i in range(30):
         ds[i]
     assert ds.images.reads > 0 and ds.images.bad == 0  # the ratio-0 dataset is never drawn
@@ -158,7 +158,7 @@ def test_roots_from_the_paths_file_and_ratio_zero(synth_root, tmp_path):
 
 def test_persistent_workers_load_the_epoch_the_sampler_asks_for(synth_root):
     spec = DatasetSpec(name="synthetic_train", root=str(synth_root))
-    ds = build_train_dataset(config(spec, pairs=8), *SIZES, seed=2)
+    ds = build_train_dataset(config(spec, pairs=8), GEOMETRY, seed=2)
     loader = build_train_loader(ds, batch_size=2, num_workers=2, seed=2, rank=1, world_size=2)
     assert loader.persistent_workers and loader.prefetch_factor == 4
     for epoch in (0, 1, 0):  # set_epoch only in this process: the epoch travels with each key

@@ -9,6 +9,7 @@ mapping, clipping) moves the returned box away from the ground truth.
 """
 
 import numpy as np
+import pytest
 import torch
 from torch import nn
 
@@ -50,17 +51,18 @@ def moving_boxes(n: int, width: int, height: int) -> np.ndarray:
     return boxes
 
 
-def test_tracker_returns_the_ground_truth_from_label_maps():
+@pytest.mark.parametrize("search_factor", [4.0, 5.0])  # the paper's, and one the tracker must read from the model
+def test_tracker_returns_the_ground_truth_from_label_maps(search_factor):
     height, width, n = 240, 320, 60
     gt = moving_boxes(n, width, height)
     frame = np.zeros((height, width, 3), np.uint8)
     net = LabelNetwork()
-    cfg = TrackerConfig()
-    tracker = OnlineTracker(net, cfg, ModelConfig(template_size=TEMPLATE, search_size=SEARCH), record_rates=False)
+    geometry = ModelConfig(template_size=TEMPLATE, search_size=SEARCH, search_factor=search_factor)
+    tracker = OnlineTracker(net, TrackerConfig(), geometry, record_rates=False)
     tracker.init(frame, gt[0])
     errors = []
     for k in range(1, n):
-        crop = crop_square(frame, tracker.state, cfg.search_factor, SEARCH)  # the crop track() will cut
+        crop = crop_square(frame, tracker.state, geometry.search_factor, SEARCH)  # the crop track() will cut
         net.box = torch.from_numpy(box_to_crop(gt[k], crop.center, crop.resize_factor, SEARCH) / SEARCH)
         box, _ = tracker.track(frame)
         errors.append(np.abs(box - gt[k]).max())
@@ -80,10 +82,10 @@ def test_a_half_cell_offset_error_would_be_caught():
             return out
 
     net = Shifted()
-    cfg = TrackerConfig()
-    tracker = OnlineTracker(net, cfg, ModelConfig(template_size=TEMPLATE, search_size=SEARCH), record_rates=False)
+    geometry = ModelConfig(template_size=TEMPLATE, search_size=SEARCH)
+    tracker = OnlineTracker(net, TrackerConfig(), geometry, record_rates=False)
     tracker.init(frame, gt[0])
-    crop = crop_square(frame, tracker.state, cfg.search_factor, SEARCH)
+    crop = crop_square(frame, tracker.state, geometry.search_factor, SEARCH)
     net.box = torch.from_numpy(box_to_crop(gt[1], crop.center, crop.resize_factor, SEARCH) / SEARCH)
     box, _ = tracker.track(frame)
     assert np.abs(box - gt[1]).max() > 0.5

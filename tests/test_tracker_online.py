@@ -4,6 +4,7 @@ Zeroing a branch's last 1x1 conv weights and setting its bias makes that branch 
 constant map, so the expected box, score and template-update decisions can be computed by hand.
 """
 
+import copy
 import math
 
 import numpy as np
@@ -20,12 +21,18 @@ TEMPLATE, SEARCH, FEAT = 64, 128, 8
 
 
 @pytest.fixture(scope="module")
-def model():
+def built_model():
     torch.manual_seed(0)
     torch.set_num_threads(1)
     cfg = ModelConfig(embed_dims=[8, 16, 32, 48], num_heads=2, depths=[1, 1], head_channels=16,
                       template_size=TEMPLATE, search_size=SEARCH)
     return build_model(cfg).eval()
+
+
+@pytest.fixture
+def model(built_model):
+    """A fresh copy per test: pin_head changes the weights, which must not leak into the next test."""
+    return copy.deepcopy(built_model)
 
 
 def pin_head(model, score_prob=None, size=None, offset=None):
@@ -158,38 +165,41 @@ def _score_for_peak(peak):
 
 
 def test_template_update_schedule(model):
-    """Updates exactly at multiples of 25 whose windowed peak is > 0.7; Z1 is never replaced."""
+    """Updates exactly at multiples of the interval whose windowed peak is > 0.7; Z1 is never replaced.
+
+    The paper's interval is 25 frames; 5 shows the same schedule in a fifth of the frames."""
+    assert (TrackerConfig().update_interval, TrackerConfig().update_threshold) == (25, 0.7)
     pin_head(model, size=[0.2, 0.2], offset=[0.5, 0.5])
-    tracker = OnlineTracker(model, TrackerConfig(), model.cfg)
-    frames = _frames(81, seed=1)
+    tracker = OnlineTracker(model, TrackerConfig(update_interval=5), model.cfg, record_rates=False)
+    frames = _frames(17, seed=1)
     tracker.init(frames[0], np.array([140.0, 100.0, 24.0, 20.0]))
     z1 = tracker.z1.clone()
     assert torch.equal(tracker.z2, z1)  # Z2 starts as Z1
-    # peak just above 0.7 on frames 1-30 and 61-80, just below on 31-60
-    schedule = {i: (0.72 if i <= 30 or i > 60 else 0.68) for i in range(1, 81)}
+    # peak just above 0.7 on frames 1-6 and 13-16, just below on 7-12
+    schedule = {i: (0.72 if i <= 6 or i > 12 else 0.68) for i in range(1, 17)}
     expected_z2 = z1
-    for i in range(1, 81):
+    for i in range(1, 17):
         pin_head(model, score_prob=_score_for_peak(schedule[i]))
         box, score = tracker.track(frames[i])
         assert score == pytest.approx(schedule[i], abs=1e-4)
-        if i in (25, 75):
+        if i in (5, 15):
             expected_z2 = torch.from_numpy(normalize_image(crop_square(frames[i], box, 2.0, TEMPLATE).image))[None]
         assert torch.equal(tracker.z2, expected_z2), f"frame {i}"
         assert torch.equal(tracker.z1, z1), f"Z1 changed at frame {i}"
-    assert tracker.update_frames == [25, 75]  # frame 50 had a peak of 0.68
+    assert tracker.update_frames == [5, 15]  # frame 10 had a peak of 0.68
     assert tracker.template_updates == 2
 
 
 def test_update_interval_and_threshold_are_configurable(model):
     pin_head(model, score_prob=_score_for_peak(0.55), size=[0.2, 0.2], offset=[0.5, 0.5])
-    frames = _frames(21, seed=2)
-    strict = OnlineTracker(model, TrackerConfig(update_interval=10, update_threshold=0.6), model.cfg)
-    loose = OnlineTracker(model, TrackerConfig(update_interval=10, update_threshold=0.5), model.cfg)
+    frames = _frames(7, seed=2)
+    strict = OnlineTracker(model, TrackerConfig(update_interval=3, update_threshold=0.6), model.cfg, record_rates=False)
+    loose = OnlineTracker(model, TrackerConfig(update_interval=3, update_threshold=0.5), model.cfg, record_rates=False)
     for tracker in (strict, loose):
         tracker.init(frames[0], np.array([140.0, 100.0, 24.0, 20.0]))
         for frame in frames[1:]:
             tracker.track(frame)
-    assert strict.update_frames == [] and loose.update_frames == [10, 20]
+    assert strict.update_frames == [] and loose.update_frames == [3, 6]
 
 
 # ------------------------------------------------------------------------------------------ hard cases

@@ -107,7 +107,8 @@ ABLATIONS = {
 
 
 def test_every_ablation_file_is_listed():
-    assert sorted(p.stem for p in (CONFIGS / "ablations").glob("*.yaml")) == sorted(ABLATIONS)
+    configs = [p.stem for p in (CONFIGS / "ablations").glob("*.yaml") if p.name != "study.yaml"]  # the study's plan
+    assert sorted(configs) == sorted(ABLATIONS)
 
 
 @pytest.mark.parametrize("stem", sorted(ABLATIONS))

@@ -28,13 +28,13 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from sbmvtrack.config import DataConfig
+from sbmvtrack.config import DataConfig, ModelConfig
 from sbmvtrack.paths import resolve_root
 from sbmvtrack.runtime import init_worker, share_cores_with_workers, single_thread_opencv
 
-from .datasets import AnnotationError, Sequence, SequenceDataset, build_dataset
+from .datasets import DATASET_NAMES, AnnotationError, Sequence, SequenceDataset, build_dataset
 from .images import ImageReader
-from .processing import PairSettings, build_training_sample
+from .processing import build_training_sample
 from .sampler import dataset_probabilities, sample_frame_ids
 
 log = logging.getLogger("sbmvtrack.data")
@@ -44,17 +44,19 @@ SEQUENCE_CACHE = 2048  # sequences kept per process (annotations and frame lists
 
 
 class TrackingPairDataset(Dataset):
-    """Training samples (Z1, Z2, X) drawn from several sequence datasets by ratio."""
+    """Training samples (Z1, Z2, X) drawn from several sequence datasets by ratio.
+
+    ``data_cfg`` gives the pairs per epoch, the frame gap, the augmentation and the bad-image rate
+    (its ``datasets`` are not read: the opened ``datasets`` are), ``model_cfg`` the crop geometry.
+    """
 
     def __init__(
         self,
         datasets: list[SequenceDataset],
         ratios: list[float],
-        settings: PairSettings,
-        pairs_per_epoch: int = 60000,
-        max_gap: int = 200,
-        seed: int = 0,
-        max_bad_image_rate: float = 0.05,
+        data_cfg: DataConfig,
+        model_cfg: ModelConfig,
+        seed: int,
     ) -> None:
         if not datasets:
             raise ValueError("no training datasets: data.datasets is empty")
@@ -66,12 +68,12 @@ class TrackingPairDataset(Dataset):
         for ds, names in zip(datasets, self.names, strict=True):
             if not names:
                 raise ValueError(f"training dataset '{ds.name}' at {ds.root} has no sequences")
-        self.settings = settings
-        self.pairs_per_epoch = pairs_per_epoch
-        self.max_gap = max_gap
+        self.data_cfg, self.model_cfg = data_cfg, model_cfg
+        self.pairs_per_epoch = data_cfg.pairs_per_epoch
+        self.max_gap = data_cfg.max_gap
         self.seed = seed
         self.epoch = 0
-        self.images = ImageReader(max_bad_image_rate)
+        self.images = ImageReader(data_cfg.max_bad_image_rate)
         self._cache: OrderedDict[tuple[int, int], Sequence | None] = OrderedDict()
 
     def __len__(self) -> int:
@@ -111,7 +113,8 @@ class TrackingPairDataset(Dataset):
         loaded = {i: self.images.read(seq.frames[i]) for i in sorted(set(ids))}
         if any(img is None for img in loaded.values()):
             return None
-        return build_training_sample([loaded[i] for i in ids], [seq.boxes[i] for i in ids], self.settings, rng)
+        return build_training_sample([loaded[i] for i in ids], [seq.boxes[i] for i in ids], self.data_cfg,
+                                     self.model_cfg, rng)
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, torch.Tensor]:
         """Item ``index`` of ``epoch`` for a key ``(epoch, index)``; a bare index uses ``self.epoch``."""
@@ -159,41 +162,18 @@ class EpochSampler(Sampler):
         return max(0, self.num_items - self.skip)
 
 
-def pair_settings(data_cfg: DataConfig, template_size: int, search_size: int) -> PairSettings:
-    return PairSettings(
-        template_size=template_size,
-        search_size=search_size,
-        template_factor=data_cfg.template_factor,
-        search_factor=data_cfg.search_factor,
-        scale_jitter=data_cfg.scale_jitter,
-        center_jitter=data_cfg.center_jitter,
-        gray_prob=data_cfg.gray_prob,
-        flip_prob=data_cfg.flip_prob,
-        view_flip_prob=data_cfg.view_flip_prob,
-        brightness=data_cfg.brightness,
-        max_pad_fraction=data_cfg.max_pad_fraction,
-    )
-
-
 def build_train_dataset(
-    data_cfg: DataConfig, template_size: int, search_size: int, seed: int, paths_file: str | None = None
+    data_cfg: DataConfig, model_cfg: ModelConfig, seed: int, paths_file: str | None = None
 ) -> TrackingPairDataset:
-    """The training-pair dataset of ``data_cfg.datasets`` (roots from the spec or the paths file)."""
+    """The training-pair dataset of ``data_cfg.datasets`` (roots from the spec or the paths file), cut
+    with ``model_cfg``'s crop geometry."""
     datasets, ratios = [], []
     for spec in data_cfg.datasets:
-        root = resolve_root(spec.name, spec.root, paths_file)
+        root = resolve_root(spec.name, spec.root, paths_file, known=DATASET_NAMES)
         kw = {"chunks": spec.chunks} if spec.chunks is not None else {}
         datasets.append(build_dataset(spec.name, root, split=spec.split, **kw))
         ratios.append(spec.ratio)
-    return TrackingPairDataset(
-        datasets,
-        ratios,
-        pair_settings(data_cfg, template_size, search_size),
-        pairs_per_epoch=data_cfg.pairs_per_epoch,
-        max_gap=data_cfg.max_gap,
-        seed=seed,
-        max_bad_image_rate=data_cfg.max_bad_image_rate,
-    )
+    return TrackingPairDataset(datasets, ratios, data_cfg, model_cfg, seed)
 
 
 def _worker_init(seed: int, rank: int, worker_id: int) -> None:

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from sbmvtrack.config import DataConfig, ModelConfig
+
 
 @dataclass
 class Crop:
@@ -90,33 +92,21 @@ IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 
 
-def normalize_image(image: np.ndarray) -> np.ndarray:
-    """uint8 HWC RGB -> float32 CHW, ImageNet-normalized."""
-    x = image.astype(np.float32) / 255.0
-    x = (x - IMAGENET_MEAN) / IMAGENET_STD
+def imagenet_chw(x: np.ndarray) -> np.ndarray:
+    """float32 HWC RGB in [0, 1] -> float32 CHW, ImageNet-normalized; ``x`` is overwritten."""
+    x -= IMAGENET_MEAN
+    x /= IMAGENET_STD
     return np.ascontiguousarray(x.transpose(2, 0, 1))
+
+
+def normalize_image(image: np.ndarray) -> np.ndarray:
+    """uint8 HWC RGB -> float32 CHW, ImageNet-normalized (the tracker's crops)."""
+    return imagenet_chw(image.astype(np.float32) / 255.0)
 
 
 # ----------------------------------------------------------------------------------------------
 # Training-sample assembly: jitter, crops, shared and per-crop augmentation (OSTrack family)
 # ----------------------------------------------------------------------------------------------
-
-
-@dataclass
-class PairSettings:
-    """Crop and augmentation settings of one training sample (defaults: the paper's)."""
-
-    template_size: int = 128
-    search_size: int = 256
-    template_factor: float = 2.0
-    search_factor: float = 4.0
-    scale_jitter: float = 0.25  # search box w, h *= exp(N(0, 1) * scale_jitter), per axis
-    center_jitter: float = 3.0  # centre += sqrt(w'h') * center_jitter * (U(0, 1) - 0.5), per axis
-    gray_prob: float = 0.05  # shared by the three views
-    flip_prob: float = 0.5  # drawn once for the three views
-    view_flip_prob: float = 0.5  # and once more per crop
-    brightness: float = 0.2  # per crop, pixels *= U(1 - b, 1 + b)
-    max_pad_fraction: float = 0.9  # a view with more padding than this rejects the sample
 
 
 VIEWS = ("z1", "z2", "x")
@@ -150,9 +140,7 @@ def finish_crop(image: np.ndarray, gray: bool, flip: bool, brightness: float) ->
         image = image[:, ::-1]
     x = image[:, :, ::-1].astype(np.float32) * np.float32(brightness / 255.0)
     np.clip(x, 0.0, 1.0, out=x)
-    x -= IMAGENET_MEAN
-    x /= IMAGENET_STD
-    return np.ascontiguousarray(x.transpose(2, 0, 1))
+    return imagenet_chw(x)
 
 
 def _view_ok(box: np.ndarray, pad_mask: np.ndarray, out_size: int, max_pad: float) -> bool:
@@ -165,15 +153,18 @@ def _view_ok(box: np.ndarray, pad_mask: np.ndarray, out_size: int, max_pad: floa
 
 
 def build_training_sample(
-    images: list[np.ndarray], boxes: list[np.ndarray], settings: PairSettings, rng: np.random.Generator
+    images: list[np.ndarray], boxes: list[np.ndarray], data_cfg: DataConfig, model_cfg: ModelConfig,
+    rng: np.random.Generator,
 ) -> dict[str, np.ndarray] | None:
     """Crop and augment (Z1, Z2, X) from BGR frames and image-space boxes; None when rejected.
 
-    Returns the training-batch fields of one sample (numpy): ``z1``, ``z2``, ``x`` (float32 CHW),
-    ``*_box`` (normalized x, y, w, h in the crop) and ``*_pad`` (bool, True on padding).
-    The draw order from ``rng`` is fixed, so a sample is a function of the generator's state.
+    The crop geometry (sizes and factors) comes from ``model_cfg``, the jitter and augmentation from
+    ``data_cfg`` (see the fields' comments there). Returns the training-batch fields of one sample
+    (numpy): ``z1``, ``z2``, ``x`` (float32 CHW), ``*_box`` (normalized x, y, w, h in the crop) and
+    ``*_pad`` (bool, True on padding). The draw order from ``rng`` is fixed, so a sample is a function
+    of the generator's state.
     """
-    s = settings
+    s, m = data_cfg, model_cfg
     shared_gray = rng.random() < s.gray_prob
     shared_flip = rng.random() < s.flip_prob
     sample: dict[str, np.ndarray] = {}
@@ -182,10 +173,10 @@ def build_training_sample(
         if not np.isfinite(box).all() or box[2] <= 0 or box[3] <= 0:
             return None
         if view == "x":
-            size, anchor = s.search_size, jitter_box(box, s.scale_jitter, s.center_jitter, rng)
-            factor = s.search_factor
+            size, anchor = m.search_size, jitter_box(box, s.scale_jitter, s.center_jitter, rng)
+            factor = m.search_factor
         else:
-            size, anchor, factor = s.template_size, box, s.template_factor
+            size, anchor, factor = m.template_size, box, m.template_factor
         crop = crop_square(image, anchor, factor, size)
         crop_box = box_to_crop(box, crop.center, crop.resize_factor, size)
         brightness = rng.uniform(max(0.0, 1.0 - s.brightness), 1.0 + s.brightness)

@@ -7,7 +7,7 @@ mismatch between training labels and inference decoding shows up as a difference
 - ``training_pairs``: samples drawn by the training sampler (jittered search crops, augmentation), the
   network in eval mode, the box decoded at the argmax of the raw score map, as the losses see it;
 - ``gt_crops``: test frames cropped exactly as the online tracker crops them (factor
-  ``tracker.search_factor``), but centred on the frame's ground-truth box, with the templates cut at the
+  ``model.search_factor``), but centred on the frame's ground-truth box, with the templates cut at the
   first frame's box; the box is decoded from the Hann-windowed map, as the tracker decodes it.
 """
 
@@ -66,7 +66,7 @@ def bias_on_training_pairs(model: nn.Module, cfg: Config, pairs: int = 64, seed:
     """Size bias on ``pairs`` samples of the config's training sampler (network in eval mode)."""
     from sbmvtrack.data import build_train_dataset
 
-    dataset = build_train_dataset(cfg.data, cfg.model.template_size, cfg.model.search_size, seed)
+    dataset = build_train_dataset(cfg.data, cfg.model, seed)
     pairs = min(pairs, len(dataset))
     model.eval()
     preds, gts = [], []
@@ -83,21 +83,21 @@ def bias_on_training_pairs(model: nn.Module, cfg: Config, pairs: int = 64, seed:
 def bias_on_gt_crops(model: nn.Module, cfg: Config, sequences: list[Sequence], stride: int = 10) -> SizeBias:
     """Size bias on every ``stride``-th visible frame, search crop centred on the ground truth."""
     model.eval()
-    t_cfg, m_cfg = cfg.tracker, cfg.model
+    m_cfg = cfg.model
     preds, gts = [], []
     for seq in sequences:
         first = read_image_rgb(seq.frames[0])
-        z = crop_square(first, seq.boxes[0], t_cfg.template_factor, m_cfg.template_size)
+        z = crop_square(first, seq.boxes[0], m_cfg.template_factor, m_cfg.template_size)
         z1 = torch.from_numpy(normalize_image(z.image)).unsqueeze(0)
         for k in range(stride, len(seq), stride):
             gt = seq.boxes[k]
             if not np.isfinite(gt).all() or gt[2] <= 0 or gt[3] <= 0:
                 continue
-            crop = crop_square(read_image_rgb(seq.frames[k]), gt, t_cfg.search_factor, m_cfg.search_size)
+            crop = crop_square(read_image_rgb(seq.frames[k]), gt, m_cfg.search_factor, m_cfg.search_size)
             x = torch.from_numpy(normalize_image(crop.image)).unsqueeze(0)
             out = model(z1, z1, x)
             score = out["score_map"]
-            if t_cfg.hann_window:
+            if cfg.tracker.hann_window:
                 score = score * torch.from_numpy(hann_window(*score.shape[-2:])).to(score.dtype)
             pred = decode_boxes(score, out["size_map"], out["offset_map"])[0].double().numpy()
             preds.append(crop_box_to_image(pred, crop, m_cfg.search_size))

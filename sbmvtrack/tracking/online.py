@@ -2,13 +2,14 @@
 
 Inference settings (paper, "Inference settings"; OSTrack's public tracker for the rest):
 
-- **Templates.** Z1 is the crop of the first frame at the given box (factor ``template_factor``,
+- **Templates.** Z1 is the crop of the first frame at the given box (factor ``model.template_factor``,
   resized to ``model.template_size``) and is never replaced. Z2 starts as a copy of Z1. On every frame
   with ``frame_id % update_interval == 0`` (the init frame is frame 0) whose windowed peak score is
   strictly greater than ``update_threshold``, Z2 becomes the crop of that frame at the new box.
-- **Search.** The search region is cropped around the previous box (factor ``search_factor``, resized
-  to ``model.search_size``) with the shared crop geometry of :mod:`sbmvtrack.data.processing`, so that
-  training labels and inference decoding agree exactly.
+- **Search.** The search region is cropped around the previous box (factor ``model.search_factor``,
+  resized to ``model.search_size``) with the shared crop geometry of :mod:`sbmvtrack.data.processing`,
+  so that training labels and inference decoding agree exactly (training pairs read the same
+  ``model.*`` sizes and factors).
 - **Decoding.** The network's inference branch runs (``model.eval()``: deterministic RPM layout; no
   masked branch, TAP or projection head exist in the model). The score map is multiplied by a Hann
   window ``0.5 * (1 - cos(2*pi*k/(n+1)))``, k = 1..n (outer product), and the box is decoded at the
@@ -48,7 +49,7 @@ import torch
 from torch import nn
 
 from sbmvtrack.accounting import SpikeRecorder
-from sbmvtrack.config import ModelConfig, TrackerConfig
+from sbmvtrack.config import ModelConfig, TrackerConfig, check_rules
 from sbmvtrack.data.processing import Crop, box_from_crop, crop_square, normalize_image
 from sbmvtrack.models.head import decode_boxes
 
@@ -114,17 +115,12 @@ class OnlineTracker:
 
     def __init__(self, model: nn.Module, tracker_cfg: TrackerConfig, model_cfg: ModelConfig,
                  device: str | torch.device = "cpu", record_rates: bool = True) -> None:
-        if tracker_cfg.update_interval < 1:
-            raise ValueError(f"tracker.update_interval must be >= 1, got {tracker_cfg.update_interval}")
-        if tracker_cfg.min_box_size <= 0:
-            raise ValueError(f"tracker.min_box_size must be > 0 px, got {tracker_cfg.min_box_size}")
-        if not 0.0 <= tracker_cfg.size_update_rate <= 1.0:
-            raise ValueError(f"tracker.size_update_rate must be in [0, 1], got {tracker_cfg.size_update_rate}")
+        check_rules(tracker_cfg, "OnlineTracker", "tracker")  # a config built in code, not loaded, too
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.cfg = tracker_cfg
-        self.template_size = model_cfg.template_size
-        self.search_size = model_cfg.search_size
+        self.template_size, self.template_factor = model_cfg.template_size, model_cfg.template_factor
+        self.search_size, self.search_factor = model_cfg.search_size, model_cfg.search_factor
         self.record_rates = record_rates
         self._window: torch.Tensor | None = None
         self.state: np.ndarray | None = None
@@ -145,7 +141,7 @@ class OnlineTracker:
         return dict(zip(self.rate_names, self.last_rate_vector.tolist(), strict=True))
 
     def _template(self, frame: np.ndarray, box: np.ndarray) -> torch.Tensor:
-        crop = crop_square(frame, box, self.cfg.template_factor, self.template_size)
+        crop = crop_square(frame, box, self.template_factor, self.template_size)
         return torch.from_numpy(normalize_image(crop.image)).unsqueeze(0).to(self.device)
 
     def init(self, frame: np.ndarray, box: np.ndarray) -> None:
@@ -187,7 +183,7 @@ class OnlineTracker:
             raise RuntimeError("OnlineTracker.track() called before init()")
         frame = as_rgb(frame)
         self.frame_id += 1
-        crop = crop_square(frame, self.state, self.cfg.search_factor, self.search_size)
+        crop = crop_square(frame, self.state, self.search_factor, self.search_size)
         x = torch.from_numpy(normalize_image(crop.image)).unsqueeze(0).to(self.device)
         out = self._forward(x)
         windowed = self._windowed(out["score_map"])
