@@ -56,15 +56,15 @@ def run_mode(model: torch.nn.Module, inputs: tuple, spike_mode: bool) -> tuple[d
 
 
 def crops(cfg, sequences, stride: int):
-    t, m = cfg.tracker, cfg.model
+    m = cfg.model
     for seq in sequences:
-        z = crop_square(read_image_rgb(seq.frames[0]), seq.boxes[0], t.template_factor, m.template_size)
+        z = crop_square(read_image_rgb(seq.frames[0]), seq.boxes[0], m.template_factor, m.template_size)
         z1 = torch.from_numpy(normalize_image(z.image)).unsqueeze(0)
         for k in range(stride, len(seq), stride):
             gt = seq.boxes[k]
             if not np.isfinite(gt).all() or gt[2] <= 0 or gt[3] <= 0:
                 continue
-            x = crop_square(read_image_rgb(seq.frames[k]), gt, t.search_factor, m.search_size)
+            x = crop_square(read_image_rgb(seq.frames[k]), gt, m.search_factor, m.search_size)
             yield z1, z1, torch.from_numpy(normalize_image(x.image)).unsqueeze(0)
 
 
