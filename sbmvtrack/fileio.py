@@ -17,6 +17,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
+TEMP_SUFFIX = ".tmp"  # atomic_open's temp files are ".<target name>.<random>.tmp" beside the target
+
 
 def _umask() -> int:
     mask = os.umask(0)
@@ -80,7 +82,7 @@ def atomic_open(path: str | os.PathLike, mode: str = "w") -> Iterator[IO]:
     tmp = None
     recorder = None
     try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TEMP_SUFFIX)
         os.chmod(tmp, default_file_mode())  # mkstemp makes 0600 files; outputs get the usual mode
         with os.fdopen(fd, mode, **({"encoding": "utf-8"} if mode == "w" else {})) as f:
             recorder = _RecordingFile(f, path)
@@ -99,6 +101,16 @@ def atomic_open(path: str | os.PathLike, mode: str = "w") -> Iterator[IO]:
             raise
         raise named from err
     _fsync_dir(path.parent)
+
+
+def remove_stale_temp_files(folder: str | os.PathLike) -> list[Path]:
+    """Delete the temp files that a process killed in the middle of :func:`atomic_open` left in
+    ``folder`` (never a finished file: those carry no leading dot and no temp suffix); returns them."""
+    folder = Path(folder)
+    stale = sorted(p for p in folder.glob(f".*{TEMP_SUFFIX}") if p.is_file()) if folder.is_dir() else []
+    for p in stale:
+        p.unlink(missing_ok=True)
+    return stale
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:

@@ -252,3 +252,15 @@ def cores_shared_with(workers: int) -> Iterator[int]:
     finally:
         if torch.get_num_threads() != before:
             torch.set_num_threads(before)
+
+
+def resolve_auto_device(name: str) -> str:
+    """A device name with 'auto' made concrete: 'cuda' when a CUDA device is visible, else 'cpu'.
+
+    Every other name is returned as given (checking it is preflight.check_device's job).
+    """
+    if name != "auto":
+        return name
+    import torch  # only now: the thread policy is set before torch loads
+
+    return "cuda" if torch.cuda.is_available() else "cpu"

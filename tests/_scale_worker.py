@@ -24,9 +24,11 @@ from sbmvtrack.losses.objective import build_objective
 from sbmvtrack.models import build_model
 from sbmvtrack.training import checkpoint as ckpt
 from sbmvtrack.training import distributed as ddp
+from sbmvtrack.training.batches import epoch_batches, release_workers
+from sbmvtrack.training.components import Components
 from sbmvtrack.training.logger import LOG_NAME, read_log
 from sbmvtrack.training.syncbn import count_batchnorms
-from sbmvtrack.training.trainer import Components, Trainer, _release_workers, epoch_batches
+from sbmvtrack.training.trainer import Trainer
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "configs" / "sbmvtrack_tiny.yaml")
 TIMINGS = ("pairs_per_s", "data_s", "step_s")
@@ -109,7 +111,7 @@ def first_step_gradients(trainer: Trainer) -> tuple[dict[str, torch.Tensor], int
 
 
 def close(trainer: Trainer) -> None:
-    _release_workers(trainer.loader)
+    release_workers(trainer.loader)
     if trainer.info.is_main:
         trainer.log.close()
 

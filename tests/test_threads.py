@@ -198,3 +198,10 @@ def test_cores_shared_with_workers_restores_the_main_threads():
     with runtime.cores_shared_with(1) as inside:
         assert inside == max(1, runtime.available_cores() - 1) == torch.get_num_threads()
     assert torch.get_num_threads() == runtime.available_cores()
+
+
+@pytest.mark.parametrize(("visible", "expected"), [(True, "cuda"), (False, "cpu")])
+def test_auto_device_is_cuda_exactly_when_a_gpu_is_visible(monkeypatch, visible, expected):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: visible)
+    assert runtime.resolve_auto_device("auto") == expected
+    assert runtime.resolve_auto_device("cuda:1") == "cuda:1" and runtime.resolve_auto_device("cpu") == "cpu"

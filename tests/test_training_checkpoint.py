@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +15,7 @@ import pytest
 import torch
 
 from sbmvtrack.config import load_config
+from sbmvtrack.fileio import remove_stale_temp_files
 from sbmvtrack.models import build_model
 from sbmvtrack.training import checkpoint as ckpt
 
@@ -47,7 +47,7 @@ def test_truncated_temp_file_is_ignored_and_cleaned(tmp_path):
     assert ckpt.list_checkpoints(tmp_path) == [good]
     path, state = ckpt.load_latest(tmp_path)
     assert path == good and state["step"] == 10
-    assert ckpt.remove_stale_temp_files(tmp_path) == [stale]
+    assert remove_stale_temp_files(tmp_path / ckpt.CHECKPOINT_DIR) == [stale]
     assert not stale.exists() and good.exists()
 
 
@@ -76,38 +76,73 @@ def test_discovery_orders_by_step_and_prunes(tmp_path):
     assert ckpt.latest_checkpoint(tmp_path / "nowhere") is None
 
 
+# Saves version 1 of a checkpoint, then starts saving version 2 and stops at POINT: it prints the
+# point and waits to be killed, so each kill lands at one known moment of the atomic write.
 WRITER = textwrap.dedent("""
-    import sys, torch
-    from sbmvtrack.training.checkpoint import save_atomic
-    path = sys.argv[1]
-    for version in range(1, 10**6):
-        save_atomic({"model": {"w": torch.full((4_000_000,), float(version))}, "version": version}, path)
-        print(version, flush=True)
+    import os, signal, sys, torch
+    from sbmvtrack import fileio
+    from sbmvtrack.checkpoint import save_atomic
+
+    path, point = sys.argv[1], sys.argv[2]
+
+    def stop(at):
+        print(at, flush=True)
+        while True:
+            signal.pause()
+
+    save_atomic({"w": torch.full((250_000,), 1.0), "version": 1}, path)
+    plain_write, plain_replace = fileio._RecordingFile.write, os.replace
+
+    def write(self, data):  # the temp file holds part of version 2
+        plain_write(self, data)
+        self.flush()
+        stop(point)
+
+    def replace(src, dst):
+        if point == "after replace":
+            plain_replace(src, dst)
+        stop(point)
+
+    if point == "mid write":
+        fileio._RecordingFile.write = write
+    else:
+        os.replace = replace
+    save_atomic({"w": torch.full((250_000,), 2.0), "version": 2}, path)
 """)
 
 
-def test_sigkill_during_saves_never_corrupts_the_checkpoint(tmp_path):
-    """A real process rewriting a 16 MB checkpoint in a loop, SIGKILLed at random moments."""
-    path = tmp_path / "ckpt.pt"
-    rng = random.Random(0)
-    for _ in range(3):
-        proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE, text=True)
-        t0 = time.monotonic()
-        proc.stdout.readline()  # one full save done: the file exists
-        proc.stdout.readline()
-        save_time = (time.monotonic() - t0) / 2
-        time.sleep(rng.uniform(0.0, save_time))  # land somewhere inside the next save
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-        printed = int((["2"] + proc.stdout.read().split())[-1])  # the last save reported complete
-        proc.stdout.close()
-        state = torch.load(path, weights_only=True)
-        w, version = state["model"]["w"], state["version"]
-        # Either the last reported save, or the next one if the kill came between its rename and its print.
-        assert version in (printed, printed + 1)
-        assert torch.equal(w, torch.full_like(w, float(version)))
-        for stale in tmp_path.glob(".ckpt.pt.*.tmp"):
-            stale.unlink()
+KILL_POINTS = {"mid write": 1, "before replace": 1, "after replace": 2}  # -> the version the file must hold
+
+
+def test_sigkill_during_a_save_never_corrupts_the_checkpoint(tmp_path):
+    """Real processes SIGKILLed inside ``save_atomic``: the file is the old or the new one, whole.
+    The writers start together, so the suite waits for one interpreter start-up, not three."""
+    runs = {}
+    for point in KILL_POINTS:
+        folder = tmp_path / point.replace(" ", "_")
+        folder.mkdir()
+        with open(folder / "stderr.txt", "w") as err:
+            runs[point] = folder, subprocess.Popen([sys.executable, "-c", WRITER, str(folder / "ckpt.pt"), point],
+                                                   stdout=subprocess.PIPE, stderr=err, text=True)
+    try:
+        for point, (folder, proc) in runs.items():
+            stopped_at = proc.stdout.readline()
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+            assert stopped_at == f"{point}\n", (folder / "stderr.txt").read_text()[-2000:]
+            assert proc.returncode == -signal.SIGKILL
+            version = KILL_POINTS[point]
+            state = torch.load(folder / "ckpt.pt", weights_only=True)
+            assert state["version"] == version, point
+            assert torch.equal(state["w"], torch.full((250_000,), float(version))), point
+            stale = list(folder.glob(".ckpt.pt.*.tmp"))
+            assert len(stale) == (0 if point == "after replace" else 1), point  # the killed save's temp file
+            assert remove_stale_temp_files(folder) == stale and (folder / "ckpt.pt").exists()
+    finally:  # no writer outlives a failed assert
+        for _, proc in runs.values():
+            proc.kill()
+            proc.wait()
+            proc.stdout.close()
 
 
 def test_rng_state_round_trips_through_a_weights_only_file(tmp_path):

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from sbmvtrack.config import ConfigError, load_config, to_dict
-from sbmvtrack.training.trainer import cmd_train
+from sbmvtrack.training.command import cmd_train
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -107,7 +107,8 @@ ABLATIONS = {
 
 
 def test_every_ablation_file_is_listed():
-    assert sorted(p.stem for p in (CONFIGS / "ablations").glob("*.yaml")) == sorted(ABLATIONS)
+    # study.yaml is the study's plan (`sbmvtrack study`), not a training config
+    assert sorted(p.stem for p in (CONFIGS / "ablations").glob("*.yaml") if p.stem != "study") == sorted(ABLATIONS)
 
 
 @pytest.mark.parametrize("stem", sorted(ABLATIONS))

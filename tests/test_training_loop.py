@@ -15,9 +15,11 @@ from torch.utils.data.distributed import DistributedSampler
 
 from sbmvtrack.config import load_config
 from sbmvtrack.training import checkpoint as ckpt
+from sbmvtrack.training.components import Components
 from sbmvtrack.training.distributed import DistInfo
+from sbmvtrack.training.errors import TrainingError
 from sbmvtrack.training.logger import LOG_KEYS, LOG_NAME, read_log
-from sbmvtrack.training.trainer import Components, Trainer, TrainingError
+from sbmvtrack.training.trainer import Trainer
 
 CPU = DistInfo(rank=0, world_size=1, local_rank=0, device=torch.device("cpu"))
 

@@ -20,9 +20,10 @@ from torch import nn
 from sbmvtrack.config import load_config
 from sbmvtrack.data.synthetic import generate_synthetic
 from sbmvtrack.training import checkpoint as ckpt
+from sbmvtrack.training.components import Components
 from sbmvtrack.training.distributed import DistInfo
 from sbmvtrack.training.logger import LOG_NAME, VAL_LOG_NAME, StepMeter, read_log
-from sbmvtrack.training.trainer import Components, Trainer
+from sbmvtrack.training.trainer import Trainer
 
 WORKER = Path(__file__).resolve().parent / "_scale_worker.py"
 CPU = DistInfo(rank=0, world_size=1, local_rank=0, device=torch.device("cpu"))

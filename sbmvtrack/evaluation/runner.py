@@ -63,8 +63,9 @@ from sbmvtrack.config import Config, from_dict, load_config, to_dict
 from sbmvtrack.data.datasets.base import Sequence
 from sbmvtrack.data.images import read_image_rgb
 from sbmvtrack.evaluation.results import read_json, result_stem, write_boxes, write_json, write_times
+from sbmvtrack.fileio import remove_stale_temp_files
 from sbmvtrack.lifetime import init_pool_worker
-from sbmvtrack.runtime import available_cores, cores_shared_with, init_worker
+from sbmvtrack.runtime import available_cores, cores_shared_with, init_worker, resolve_auto_device
 from sbmvtrack.tracking.online import OnlineTracker
 
 RUN_INFO = "run_info.json"
@@ -110,15 +111,6 @@ def sequence_files(out_dir: str | Path, name: str) -> tuple[Path, Path, Path]:
 
 def is_finished(out_dir: str | Path, name: str) -> bool:
     return all(p.is_file() for p in sequence_files(out_dir, name))
-
-
-def remove_stale_temp_files(out_dir: str | Path) -> list[Path]:
-    """Temp files (``.name.XXXX.tmp``) of a process killed mid-write; never a finished file."""
-    out = Path(out_dir)
-    stale = [p for p in out.glob(".*.tmp") if p.is_file()] if out.is_dir() else []
-    for p in stale:
-        p.unlink(missing_ok=True)
-    return stale
 
 
 def track_sequence(tracker: OnlineTracker, seq: Sequence, on_frame: FrameHook | None = None,
@@ -304,12 +296,6 @@ def _select(names: list[str], wanted: list[str] | None, dataset: str) -> list[st
     return [n for n in names if n in chosen]
 
 
-def _device(name: str) -> str:
-    if name == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    return name
-
-
 def _check_sequences(dataset, names: list[str]) -> None:
     """Read every selected sequence's annotation before the first frame: a malformed file, or rows
     that do not match the frames, fails now rather than after hours of tracking."""
@@ -322,7 +308,7 @@ def cmd_test(args: argparse.Namespace) -> int:
     from sbmvtrack.data.datasets import build_benchmark
     from sbmvtrack.preflight import check_device, check_output_dir
 
-    device = _device(check_device(args.device))
+    device = resolve_auto_device(check_device(args.device))
     cfg = load_config(args.config, args.set)
     out_dir = Path(args.output or Path("results") / args.dataset / cfg.name).resolve()
     check_output_dir(out_dir, "--output" if args.output else "output folder")

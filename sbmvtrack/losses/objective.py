@@ -63,6 +63,7 @@ from .mvtm import (
 )
 from .tracking import TrackingTerms, heatmap_params, tracking_loss
 
+# The keys of the stats dict, in order (training/logger.py logs them in this order).
 STAT_KEYS = ("loss", "loss_track", "loss_cls", "loss_giou", "loss_l1", "loss_ewsb", "loss_budget",
              "loss_sat", "loss_mvtm", "loss_rec", "loss_con", "r_ew", "saturation", "mvtm_spread")
 BATCH_KEYS = ("z1", "z2", "x", "z1_box", "z2_box", "x_box")

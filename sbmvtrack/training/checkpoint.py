@@ -2,7 +2,7 @@
 
 The file format, atomic writing, discovery and inference loading live in :mod:`sbmvtrack.checkpoint`
 (re-exported here, so ``training.checkpoint.X`` keeps working); this module adds what only resuming
-needs: stale temp-file cleanup, pruning, the newest *readable* training checkpoint, and RNG states.
+needs: pruning, the newest *readable* training checkpoint, and RNG states.
 """
 
 from __future__ import annotations
@@ -36,20 +36,8 @@ from sbmvtrack.checkpoint import (  # noqa: F401  (re-exported: the format and i
 from sbmvtrack.config import to_dict  # noqa: F401  (re-exported, as before the move)
 
 # ----------------------------------------------------------------------------------------------
-# Cleanup and discovery for resuming
+# Pruning and discovery for resuming
 # ----------------------------------------------------------------------------------------------
-
-
-def remove_stale_temp_files(run_dir: str | os.PathLike) -> list[Path]:
-    """Delete temp files left by a process killed in the middle of a save."""
-    folder = Path(run_dir) / CHECKPOINT_DIR
-    removed = []
-    if folder.is_dir():
-        for p in folder.iterdir():
-            if p.name.startswith(".") and p.name.endswith(".tmp"):
-                p.unlink(missing_ok=True)
-                removed.append(p)
-    return removed
 
 
 def prune_checkpoints(run_dir: str | os.PathLike, keep: int) -> None:

@@ -15,7 +15,7 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
-from sbmvtrack.runtime import available_cores, cap_threads, local_world_size
+from sbmvtrack.runtime import available_cores, cap_threads, local_world_size, resolve_auto_device
 
 
 @dataclass(frozen=True)
@@ -36,8 +36,7 @@ class DistInfo:
 
 def resolve_device(name: str, local_rank: int, world_size: int) -> torch.device:
     """'auto' picks CUDA when available; under DDP each process takes the GPU of its local rank."""
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
+    name = resolve_auto_device(name)
     device = torch.device(name)
     if device.type == "cuda":
         if not torch.cuda.is_available():

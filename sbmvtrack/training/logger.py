@@ -22,13 +22,12 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from sbmvtrack.config import write_text_atomic
+from sbmvtrack.fileio import write_text_atomic
+from sbmvtrack.losses.objective import STAT_KEYS  # the objective's statistics, logged in this order
 from sbmvtrack.training.distributed import DistInfo, all_reduce_
 
 LOG_NAME = "train_log.jsonl"
 VAL_LOG_NAME = "val_log.jsonl"
-STAT_KEYS = ("loss", "loss_track", "loss_cls", "loss_giou", "loss_l1", "loss_ewsb", "loss_budget", "loss_sat",
-             "loss_mvtm", "loss_rec", "loss_con", "r_ew", "saturation", "mvtm_spread")
 LOG_KEYS = ("epoch", "step", *STAT_KEYS, "lr_head", "lr_backbone", "pairs_per_s", "global_batch", "data_s",
             "step_s", "grad_norm", "nan_steps", "overflow_steps")
 

@@ -28,8 +28,6 @@ from torch import nn
 
 from sbmvtrack.config import ConfigError, TrainConfig
 
-LR_RULES = ("none", "linear")
-
 
 @dataclass(frozen=True)
 class BatchPlan:
@@ -52,15 +50,8 @@ class BatchPlan:
 
 
 def plan_batches(tc: TrainConfig, pairs_per_epoch: int, world_size: int) -> BatchPlan:
-    """Check the batch settings and derive the global batch, the epoch length and the LR factor."""
-    if tc.batch_size <= 0:
-        raise ConfigError(f"train.batch_size must be a positive number of pairs per process, got {tc.batch_size}")
-    if tc.accum_steps <= 0:
-        raise ConfigError(f"train.accum_steps must be >= 1, got {tc.accum_steps}")
-    if tc.lr_scaling not in LR_RULES:
-        raise ConfigError(f"train.lr_scaling must be one of {', '.join(LR_RULES)}, got '{tc.lr_scaling}'")
-    if tc.lr_base_batch <= 0:
-        raise ConfigError(f"train.lr_base_batch must be positive, got {tc.lr_base_batch}")
+    """Derive the global batch, the epoch length and the LR factor; refuse an epoch shorter than one
+    global batch (it depends on the number of processes, so the config cannot check it at load)."""
     global_batch = tc.batch_size * world_size * tc.accum_steps
     if pairs_per_epoch < global_batch:
         raise ConfigError(

@@ -41,227 +41,56 @@ function of (seed, epoch, index), the epoch travelling with each index to the (p
 workers; they are fetched with the global RNGs isolated, and a resumed epoch starts its sampler at
 the first undone batch. So on CPU, with the same thread count, a resumed run is bit for bit the run
 that was never stopped. ``train.deterministic`` asks for deterministic kernels on GPUs too.
+
+This module is the loop (:class:`Trainer`, :func:`train`). Its parts live beside it in training/:
+components.py (model, objective and data from the config), seeding.py (seeds, RNG isolation),
+batches.py (an epoch's batches from a resume position), run_state.py (run-folder refusal, resume
+config differences, rank fingerprints), checkpoint.py (resume-only checkpoint parts), summary.py (the
+printed summary) and command.py (``sbmvtrack train``).
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import itertools
+import json
 import math
-import random
 import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 from tqdm import tqdm
 
-from sbmvtrack.config import Config, ConfigError, load_config, save_config, to_dict, write_text_atomic
+from sbmvtrack.config import Config, ConfigError, save_config, to_dict
+from sbmvtrack.fileio import remove_stale_temp_files, write_text_atomic
+from sbmvtrack.losses.objective import STAT_KEYS
 from sbmvtrack.training import checkpoint as ckpt
 from sbmvtrack.training import distributed as ddp
 from sbmvtrack.training import scale
-from sbmvtrack.training.logger import STAT_KEYS, VAL_LOG_NAME, StepMeter, TrainLog
+from sbmvtrack.training.batches import epoch_batches, release_workers, to_device
+from sbmvtrack.training.command import cmd_train  # noqa: F401  re-export: sbmvtrack.training.command
+from sbmvtrack.training.components import (
+    Components,  # noqa: F401  re-export: sbmvtrack.training.components
+    ComponentsFactory,
+    build_components,
+)
+from sbmvtrack.training.errors import TrainingError
+from sbmvtrack.training.logger import VAL_LOG_NAME, StepMeter, TrainLog
 from sbmvtrack.training.optim import build_optimizer, step_unless
+from sbmvtrack.training.run_state import parameter_fingerprint, refuse_existing_run, resume_config_changes
 from sbmvtrack.training.schedule import BACKBONE_GROUP, HEAD_GROUP, WarmupStepSchedule
+from sbmvtrack.training.seeding import isolated_rng, rank_seed, seed_everything, shared_seed
+from sbmvtrack.training.summary import format_summary
 
-# Config keys that may differ between a checkpoint and the run resuming it without a warning.
-_RESUME_FREE_KEYS = ("name", "train.max_steps", "train.max_minutes", "train.epochs", "train.device", "train.log_every",
-                     "train.ckpt_every_epochs", "train.ckpt_every_minutes", "train.keep_checkpoints",
-                     "train.tensorboard", "train.max_nan_steps", "data.num_workers", "data.persistent_workers",
-                     "data.prefetch_factor", "train.compile", "train.compile_backend", "train.compile_mode",
-                     "train.deterministic")
-
-
-class TrainingError(RuntimeError):
-    """The run cannot go on (repeated non-finite steps, a broken data contract, a bad run directory)."""
-
-
-@dataclass
-class Components:
-    """What the trainer trains: the network, the objective (with its own training-only parameters),
-    the map-style dataset (``set_epoch``), the loader built on it (``batch_size`` pairs per process)
-    and, optionally, a validation loader (run once per epoch end)."""
-
-    model: nn.Module
-    objective: nn.Module
-    dataset: Any
-    loader: torch.utils.data.DataLoader
-    val_loader: torch.utils.data.DataLoader | None = None
-
-
-ComponentsFactory = Callable[[Config, "str | None", ddp.DistInfo, int], Components]
-
-
-def build_components(cfg: Config, paths_file: str | None, info: ddp.DistInfo, batch_per_rank: int) -> Components:
-    """The real network, objective and data pipeline of the config."""
-    import dataclasses
-
-    from sbmvtrack.data import build_train_dataset, build_train_loader
-    from sbmvtrack.losses.objective import build_objective
-    from sbmvtrack.models import build_model, firing_init
-
-    model = build_model(cfg.model)
-    sizes = (cfg.model.template_size, cfg.model.search_size)
-    dataset = build_train_dataset(cfg.data, *sizes, cfg.train.seed, paths_file)
-    if firing_init.applies(cfg.model):  # the same pairs on every rank, so ranks stay identical
-        firing_init.init_firing_band(model, calibration_views(dataset, FIRING_INIT_PAIRS))
-        model.train()
-    objective = build_objective(cfg.loss, model)
-    d, world = cfg.data, info.world_size
-    pin = info.device.type == "cuda"
-    plan = scale.plan_batches(cfg.train, d.pairs_per_epoch, world)
-    # Exactly the pairs the epoch's optimizer steps use, so the workers prepare no batch that is dropped.
-    per_rank = plan.iters_per_epoch * plan.accum_steps * batch_per_rank
-    loader = build_train_loader(dataset, batch_per_rank, d.num_workers, cfg.train.seed, info.rank, world,
-                                num_items=per_rank, persistent_workers=d.persistent_workers, pin_memory=pin,
-                                prefetch_factor=d.prefetch_factor)
-    val_loader = None
-    if d.val_datasets:
-        val_cfg = dataclasses.replace(d, datasets=d.val_datasets, pairs_per_epoch=d.val_pairs)
-        val_set = build_train_dataset(val_cfg, *sizes, cfg.train.seed + 1, paths_file)
-        # Validation runs once per epoch: its workers are started for the pass and not kept.
-        val_loader = build_train_loader(val_set, batch_per_rank, d.num_workers, cfg.train.seed + 1, info.rank, world,
-                                        persistent_workers=False, pin_memory=pin, prefetch_factor=d.prefetch_factor)
-    return Components(model, objective, dataset, loader, val_loader)
-
-
-FIRING_INIT_PAIRS = 16  # training pairs the firing-band initialisation calibrates on
-
-
-def calibration_views(dataset: Any, n: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(z1, z2, x) of the first ``n`` training pairs of epoch 0 (a deterministic batch)."""
-    items = [dataset[i] for i in range(min(n, len(dataset)))]
-    return tuple(torch.stack([it[k] for it in items]) for k in ("z1", "z2", "x"))
-
-
-# ----------------------------------------------------------------------------------------------
-# Small helpers
-# ----------------------------------------------------------------------------------------------
-
-
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed % 2**32)
-    torch.manual_seed(seed)
-
-
-def rank_seed(seed: int, rank: int) -> int:
-    """A per-rank seed for the training-time randomness (RPM layouts, masks), decorrelated from init."""
-    return int(np.random.SeedSequence([seed, rank, 0x5B]).generate_state(1)[0])
-
-
-@contextlib.contextmanager
-def isolated_rng() -> Iterator[None]:
-    """Run data fetching without touching the global RNG streams the model and objective use."""
-    py, npy, th = random.getstate(), np.random.get_state(), torch.get_rng_state()
-    try:
-        yield
-    finally:
-        random.setstate(py)
-        np.random.set_state(npy)
-        torch.set_rng_state(th)
-
-
-class _SkipBatches:
-    """A batch sampler that drops the first ``skip`` batches of another (cheap: indices only)."""
-
-    def __init__(self, batch_sampler: Any, skip: int) -> None:
-        self.batch_sampler, self.skip = batch_sampler, skip
-
-    def __iter__(self) -> Iterator[list[int]]:
-        for i, batch in enumerate(self.batch_sampler):
-            if i >= self.skip:
-                yield batch
-
-    def __len__(self) -> int:
-        return max(0, len(self.batch_sampler) - self.skip)
-
-
-def epoch_batches(loader: torch.utils.data.DataLoader, dataset: Any, epoch: int, skip: int) -> Iterator[Any]:
-    """The batches of ``epoch`` from batch ``skip`` on; a resumed epoch does not reload skipped items.
-
-    A sampler with ``set_epoch(epoch, skip_items)`` (data/loader.py EpochSampler) starts part-way in
-    itself, so the loader and its persistent workers are reused; any other loader is rebuilt once
-    over a batch sampler that drops the first ``skip`` batches.
-    """
-    if dataset is not None and hasattr(dataset, "set_epoch"):
-        dataset.set_epoch(epoch)
-    if getattr(loader.sampler, "skips_ahead", False):
-        loader.sampler.set_epoch(epoch, skip * (loader.batch_size or 1))
-        skip = 0
-    for obj in (loader.sampler, getattr(loader.batch_sampler, "sampler", None)):
-        if obj is not None and hasattr(obj, "set_epoch") and not getattr(obj, "skips_ahead", False):
-            obj.set_epoch(epoch)
-    if skip and loader.batch_sampler is not None:
-        kwargs = {"prefetch_factor": loader.prefetch_factor} if loader.num_workers > 0 else {}
-        loader = torch.utils.data.DataLoader(
-            loader.dataset, batch_sampler=_SkipBatches(loader.batch_sampler, skip), num_workers=loader.num_workers,
-            collate_fn=loader.collate_fn, pin_memory=loader.pin_memory, timeout=loader.timeout,
-            worker_init_fn=loader.worker_init_fn, multiprocessing_context=loader.multiprocessing_context,
-            generator=loader.generator, **kwargs)
-        skip = 0
-    with isolated_rng():
-        it = iter(loader)
-    for i in range(sys.maxsize):
-        with isolated_rng():
-            try:
-                batch = next(it)
-            except StopIteration:
-                return
-        if i >= skip:
-            yield batch
-
-
-def to_device(batch: Any, device: torch.device) -> Any:
-    """Copy a batch to ``device``; from pinned memory (``pin_memory`` on CUDA) the copy is asynchronous."""
-    if isinstance(batch, torch.Tensor):
-        return batch.to(device, non_blocking=True)
-    if isinstance(batch, dict):
-        return {k: to_device(v, device) for k, v in batch.items()}
-    if isinstance(batch, (list, tuple)):
-        return type(batch)(to_device(v, device) for v in batch)
-    return batch
-
-
-def _diff_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
-    keys = []
-    for k in sorted(set(a) | set(b)):
-        full = f"{prefix}{k}"
-        va, vb = a.get(k), b.get(k)
-        if isinstance(va, dict) and isinstance(vb, dict):
-            keys.extend(_diff_keys(va, vb, f"{full}."))
-        elif va != vb:
-            keys.append(full)
-    return keys
-
-
-def _fmt_duration(seconds: float) -> str:
-    m, s = divmod(int(seconds), 60)
-    h, m = divmod(m, 60)
-    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
-
-
-def parameter_fingerprint(module: nn.Module) -> str:
-    """SHA-256 over every parameter: equal on every rank when DDP keeps the weights in sync.
-
-    Buffers are left out: BatchNorm running statistics are updated from each rank's own batch and
-    re-broadcast from rank 0 at the next forward, so they legitimately differ after the last step.
-    """
-    import hashlib
-
-    h = hashlib.sha256()
-    for name, tensor in sorted(module.named_parameters()):
-        h.update(name.encode())
-        h.update(tensor.detach().cpu().contiguous().view(-1).view(torch.uint8).numpy().tobytes())
-    return h.hexdigest()
+# study.py, demo.py and cli.py import these from here; their homes are the modules named above
+# (re-export: build_components -> components, epoch_batches -> batches, rank_seed / seed_everything ->
+# seeding, TrainingError -> errors, cmd_train -> command).
 
 
 class _ObjectiveStep(nn.Module):
@@ -274,16 +103,6 @@ class _ObjectiveStep(nn.Module):
 
     def forward(self, batch: dict) -> tuple[torch.Tensor, dict]:
         return self.objective(self.model, batch)
-
-
-# ----------------------------------------------------------------------------------------------
-# The trainer
-# ----------------------------------------------------------------------------------------------
-
-
-def _shared_seed(seed: int) -> int:
-    """A seed every rank derives alike (the SyncBN orientation stream), unlike :func:`rank_seed`."""
-    return int(np.random.SeedSequence([seed, 0x5B, 0x0C]).generate_state(1)[0])
 
 
 class Trainer:
@@ -316,7 +135,7 @@ class Trainer:
         if hasattr(self.objective, "set_seed"):  # its own mask / layout generator, different on every rank
             self.objective.set_seed(rank_seed(self.tc.seed, self.info.rank))
         if self.synced_bn and hasattr(self.objective, "share_orientations"):
-            self.objective.share_orientations(_shared_seed(self.tc.seed))  # same sub-batches on every rank
+            self.objective.share_orientations(shared_seed(self.tc.seed))  # same sub-batches on every rank
 
         self.optimizer = build_optimizer(self.model, self.objective, self.tc, self.plan.lr_factor)
         self.schedule = WarmupStepSchedule(self.optimizer, self.iters_per_epoch, self.tc.warmup_epochs,
@@ -368,27 +187,18 @@ class Trainer:
         return model
 
     def _check_settings(self) -> None:
+        """What the config cannot check when it loads: the settings that depend on the device or the
+        number of processes (every value's own range is checked by config.py)."""
         tc = self.tc
-        if tc.amp not in ("off", "bf16", "fp16"):
-            raise ConfigError(f"train.amp must be 'off', 'bf16' or 'fp16', got '{tc.amp}'")
         if tc.amp == "fp16" and self.device.type != "cuda":
             raise ConfigError("train.amp='fp16' needs CUDA; use 'bf16' or 'off' on CPU")
-        if tc.max_steps is not None and tc.max_steps <= 0:
-            raise ConfigError(f"train.max_steps must be positive or null, got {tc.max_steps}")
-        if tc.max_nan_steps <= 0:
-            raise ConfigError(f"train.max_nan_steps must be positive, got {tc.max_nan_steps}")
-        if tc.log_every <= 0:
-            raise ConfigError(f"train.log_every must be positive, got {tc.log_every}")
         data = self.cfg.data
         if data.val_datasets and data.val_pairs < tc.batch_size * self.info.world_size:
             raise ConfigError(f"data.val_pairs={data.val_pairs} is smaller than one batch over all processes "
                               f"({tc.batch_size} x {self.info.world_size})")
 
     def _prepare_run_dir(self, resume: bool) -> None:
-        found = ckpt.latest_checkpoint(self.run_dir)
-        if found is not None and not resume:
-            raise TrainingError(f"{self.run_dir} already holds checkpoints (newest: {found.name}); pass --resume "
-                                "to continue that run, or choose another --output")
+        refuse_existing_run(self.run_dir, resume)
         loaded = ckpt.load_latest(self.run_dir) if resume else None
         if loaded is not None:
             self._restore(*loaded)
@@ -397,7 +207,7 @@ class Trainer:
         ddp.barrier(self.info)  # every rank has read the checkpoint before rank 0 may prune it
         if self.info.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
-            ckpt.remove_stale_temp_files(self.run_dir)
+            remove_stale_temp_files(self.run_dir / ckpt.CHECKPOINT_DIR)  # of a save killed half-way
             save_config(self.cfg, self.run_dir / "config.yaml")
             resume_step = self.step if loaded else None
             self.log = TrainLog(self.run_dir, resume_step, self.tc.tensorboard)
@@ -405,8 +215,7 @@ class Trainer:
                             if self.val_loader is not None else None)
 
     def _restore(self, path: Path, state: dict) -> None:
-        changed = [k for k in _diff_keys(to_dict(self.cfg), state.get("config", {}))
-                   if not k.startswith(_RESUME_FREE_KEYS)]
+        changed = resume_config_changes(to_dict(self.cfg), state.get("config", {}))
         if changed and self.info.is_main:
             print(f"warning: resuming {path.name} with a config that differs in: {', '.join(changed)}",
                   file=sys.stderr)
@@ -658,7 +467,7 @@ class Trainer:
         finally:
             bar.close()
             restore_signals()
-            _release_workers(self.loader)
+            release_workers(self.loader)
         return self._finish(start_step, time.monotonic() - started)
 
     def _next_step_batches(self, batches: Iterator[Any]) -> list[Any]:
@@ -731,43 +540,12 @@ class Trainer:
                 path = ckpt.save_inference_model(self.run_dir / ckpt.FINAL_MODEL, self.model, self.cfg,
                                                  self._data_position()["epoch"], self.step)
                 summary["model"] = str(path)
-            import json
-
             write_text_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
             self.log.close()
             if self.val_log is not None:
                 self.val_log.close()
             print(format_summary(summary), file=sys.stderr)
         return summary
-
-
-def _release_workers(loader: torch.utils.data.DataLoader) -> None:
-    """Stop a loader's persistent workers now rather than whenever the loader is collected."""
-    if getattr(loader, "_iterator", None) is not None:
-        loader._iterator = None  # noqa: SLF001  (its __del__ shuts the workers down)
-
-
-def format_summary(s: dict) -> str:
-    state = "stopped (signal)" if s["interrupted"] else f"finished ({s['stop_reason']})"
-    lines = [f"training {state}: {s['name']}, step {s['steps']} ({s['epochs_done']:.2f} epochs), "
-             f"{s['steps_this_session']} steps in {_fmt_duration(s['seconds'])}, {s['pairs_per_s']:.1f} pairs/s, "
-             f"{s['world_size']} process(es), global batch {s['global_batch']}"]
-    first, last = s["first_log"], s["last_log"]
-    if first and last:
-        lines.append(f"  loss {first['loss']:.4f} (step {first['step']}) -> {last['loss']:.4f} (step {last['step']});"
-                     f" r_ew {first['r_ew']:.4f} -> {last['r_ew']:.4f}")
-    lines.append(f"  skipped NaN/Inf steps: {s['nan_steps']}" + (
-        f"; fp16 overflow steps (skipped, scale lowered): {s['overflow_steps']}" if s.get("overflow_steps") else ""))
-    if s.get("last_val"):
-        lines.append(f"  validation loss at step {s['last_val']['step']}: {s['last_val']['loss']:.4f}")
-    if "peak_memory_gib" in s:
-        lines.append(f"  peak GPU memory: {s['peak_memory_gib']:.2f} GiB")
-    lines.append(f"  checkpoint: {s['checkpoint']}")
-    if s.get("model"):
-        lines.append(f"  inference weights: {s['model']}")
-    if s["interrupted"]:
-        lines.append(f"  continue with: sbmvtrack train CONFIG --output {s['run_dir']} --resume")
-    return "\n".join(lines)
 
 
 def train(cfg: Config, run_dir: str | Path, *, resume: bool = False, paths_file: str | None = None,
@@ -778,27 +556,3 @@ def train(cfg: Config, run_dir: str | Path, *, resume: bool = False, paths_file:
         return Trainer(cfg, run_dir, resume=resume, paths_file=paths_file, factory=factory, info=info).run()
     finally:
         ddp.cleanup()
-
-
-def cmd_train(args: argparse.Namespace) -> int:
-    """``sbmvtrack train CONFIG [--output DIR] [--resume] [--set k=v ...] [--paths FILE]``.
-
-    The config, the device and the run folder are checked before anything is built; other errors
-    (a bad dataset root, a broken checkpoint, a full disk) reach the command line's error boundary.
-    """
-    from sbmvtrack.preflight import check_device, check_output_dir
-
-    try:
-        cfg = load_config(args.config, args.set)
-    except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    run_dir = Path(args.output) if args.output else Path("runs") / cfg.name
-    check_device(cfg.train.device, "train.device")
-    check_output_dir(run_dir, "--output" if args.output else "run folder")
-    try:
-        train(cfg, run_dir, resume=args.resume, paths_file=args.paths)
-    except KeyboardInterrupt:
-        print(f"interrupted; the newest checkpoint in {run_dir / ckpt.CHECKPOINT_DIR} is whole", file=sys.stderr)
-        return 130
-    return 0
