@@ -62,6 +62,7 @@ class Variant:
     config: Path
     ewsb_lambda: str  # 'paper' | 'scaled'
     overrides: tuple[str, ...]
+    min_seeds: int = 0  # this variant runs max(--seeds, min_seeds) seeds
 
 
 @dataclass(frozen=True)
@@ -113,17 +114,20 @@ def read_plan(folder: str | Path) -> Plan:
         where = f"{path}: variants.{key}"
         if not isinstance(spec, dict):
             raise StudyError(f"{where}: must be a mapping")
-        unknown = set(spec) - {"config", "ewsb_lambda", "set"}
+        unknown = set(spec) - {"config", "ewsb_lambda", "set", "seeds"}
         if unknown:
             raise StudyError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} "
-                             "(allowed: config, ewsb_lambda, set)")
+                             "(allowed: config, ewsb_lambda, set, seeds)")
+        min_seeds = spec.get("seeds", 0)
+        if not isinstance(min_seeds, int) or isinstance(min_seeds, bool) or min_seeds < 0:
+            raise StudyError(f"{where}.seeds: must be a count >= 0, got {min_seeds!r}")
         config = folder / _need(spec, "config", str, where)
         if not config.is_file():
             raise StudyError(f"{where}.config: file not found: {config}")
         lam = spec.get("ewsb_lambda", "paper")
         if lam not in ("paper", "scaled"):
             raise StudyError(f"{where}.ewsb_lambda: must be 'paper' or 'scaled', got {lam!r}")
-        variants[str(key)] = Variant(str(key), config, lam, _strings(spec.get("set", []), f"{where}.set"))
+        variants[str(key)] = Variant(str(key), config, lam, _strings(spec.get("set", []), f"{where}.set"), min_seeds)
     tables = []
     for i, t in enumerate(_need(tree, "tables", list, str(path))):
         where = f"{path}: tables.{i}"
@@ -426,7 +430,7 @@ def run_study(folder: Path, output: Path, seeds: int, jobs: int = 1, only: list[
     todo = []
     modes = {}
     for key in keys:
-        for seed in range(seeds):
+        for seed in range(max(seeds, plan.variants[key].min_seeds)):
             cfg = variant_config(plan, plan.variants[key], data_root, seed, extra,
                                  lam["lambda_scaled"] if lam else None)
             modes[key] = cfg.loss.ewsb.mode

@@ -11,13 +11,31 @@ from sbmvtrack.training.logger import LOG_NAME, read_log
 
 ABLATIONS = Path(__file__).resolve().parent.parent / "configs" / "ablations"
 VARIANTS = ["baseline", "ewsb"]
+SEEDS = {"baseline": [0, 1], "ewsb": [0]}  # baseline asks for 2 seeds in its plan, the run for 1
+
+
+def _small_plan(folder: Path) -> Path:
+    """A two-variant plan over the repository's recipe and ablation files (the real plan is checked below)."""
+    folder.mkdir()
+    for name in ("baseline.yaml", "ewsb_only.yaml"):
+        shutil.copy(ABLATIONS / name, folder / name)
+    (folder / "study.yaml").write_text(
+        f"recipe: {ABLATIONS.parent / 'sbmvtrack_tiny.yaml'}\nfull_model: {ABLATIONS.parent / 'sbmvtrack.yaml'}\n"
+        "tracker_set: ['tracker.size_update_rate=0.5']\newsb_grad_fraction: 0.1\n"
+        "variants:\n  baseline: {config: baseline.yaml, seeds: 2}\n"
+        "  ewsb: {config: ewsb_only.yaml, ewsb_lambda: scaled}\n"
+        "tables:\n  - {name: components, title: 'Table 2', rows: [[baseline, baseline], [EWSB, ewsb]]}\n"
+        "  - {name: r_tar, title: 'Table 4', rows: [['0.12', ewsb]]}\n")
+    return folder
 
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
-    out = tmp_path_factory.mktemp("study")
-    blob = run_study(ABLATIONS, out, seeds=2, only=VARIANTS, smoke=True)
-    return out, blob
+    root = tmp_path_factory.mktemp("study")
+    plan = _small_plan(root / "plan")
+    out = root / "out"
+    blob = run_study(plan, out, seeds=1, smoke=True)
+    return plan, out, blob
 
 
 def _mtimes(out: Path) -> dict[str, int]:
@@ -25,29 +43,36 @@ def _mtimes(out: Path) -> dict[str, int]:
     return {str(p.relative_to(out)): p.stat().st_mtime_ns for p in files}
 
 
-def test_study_writes_one_table_per_paper_table_with_every_run(study):
-    out, blob = study
+def test_the_repository_plan_reads_and_covers_the_paper_tables():
     plan = read_plan(ABLATIONS)
+    assert [t.name for t in plan.tables] == ["components", "budget", "r_tar", "lambda_con"]
+    assert {"baseline", "ewsb", "ewsb_paper", "mvtm", "mvtm_stopgrad", "ewsb_mvtm"} <= set(plan.variants)
+    assert plan.variants["ewsb"].ewsb_lambda == "scaled" and plan.variants["ewsb_paper"].ewsb_lambda == "paper"
+
+
+def test_study_writes_one_table_per_paper_table_with_every_run(study):
+    plan_dir, out, blob = study
+    plan = read_plan(plan_dir)
     text = (out / "tables.md").read_text()
     for table in plan.tables:
         assert f"### {table.title}" in text
-    assert sorted((r["variant"], r["seed"]) for r in blob["runs"]) == [(v, s) for v in sorted(VARIANTS) for s in (0, 1)]
+    assert sorted((r["variant"], r["seed"]) for r in blob["runs"]) == [(v, s) for v in VARIANTS for s in SEEDS[v]]
     for key in VARIANTS:
         row = blob["variants"][key]
-        assert row["seeds"] == [0, 1]
+        assert row["seeds"] == SEEDS[key]
         mean, sd = row["energy_mj"]
         runs = [r["energy_mj"] for r in blob["runs"] if r["variant"] == key]
-        assert mean == pytest.approx(sum(runs) / 2) and sd >= 0
+        assert mean == pytest.approx(sum(runs) / len(runs)) and (sd > 0) == (len(runs) > 1)
     assert (out / "power_accuracy.png").stat().st_size > 0
     # the scaled lambda is the stated gradient fraction, and the EWSB row trains with it
     lam = blob["ewsb_lambda"]
     assert lam["lambda_scaled"] == pytest.approx(lam["fraction"] * lam["grad_norm_track"] / lam["grad_norm_ewsb"])
     assert blob["variants"]["ewsb"]["ewsb_weight"] == pytest.approx(lam["lambda_scaled"])
-    assert "| baseline | off | 2 |" in text
+    assert "| baseline | off | 2 |" in text and "| EWSB | " in text
 
 
 def test_r_ew_and_saturation_are_logged_with_ewsb_off(study):
-    out, _ = study
+    _, out, _ = study
     for key in VARIANTS:
         records = [r for r in read_log(out / "runs" / key / "seed0" / "train" / LOG_NAME) if "r_ew" in r]
         assert records and all(r["r_ew"] > 0 and r["saturation"] > 0 for r in records)
@@ -56,19 +81,19 @@ def test_r_ew_and_saturation_are_logged_with_ewsb_off(study):
 
 
 def test_study_resumes_without_retraining(study):
-    out, blob = study
+    plan, out, blob = study
     before = _mtimes(out)
-    assert len(before) == 2 * 2 * len(VARIANTS)
-    again = run_study(ABLATIONS, out, seeds=2, only=VARIANTS, smoke=True)
+    assert len(before) == 2 * 3
+    again = run_study(plan, out, seeds=1, smoke=True)
     assert _mtimes(out) == before and again["variants"] == blob["variants"]
     # a run interrupted after training (no result yet) is tested again, not retrained
-    run = out / "runs" / "ewsb" / "seed1"
+    run = out / "runs" / "ewsb" / "seed0"
     first = json.loads((run / "result.json").read_text())
     (run / "result.json").unlink()
     shutil.rmtree(run / "results")
     model = run / "train" / "model_final.pt"
     trained = model.stat().st_mtime_ns
-    run_study(ABLATIONS, out, seeds=2, only=VARIANTS, smoke=True)
+    run_study(plan, out, seeds=1, smoke=True)
     assert model.stat().st_mtime_ns == trained
     assert json.loads((run / "result.json").read_text()) == first
 

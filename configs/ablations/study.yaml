@@ -13,14 +13,15 @@ tracker_set: ["tracker.size_update_rate=0.5"]
 # The scaled lambda_EWSB: at step 0 of the calibration run (ewsb_only.yaml, seed 0, first batch) the
 # gradient norm of lambda * L_EWSB is this fraction of the tracking loss's (a fixed choice, not tuned).
 ewsb_grad_fraction: 0.1
-# Rows: `config` (a file of this folder), `ewsb_lambda` (paper: the config's own loss.ewsb.weight;
-# scaled: the calibrated one) and `set` (extra overrides). A row key names the trained variant, so
-# tables that share a row share its runs.
+# Variants: `config` (a file of this folder), `ewsb_lambda` (paper: the config's own loss.ewsb.weight;
+# scaled: the calibrated one), `set` (extra overrides) and `seeds` (at least this many seeds, whatever
+# --seeds says: the rows the claims rest on get more). A table row names a variant, so tables that share
+# a row share its runs.
 variants:  # in the order they run (the ones the issue's claims rest on first)
-  baseline: {config: baseline.yaml}
-  ewsb: {config: ewsb_only.yaml, ewsb_lambda: scaled}
+  baseline: {config: baseline.yaml, seeds: 4}
+  ewsb: {config: ewsb_only.yaml, ewsb_lambda: scaled, seeds: 4}
   ewsb_paper: {config: ewsb_only.yaml, ewsb_lambda: paper}
-  mvtm: {config: mvtm_only.yaml}
+  mvtm: {config: mvtm_only.yaml, seeds: 4}
   rtar_0.08: {config: rtar_0.08.yaml, ewsb_lambda: scaled}
   rtar_0.16: {config: rtar_0.16.yaml, ewsb_lambda: scaled}
   mvtm_stopgrad: {config: mvtm_only.yaml, set: ["loss.mvtm.stop_grad=both"]}
