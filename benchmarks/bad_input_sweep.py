@@ -34,6 +34,8 @@ from pathlib import Path
 
 import torch
 
+from sbmvtrack.lifetime import is_running, spawned_workers  # this checkout's, whichever --repo is swept
+
 REPO = Path(__file__).resolve().parents[1]
 TIMEOUT = 180
 
@@ -438,14 +440,14 @@ def _test_cases() -> list[Case]:
         workers: list[int] = []
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None and len(workers) < 2:
-            workers = [p for p in children(proc.pid) if b"spawn_main" in _cmdline(p)]
+            workers = spawned_workers(proc.pid)
             time.sleep(0.01)
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         deadline = time.monotonic() + 5
-        while any(alive(p) for p in workers) and time.monotonic() < deadline:
+        while any(is_running(p) for p in workers) and time.monotonic() < deadline:
             time.sleep(0.05)
-        left = [p for p in workers if alive(p)]
+        left = [p for p in workers if is_running(p)]
         for p in left:  # leave the machine as it was
             with contextlib.suppress(ProcessLookupError):
                 os.kill(p, signal.SIGKILL)
@@ -645,33 +647,6 @@ def all_cases() -> list[Case]:
 # ----------------------------------------------------------------------------------------------
 # Running and judging
 # ----------------------------------------------------------------------------------------------
-
-
-def children(pid: int) -> list[int]:
-    found = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                stat = Path(f"/proc/{entry}/stat").read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                found.append(int(entry))
-    return found
-
-
-def _cmdline(pid: int) -> bytes:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes()
-    except OSError:
-        return b""
-
-
-def alive(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 def error_lines(stderr: str) -> list[str]:

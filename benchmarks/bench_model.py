@@ -19,8 +19,7 @@ import torch
 from sbmvtrack.accounting import layer_table
 from sbmvtrack.config import load_config
 from sbmvtrack.models import build_model
-from sbmvtrack.profile import hardware_stamp, measure_latency, probe_inputs
-from sbmvtrack.tracking.speed import matmul_peak_gflops
+from sbmvtrack.timing import hardware_stamp, matmul_peak_gflops, measure_latency, probe_inputs
 
 
 def bench_config(path: str, runs: int) -> dict:

@@ -34,7 +34,7 @@ import torch
 
 from sbmvtrack.config import load_config
 from sbmvtrack.models import build_model
-from sbmvtrack.profile import hardware_stamp, probe_inputs
+from sbmvtrack.timing import hardware_stamp, probe_inputs
 from sbmvtrack.tracking.backends import BackendError, bf16_hardware, build_backend, cpu_flags
 from sbmvtrack.tracking.speed import compare_backends
 

@@ -27,6 +27,7 @@ import warnings
 from collections.abc import Callable
 from pathlib import Path
 
+from sbmvtrack.data.datasets import TESTABLE_NAMES
 from sbmvtrack.tracking.backend_options import add_backend_arguments
 
 # command -> "module:function"; the function takes the parsed argparse.Namespace and returns an exit code.
@@ -59,7 +60,7 @@ KNOWN_ERRORS = (
     "sbmvtrack.evaluation.runner:RunnerError",
     "sbmvtrack.evaluation.results:ResultFileError",
     "sbmvtrack.evaluation.report:EvalError",
-    "sbmvtrack.evaluation.energy_report:EnergyReportError",
+    "sbmvtrack.evaluation.energy_analysis:EnergyReportError",
     "sbmvtrack.tracking.video:TrackSourceError",
     "sbmvtrack.tracking.backends:BackendError",
     "sbmvtrack.study:StudyError",
@@ -69,9 +70,6 @@ DEBUG_VAR = "SBMVTRACK_DEBUG"
 MAX_MESSAGE = 600  # characters of one error line; the log file (on --debug, the traceback) has the rest
 # Commands that run torch: the CLI entry sets their intra-op threads (every command gets the wait policy).
 TORCH_COMMANDS = ("profile", "train", "test", "track", "demo", "study")
-
-BENCHMARKS = ["uav123", "uav123_10fps", "uav20l", "uavdt", "visdrone2018", "visdrone2019", "uavtrack112",
-              "uavtrack112_l", "synthetic", "lasot", "got10k"]
 
 
 def _number(kind: type, lo: float, inclusive: bool) -> Callable[[str], float]:
@@ -146,7 +144,7 @@ def _add_test(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("test", help="run the online tracker over a benchmark")
     p.add_argument("config")
     p.add_argument("--checkpoint", required=True)
-    p.add_argument("--dataset", required=True, choices=BENCHMARKS)
+    p.add_argument("--dataset", required=True, choices=TESTABLE_NAMES)
     p.add_argument("--root", required=True)
     p.add_argument("--output", default=None)
     p.add_argument("--workers", type=positive_int, default=1)
@@ -164,7 +162,7 @@ def _add_test(sub: argparse._SubParsersAction) -> None:
 def _add_eval(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="OPE evaluation of one or more result folders")
     p.add_argument("results", nargs="+")
-    p.add_argument("--dataset", required=True, choices=BENCHMARKS)
+    p.add_argument("--dataset", required=True, choices=TESTABLE_NAMES)
     p.add_argument("--root", required=True)
     p.add_argument("--json", action="store_true")
     p.add_argument("--plots", default=None, metavar="DIR")
@@ -178,7 +176,7 @@ def _add_energy(sub: argparse._SubParsersAction) -> None:
     p.add_argument("results", nargs="+")
     p.add_argument("--json", action="store_true")
     p.add_argument("--plots", default=None, metavar="DIR")
-    p.add_argument("--dataset", default=None, choices=BENCHMARKS, help="for the power-accuracy plot")
+    p.add_argument("--dataset", default=None, choices=TESTABLE_NAMES, help="for the power-accuracy plot")
     p.add_argument("--root", default=None)
     p.add_argument("--convention", default="ostrack", choices=["ostrack", "exclude-invalid", "pysot"],
                    help="invalid-GT convention of the success AUC (power-accuracy plot)")

@@ -174,14 +174,16 @@ def evaluate(result_dirs: dict[str, Path], test_root: Path, report: Path) -> dic
 
 
 def energy(results: Path, test_root: Path, report: Path) -> dict:
-    from .evaluation import energy_report as er
+    from .evaluation.energy_analysis import add_accuracy, analyze_run
+    from .evaluation.energy_text import format_report, report_json
+    from .evaluation.plots import write_energy_plots
 
-    run = er.analyze_run(results, TINY)
-    er.add_accuracy(run, "synthetic", str(test_root))
-    blob = er.report_json([run])
+    run = analyze_run(results, TINY)
+    add_accuracy(run, "synthetic", str(test_root))
+    blob = report_json([run])
     write_text_atomic(report / "energy.json", json.dumps(blob, indent=1) + "\n")
-    write_text_atomic(report / "energy.txt", er.format_report([run]) + "\n")
-    er.write_plots([run], report)
+    write_text_atomic(report / "energy.txt", format_report([run]) + "\n")
+    write_energy_plots([run], report)
     return blob["datasets"][run.dataset]["runs"][run.name]
 
 

@@ -14,8 +14,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from .accounting import LayerCost
+from .config import EnergyConfig
 
 PJ_TO_MJ = 1e-9
+_PAPER = EnergyConfig()  # the paper's 45 nm constants (E_MAC, E_AC in pJ): defined once, in the config
 FORMULA = "E = E_MAC * MACs_stem + E_AC * sum_l T * D * r_l * MACs_l"
 
 
@@ -46,8 +48,8 @@ class EnergyEstimate:
         return FORMULA
 
 
-def estimate_energy(table: list[LayerCost], rates: dict[str, float], e_mac_pj: float = 4.6,
-                    e_ac_pj: float = 0.9, levels: int = 4, timesteps: int = 1) -> EnergyEstimate:
+def estimate_energy(table: list[LayerCost], rates: dict[str, float], e_mac_pj: float = _PAPER.e_mac_pj,
+                    e_ac_pj: float = _PAPER.e_ac_pj, levels: int = 4, timesteps: int = 1) -> EnergyEstimate:
     """Energy per frame from the layer table and per-neuron normalized firing rates."""
     layers, mac_mj, ac_mj = [], 0.0, 0.0
     for row in table:

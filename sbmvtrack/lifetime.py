@@ -64,3 +64,39 @@ def init_pool_worker(parent: int, then: Callable[..., Any] | None = None, *args:
     die_with_parent(parent)
     if then is not None:
         then(*args)
+
+
+# What the guarantee looks like from outside, read from Linux's process table (proc(5)): the checks that
+# a SIGKILLed command leaves no worker running (tests, benchmarks/bad_input_sweep.py) use these.
+
+
+def _proc_text(pid: int, name: str) -> str | None:
+    try:
+        with open(f"/proc/{pid}/{name}", "rb") as f:
+            return f.read().decode("utf-8", "replace")
+    except OSError:
+        return None
+
+
+def _stat_fields(pid: int) -> list[str]:
+    """/proc/PID/stat after the command name (which may hold blanks and parentheses): state, ppid, ..."""
+    stat = _proc_text(pid, "stat")
+    return stat.rsplit(")", 1)[1].split() if stat else []
+
+
+def spawned_workers(pid: int) -> list[int]:
+    """The children of ``pid`` that multiprocessing's spawn start method made (their command line runs
+    ``spawn_main``): a command's pool or loader workers."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            fields = _stat_fields(int(entry))
+            if len(fields) > 1 and int(fields[1]) == pid and "spawn_main" in (_proc_text(int(entry), "cmdline") or ""):
+                found.append(int(entry))
+    return found
+
+
+def is_running(pid: int) -> bool:
+    """True while ``pid`` exists and is not a zombie (exited, not yet reaped)."""
+    fields = _stat_fields(pid)
+    return bool(fields) and fields[0] != "Z"

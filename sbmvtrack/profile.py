@@ -8,13 +8,9 @@ rates on the probe; benchmark-averaged rates come from `sbmvtrack energy` over a
 from __future__ import annotations
 
 import json
-import platform
-import statistics
 import sys
-import time
 from dataclasses import asdict
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -22,23 +18,8 @@ from .accounting import SpikeRecorder, layer_table, stage_of
 from .config import Config, load_config
 from .energy import average_firing_rate, estimate_energy
 from .models import build_model, firing_init
-from .runtime import ThreadPolicy, apply_policy, current_policy
-
-
-def probe_inputs(cfg: Config, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Deterministic ImageNet-normalized (z1, z2, x) for rate measurement and timing."""
-    rng = np.random.default_rng(seed)
-
-    def scene(size: int) -> torch.Tensor:
-        coarse = rng.normal(0, 1, (3, max(2, size // 16), max(2, size // 16))).astype(np.float32)
-        img = torch.nn.functional.interpolate(torch.from_numpy(coarse)[None], size=(size, size), mode="bilinear",
-                                              align_corners=False)[0]
-        c, r = size // 2, max(2, size // 8)
-        img[:, c - r : c + r, c - r : c + r] += 1.5
-        return img[None]
-
-    t, s = cfg.model.template_size, cfg.model.search_size
-    return scene(t), scene(t), scene(s)
+from .runtime import ThreadPolicy, apply_policy
+from .timing import hardware_stamp, measure_latency, probe_inputs
 
 
 def stage_firing_rates(rates: dict[str, float]) -> dict[str, float]:
@@ -51,44 +32,6 @@ def stage_firing_rates(rates: dict[str, float]) -> dict[str, float]:
 
 def count_parameters(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
-
-
-def measure_latency(fn, runs: int, warmup: int = 3, sync=None) -> dict[str, float]:
-    """Median, mean and p95 wall time (ms) of ``fn()`` after ``warmup`` calls."""
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(runs):
-        if sync:
-            sync()
-        t0 = time.perf_counter()
-        fn()
-        if sync:
-            sync()
-        times.append((time.perf_counter() - t0) * 1e3)
-    times.sort()
-    p95 = times[min(len(times) - 1, int(round(0.95 * (len(times) - 1))))]
-    return {"median_ms": statistics.median(times), "mean_ms": statistics.fmean(times), "p95_ms": p95,
-            "runs": runs}
-
-
-def hardware_stamp(device: torch.device, policy: ThreadPolicy | None = None) -> dict:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    policy = policy or current_policy()
-    stamp = {"cpu": cpu, "torch": torch.__version__, "threads": torch.get_num_threads(), "device": str(device),
-             "python": platform.python_version(), "thread_policy": policy.to_dict(),
-             "thread_policy_text": policy.describe()}
-    if device.type == "cuda":
-        stamp["gpu"] = torch.cuda.get_device_name(device)
-    return stamp
 
 
 def profile_model(cfg: Config, model: nn.Module, runs: int = 10, device: str = "cpu",

@@ -32,6 +32,7 @@ from sbmvtrack.cli import main
 from sbmvtrack.config import load_config
 from sbmvtrack.data import synthetic
 from sbmvtrack.data.datasets import build_dataset
+from sbmvtrack.lifetime import is_running, spawned_workers
 from sbmvtrack.models import build_model
 from sbmvtrack.training.checkpoint import save_inference_model
 
@@ -584,27 +585,6 @@ def test_debug_shows_the_traceback(monkeypatch):
 # ----------------------------------------------------------------------------------------------
 
 
-def _children(pid: int) -> list[int]:
-    found = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                stat = Path(f"/proc/{entry}/stat").read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                found.append(int(entry))
-    return found
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
-
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="process table read from /proc (Linux)")
 def test_sigkill_of_test_with_two_workers_leaves_no_live_worker(world, tmp_path):
     out = tmp_path / "killed"
@@ -614,8 +594,7 @@ def test_sigkill_of_test_with_two_workers_leaves_no_live_worker(world, tmp_path)
     try:
         deadline, workers = time.monotonic() + 120, []
         while time.monotonic() < deadline and proc.poll() is None:
-            workers = [p for p in _children(proc.pid)
-                       if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()]
+            workers = spawned_workers(proc.pid)
             if len(workers) == 2:
                 break
             time.sleep(0.01)
@@ -625,10 +604,10 @@ def test_sigkill_of_test_with_two_workers_leaves_no_live_worker(world, tmp_path)
     finally:
         proc.wait()
     deadline = time.monotonic() + 5
-    while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+    while any(is_running(p) for p in workers) and time.monotonic() < deadline:
         time.sleep(0.05)
     # An orphan would still run after 5 s, or have written its sequence's files.
-    assert not [p for p in workers if _alive(p)] and not {f for f in files_under(out) - before
+    assert not [p for p in workers if is_running(p)] and not {f for f in files_under(out) - before
                                                           if not f.startswith(".")}
 
 

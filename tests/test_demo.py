@@ -10,7 +10,9 @@ from sbmvtrack.demo import README_END, README_START, SMOKE, default_config_path,
 def test_demo_smoke_run_writes_the_whole_report(tmp_path):
     readme = tmp_path / "README.md"
     readme.write_text(f"# title\n\n{README_START}\nold\n{README_END}\n\nrest\n")
-    result = run_demo(tmp_path / "demo", SMOKE, default_config_path(), readme)
+    # one validation sequence: the size-rate sweep still runs all three rates and picks one
+    settings = dataclasses.replace(SMOKE, n_val=1)
+    result = run_demo(tmp_path / "demo", settings, default_config_path(), readme)
     report = tmp_path / "demo" / "report"
     for name in ("metrics.json", "success.png", "precision.png", "energy.json", "energy.txt", "summary.md"):
         assert (report / name).is_file(), name

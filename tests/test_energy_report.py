@@ -10,7 +10,8 @@ from sbmvtrack.accounting import layer_table
 from sbmvtrack.cli import main
 from sbmvtrack.config import load_config, to_dict
 from sbmvtrack.energy import estimate_energy
-from sbmvtrack.evaluation.energy_report import analyze_run, paper_points, power_accuracy_plot, write_plots
+from sbmvtrack.evaluation.energy_analysis import analyze_run, paper_points
+from sbmvtrack.evaluation.plots import power_accuracy_plot, write_energy_plots
 from sbmvtrack.evaluation.report import evaluate_results_dir
 from sbmvtrack.evaluation.results import read_json, write_boxes, write_json, write_times
 from sbmvtrack.tracking.online import OnlineTracker
@@ -194,11 +195,11 @@ def test_report_on_runner_output_matches_an_independent_computation(tiny_run, ca
 def test_runs_on_another_dataset_get_no_accuracy(tiny_run, tmp_path):
     tmp, out, _ = tiny_run
     run = analyze_run(out)
-    from sbmvtrack.evaluation.energy_report import add_accuracy
+    from sbmvtrack.evaluation.energy_analysis import add_accuracy
 
     add_accuracy(run, "uav123", str(tmp / "bench"))
     assert run.success_auc is None and "not --dataset 'uav123'" in run.accuracy_note
-    written = write_plots([run], tmp_path)
+    written = write_energy_plots([run], tmp_path)
     assert [p.name for p in written] == ["firing_rates_synthetic_tiny.png"]
 
 

@@ -22,7 +22,7 @@ TINY = "configs/sbmvtrack_tiny.yaml"
 @pytest.mark.slow
 def test_test_then_eval_on_synthetic(tmp_path, capsys):
     torch.set_num_threads(1)
-    generate_synthetic(tmp_path / "synth", n_train=0, n_test=4, seed=2, frames=12, workers=1)
+    generate_synthetic(tmp_path / "synth", n_train=0, n_test=4, seed=2, frames=8, workers=1)
     root = tmp_path / "synth" / "test"
     dataset = build_dataset("synthetic", root)
     # OPE needs a visible target in the first frame
@@ -53,7 +53,7 @@ def test_test_then_eval_on_synthetic(tmp_path, capsys):
     plots = tmp_path / "plots"
     dirs = [str(results / d) for d in ("tiny", "tiny_int", "oracle")]
     argv = ["eval", *dirs, "--dataset", "synthetic", "--root", str(root), "--sequences", *names]
-    assert main([*argv, "--json", "--plots", str(plots), "--attributes"]) == 0
+    assert main([*argv, "--json", "--attributes"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["convention"] == "ostrack" and doc["dataset"] == "synthetic"
     assert set(doc["trackers"]) == {"tiny", "tiny_int", "oracle"}
@@ -69,8 +69,11 @@ def test_test_then_eval_on_synthetic(tmp_path, capsys):
     assert oracle_doc["success_auc"] == pytest.approx(100 * np.mean(valid) * 20 / 21, abs=1e-3)
     assert oracle_doc["precision"] == pytest.approx(100 * np.mean(valid), abs=1e-3)
     assert oracle_doc["success_auc"] >= doc["trackers"]["tiny"]["success_auc"]
+    # the OPE plots (per-attribute plots: test_eval_report.py)
+    assert main([*argv, "--plots", str(plots)]) == 0
     assert (plots / "success.png").read_bytes()[:4] == b"\x89PNG"
     assert (plots / "precision.png").is_file()
+    capsys.readouterr()
 
     assert main([*argv, "--convention", "exclude-invalid", "--attributes"]) == 0
     text = capsys.readouterr().out

@@ -14,7 +14,7 @@ import torch
 
 from sbmvtrack.cli import main
 from sbmvtrack.config import load_config
-from sbmvtrack.evaluation.energy_report import add_accuracy, analyze_run
+from sbmvtrack.evaluation.energy_analysis import add_accuracy, analyze_run
 from sbmvtrack.evaluation.results import ResultFileError, find_box_file, read_json, result_stem, write_boxes
 from sbmvtrack.models import build_model
 from sbmvtrack.training.checkpoint import save_inference_model

@@ -18,13 +18,11 @@ import sys
 
 import numpy as np
 
-from .datasets import DatasetLayoutError, SequenceDataset, build_dataset
+from .datasets import BENCHMARK_NAMES, DatasetLayoutError, SequenceDataset, build_dataset
 from .datasets.base import AnnotationError
 from .datasets.textfiles import FrameCountError
 from .images import frame_problem
 
-BENCHMARKS = {"uav123", "uav123_10fps", "uav20l", "uavdt", "visdrone2018", "visdrone2019", "uavtrack112",
-              "uavtrack112_l", "synthetic"}
 MAX_LISTED = 20
 
 
@@ -105,7 +103,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
         else:
             print(f"error: {err}", file=sys.stderr)
         return 2
-    report = verify_dataset(ds, args.name.lower() in BENCHMARKS, getattr(args, "quick", False))
+    report = verify_dataset(ds, args.name.lower() in BENCHMARK_NAMES, getattr(args, "quick", False))
     if args.json:
         print(json.dumps(report, indent=1))
     else:

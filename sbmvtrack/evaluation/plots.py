@@ -1,18 +1,24 @@
-"""PNG plots (matplotlib's Agg canvas, no pyplot global state): OPE curves and generic bar / scatter plots.
+"""PNG plots (matplotlib's Agg canvas, no pyplot global state): OPE curves, generic bar / scatter plots
+and the energy report's plots built on them.
 
-The OPE plots take already computed curves (see :mod:`sbmvtrack.evaluation.metrics`); nothing here
-computes a metric. Every file is written atomically.
+The OPE plots take already computed curves (see :mod:`sbmvtrack.evaluation.metrics`), the energy plots
+an analysed run (see :mod:`sbmvtrack.evaluation.energy_analysis`); nothing here computes a metric.
+Every file is written atomically.
 """
 
 from __future__ import annotations
 
 import io
+import math
 import os
 from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.patches import Patch
 
 from sbmvtrack.evaluation.metrics import (
     IOU_THRESHOLDS,
@@ -21,15 +27,19 @@ from sbmvtrack.evaluation.metrics import (
 )
 from sbmvtrack.fileio import write_bytes_atomic
 
+if TYPE_CHECKING:
+    from sbmvtrack.evaluation.energy_analysis import RunEnergy
 
-def _new_axes(title: str, xlabel: str, ylabel: str) -> tuple[Figure, object]:
-    fig = Figure(figsize=(6.0, 4.5), dpi=100)
+
+def _new_axes(title: str, xlabel: str, ylabel: str, width: float = 6.0, grid_axis: str = "both",
+              title_size: float | None = None) -> tuple[Figure, object]:
+    fig = Figure(figsize=(width, 4.5), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
-    ax.set_title(title)
+    ax.set_title(title, fontsize=title_size)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.grid(True, alpha=0.3)
+    ax.grid(True, axis=grid_axis, alpha=0.3)
     return fig, ax
 
 
@@ -81,31 +91,118 @@ def norm_precision_plot(
 
 def bar_plot(
     labels: Sequence[str], values: Sequence[float], path: str | os.PathLike, title: str = "",
-    ylabel: str = "", value_format: str = "{:.2f}",
+    ylabel: str = "", value_format: str | None = "{:.2f}", *, colors: Sequence[str] | None = None,
+    legend: dict[str, str] | None = None, reference: tuple[float, str] | None = None,
 ) -> None:
-    """Generic labelled bar chart (e.g. per-layer firing rates, per-tracker energy)."""
+    """Generic labelled bar chart (e.g. per-layer firing rates, per-tracker energy).
+
+    ``colors``: one per bar (default all blue), ``legend``: label -> colour entries explaining them,
+    ``reference``: (value, label) of a dashed horizontal line; ``value_format`` None: no value labels.
+    The figure widens with the number of bars, so that every bar keeps its tick label.
+    """
     if len(labels) != len(values):
         raise ValueError(f"bar_plot: {len(labels)} labels for {len(values)} values")
-    fig, ax = _new_axes(title, "", ylabel)
+    if colors is not None and len(colors) != len(values):
+        raise ValueError(f"bar_plot: {len(colors)} colours for {len(values)} values")
+    fig, ax = _new_axes(title, "", ylabel, width=max(6.0, 0.12 * len(labels) + 2.0), grid_axis="y")
     pos = np.arange(len(labels))
-    bars = ax.bar(pos, values, color="tab:blue")
-    many = len(labels) > 6
-    ax.set_xticks(pos, list(labels), rotation=60 if many else 0, ha="right" if many else "center",
-                  fontsize=7 if len(labels) > 12 else 9)
-    if len(labels) <= 20:
+    bars = ax.bar(pos, values, color=list(colors) if colors is not None else "tab:blue")
+    crowded, many = len(labels) > 20, len(labels) > 6
+    ax.set_xticks(pos, list(labels), rotation=90 if crowded else 60 if many else 0,
+                  ha="center" if crowded or not many else "right",
+                  fontsize=5 if crowded else 7 if len(labels) > 12 else 9)
+    if value_format is not None and len(labels) <= 20:
         ax.bar_label(bars, labels=[value_format.format(v) for v in values], fontsize=7)
+    handles = []
+    if reference is not None:
+        handles.append(ax.axhline(reference[0], color="k", linestyle="--", linewidth=1, label=reference[1]))
+    handles += [Patch(color=color, label=label) for label, color in (legend or {}).items()]
+    if handles:
+        ax.legend(handles=handles, fontsize=7, ncol=2)
     save_figure(fig, path)
 
 
 def scatter_plot(
     points: Sequence[tuple[str, float, float]], path: str | os.PathLike, title: str = "",
-    xlabel: str = "", ylabel: str = "", highlight: Sequence[str] = (),
+    xlabel: str = "", ylabel: str = "", highlight: Sequence[str] = (), *, muted: Sequence[str] = (),
+    xlim: tuple[float, float] | None = None, ylim: tuple[float, float] | None = None,
+    title_size: float | None = None,
 ) -> None:
-    """Generic labelled scatter (e.g. power vs. accuracy): ``points`` = (label, x, y)."""
-    fig, ax = _new_axes(title, xlabel, ylabel)
+    """Generic labelled scatter (e.g. power vs. accuracy): ``points`` = (label, x, y).
+
+    ``highlight``ed labels are red stars, ``muted`` ones hollow grey (e.g. numbers reported elsewhere,
+    not measured here), the rest blue dots.
+    """
+    fig, ax = _new_axes(title, xlabel, ylabel, title_size=title_size)
     for label, x, y in points:
+        if label in muted:
+            ax.scatter([x], [y], s=50, facecolors="none", edgecolors="tab:gray", zorder=2)
+            ax.annotate(label, (x, y), textcoords="offset points", xytext=(5, -10), fontsize=8, color="tab:gray")
+            continue
         star = label in highlight
         ax.scatter([x], [y], s=90 if star else 40, marker="*" if star else "o",
                    color="tab:red" if star else "tab:blue", zorder=3)
         ax.annotate(label, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    if xlim is not None:
+        ax.set_xlim(*xlim)
+    if ylim is not None:
+        ax.set_ylim(*ylim)
     save_figure(fig, path)
+
+
+# ----------------------------------------------------------------------------------------------
+# Energy report (`sbmvtrack energy --plots`)
+# ----------------------------------------------------------------------------------------------
+
+
+def firing_rate_plot(run: RunEnergy, path: str | os.PathLike) -> None:
+    """Bar chart of per-layer (per NI-LIF neuron) rates, coloured by stage, with the Avg SFR line."""
+    from sbmvtrack.accounting import stage_of  # imports torch: only for this plot, not for `sbmvtrack eval`
+
+    names = list(run.rates)  # the recorder's order: the order the neurons fire in the forward pass
+    stages = [stage_of(n) for n in names]
+    palette = {s: f"C{i % 10}" for i, s in enumerate(dict.fromkeys(stages))}
+    bar_plot([n.removeprefix("backbone.") for n in names], [run.rates[n] for n in names], path,
+             f"Per-layer firing rates: {run.name} on {run.dataset} ({len(run.sequences)} sequences)",
+             "firing rate (normalized 0..1)", value_format=None, colors=[palette[s] for s in stages],
+             legend=palette, reference=(run.avg_sfr, f"Avg SFR {run.avg_sfr:.3f}"))
+
+
+def power_accuracy_plot(runs: list[RunEnergy], dataset: str, path: str | os.PathLike,
+                        with_paper: bool = False) -> None:
+    """Fig. 1 style: success AUC over mJ per frame, measured runs as stars, paper numbers hollow grey."""
+    from sbmvtrack.evaluation.energy_analysis import paper_points
+
+    measured = [(f"{r.name} ({r.estimate.energy_mj:.2f} mJ, {100.0 * r.success_auc:.1f})", r.estimate.energy_mj,
+                 100.0 * r.success_auc) for r in runs]
+    paper = paper_points(dataset) if with_paper else []
+    xs = [x for _, x, _ in measured + paper]
+    ys = [y for _, _, y in measured + paper]
+    note = "; hollow grey: paper's reported numbers" if paper else ""
+    scatter_plot(measured + paper, path, f"Power-accuracy on {dataset}{note}", "estimated energy per frame (mJ)",
+                 "success AUC (%)", highlight=[label for label, _, _ in measured],
+                 muted=[label for label, _, _ in paper],
+                 xlim=(0.0, 1.3 * max(xs)),  # power starts at zero, as in the paper's Fig. 1
+                 ylim=(max(0.0, min(ys) - 10.0), min(100.0, max(ys) + 10.0)), title_size=9)
+
+
+def _file_safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+
+def write_energy_plots(runs: list[RunEnergy], out_dir: str | os.PathLike, with_paper: bool = False) -> list[Path]:
+    """A firing-rate plot per run and a power-accuracy plot per dataset with a scored run."""
+    out_dir = Path(out_dir)
+    written = []
+    for run in runs:
+        path = out_dir / f"firing_rates_{_file_safe(run.dataset)}_{_file_safe(run.name)}.png"
+        firing_rate_plot(run, path)
+        written.append(path)
+    for dataset in sorted({r.dataset for r in runs}):
+        scored = [r for r in runs if r.dataset == dataset and r.success_auc is not None
+                  and math.isfinite(r.success_auc)]
+        if scored:
+            path = out_dir / f"power_accuracy_{_file_safe(dataset)}.png"
+            power_accuracy_plot(scored, dataset, path, with_paper)
+            written.append(path)
+    return written

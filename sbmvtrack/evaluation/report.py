@@ -31,10 +31,10 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from sbmvtrack.data.datasets.base import AnnotationError, DatasetLayoutError, Sequence
+from sbmvtrack.data.datasets.base import AnnotationError, DatasetLayoutError, Sequence, select_names
 from sbmvtrack.evaluation import plots
 from sbmvtrack.evaluation.metrics import SequenceScores, Summary, evaluate_sequence, summarize
-from sbmvtrack.evaluation.results import ResultFileError, find_box_file, read_boxes
+from sbmvtrack.evaluation.results import ResultFileError, find_box_file, folder_labels, read_boxes
 
 UAV_TAG_DATASETS = frozenset({"uav123", "uav123_10fps"})
 
@@ -169,21 +169,6 @@ def write_plots(evals: list[TrackerEvaluation], sequences: list[Sequence], out_d
     return written
 
 
-def _tracker_names(dirs: list[Path]) -> list[str]:
-    """Folder names; folders sharing a name are told apart by their parent's name."""
-    names = [d.name for d in dirs]
-    return [f"{d.parent.name}/{d.name}" if names.count(d.name) > 1 else d.name for d in dirs]
-
-
-def _select(names: list[str], wanted: list[str] | None) -> list[str]:
-    if not wanted:
-        return names
-    unknown = sorted(set(wanted) - set(names))
-    if unknown:
-        raise EvalError(f"the dataset has no sequence(s) {', '.join(unknown)}")
-    return [n for n in names if n in set(wanted)]
-
-
 def cmd_eval(args: argparse.Namespace) -> int:
     from sbmvtrack.data.datasets import build_benchmark
     from sbmvtrack.preflight import check_output_dir
@@ -195,9 +180,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
         check_output_dir(args.plots, "--plots")  # before the (long) scoring
     try:
         dataset = build_benchmark(args.dataset, args.root)
-        sequences = [dataset.get_sequence(n) for n in _select(dataset.sequence_names(), args.sequences)]
+        names, unknown = select_names(dataset.sequence_names(), args.sequences)
+        if unknown:
+            raise EvalError(f"the dataset has no sequence(s) {', '.join(sorted(set(unknown)))}")
+        sequences = [dataset.get_sequence(n) for n in names]
         evals = [evaluate_results_dir(d, sequences, args.convention, uav_tag, name)
-                 for d, name in zip(dirs, _tracker_names(dirs), strict=True)]
+                 for d, name in zip(dirs, folder_labels(dirs), strict=True)]
     except (ResultFileError, DatasetLayoutError, AnnotationError, EvalError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -2,7 +2,12 @@
 
 Every writer goes through a temp file in the target folder and ``os.replace``, so a reader (or a
 resumed run) never sees a half-written file. Box files hold one ``x,y,w,h`` line per frame; the
-reader also accepts the tab-, space- and semicolon-separated files other toolkits write (and ``", "``).
+reader also accepts the tab-, space- and semicolon-separated files other toolkits write (and ``", "``):
+the one box-file format of :mod:`sbmvtrack.data.datasets.textfiles`, with this module's errors (a
+blank line inside a result file is an error here, not skipped: it would shift every later frame).
+
+A results folder of ``sbmvtrack test`` holds ``run_info.json`` and, per sequence, ``<seq>.txt``,
+``<seq>_time.txt`` and ``<seq>_rates.json`` (see :mod:`sbmvtrack.evaluation.runner`).
 
 File names: ``plain`` names a sequence's box file ``<seq>.txt`` (pysot-toolkit, the vision4robotics
 UAV toolkits). ``pytracking`` uses the sequence names of pytracking's and OSTrack's dataset readers,
@@ -16,15 +21,16 @@ from __future__ import annotations
 
 import json
 import os
-import re
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from sbmvtrack.config import write_text_atomic
+from sbmvtrack.data.datasets.textfiles import format_boxes, numbered_lines
+from sbmvtrack.fileio import write_text_atomic
 
-_SEPARATORS = re.compile(r"[,;\s]+")
+RUN_INFO = "run_info.json"
+RATES_SUFFIX = "_rates.json"
 
 
 class ResultFileError(ValueError):
@@ -56,33 +62,35 @@ def find_box_file(results_dir: str | os.PathLike, dataset: str, sequence: str) -
     return present[0]
 
 
-def format_boxes(boxes: np.ndarray, int_boxes: bool = False) -> str:
-    """One ``x,y,w,h`` line per row: floats with 4 decimals, or truncated toward zero (OSTrack family)."""
-    boxes = np.asarray(boxes, dtype=np.float64)
-    if boxes.ndim != 2 or boxes.shape[1] != 4:
-        raise ValueError(f"boxes must be an (N, 4) array, got shape {boxes.shape}")
-    if int_boxes:
-        if not np.isfinite(boxes).all():
-            raise ValueError("int-truncated boxes cannot hold NaN or inf")
-        rows = (",".join(str(int(v)) for v in row) for row in np.trunc(boxes))
-    else:
-        rows = (",".join(f"{v:.4f}" for v in row) for row in boxes)
-    return "".join(f"{r}\n" for r in rows)
+def sequence_files(out_dir: str | os.PathLike, name: str) -> tuple[Path, Path, Path]:
+    """(boxes, times, rates) paths of a sequence."""
+    out = Path(out_dir)
+    return out / f"{name}.txt", out / f"{name}_time.txt", out / f"{name}{RATES_SUFFIX}"
+
+
+def is_finished(out_dir: str | os.PathLike, name: str) -> bool:
+    return all(p.is_file() for p in sequence_files(out_dir, name))
+
+
+def folder_labels(dirs: list[Path]) -> list[str]:
+    """A run's (a tracker's) name per results folder: the folder's name; folders sharing a name are told
+    apart by their parent's name."""
+    names = [d.name for d in dirs]
+    return [f"{d.parent.name}/{d.name}" if names.count(d.name) > 1 else d.name for d in dirs]
 
 
 def write_boxes(path: str | os.PathLike, boxes: np.ndarray, int_boxes: bool = False) -> None:
     write_text_atomic(path, format_boxes(boxes, int_boxes))
 
 
-def _data_lines(path: Path) -> list[tuple[int, str]]:
-    """(line number, stripped text); trailing blank lines are dropped, inner ones are kept (errors)."""
+def _data_lines(path: Path) -> list[tuple[int, str, list[str]]]:
+    """(line number, stripped text, values); trailing blank lines are dropped, inner ones are kept (errors)."""
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        lines = list(numbered_lines(path))
     except FileNotFoundError as err:
         raise ResultFileError(f"result file not found: {path}") from err
     except UnicodeDecodeError as err:
         raise ResultFileError(f"{path}: not a text file ({err})") from err
-    lines = [(i + 1, line.strip()) for i, line in enumerate(text.splitlines())]
     while lines and not lines[-1][1]:
         lines.pop()
     return lines
@@ -92,8 +100,7 @@ def read_boxes(path: str | os.PathLike, expected_len: int | None = None) -> np.n
     """Read an (N, 4) float64 box file separated by commas, tabs or spaces; NaN / nan allowed."""
     path = Path(path)
     rows = []
-    for lineno, line in _data_lines(path):
-        fields = [f for f in _SEPARATORS.split(line) if f]
+    for lineno, line, fields in _data_lines(path):
         if len(fields) != 4:
             raise ResultFileError(f"{path}:{lineno}: expected 4 values x,y,w,h, got {len(fields)}: {line!r}")
         try:
@@ -115,7 +122,7 @@ def write_times(path: str | os.PathLike, seconds: list[float] | np.ndarray) -> N
 def read_times(path: str | os.PathLike) -> np.ndarray:
     path = Path(path)
     values = []
-    for lineno, line in _data_lines(path):
+    for lineno, line, _ in _data_lines(path):
         try:
             values.append(float(line))
         except ValueError as err:

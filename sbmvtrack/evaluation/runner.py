@@ -60,14 +60,22 @@ import torch
 from tqdm import tqdm
 
 from sbmvtrack.config import Config, from_dict, load_config, to_dict
-from sbmvtrack.data.datasets.base import Sequence
+from sbmvtrack.data.datasets.base import Sequence, select_names
 from sbmvtrack.data.images import read_image_rgb
-from sbmvtrack.evaluation.results import read_json, result_stem, write_boxes, write_json, write_times
+from sbmvtrack.evaluation.results import (
+    RUN_INFO,
+    is_finished,
+    read_json,
+    result_stem,
+    sequence_files,
+    write_boxes,
+    write_json,
+    write_times,
+)
 from sbmvtrack.lifetime import init_pool_worker
 from sbmvtrack.runtime import available_cores, cores_shared_with, init_worker
 from sbmvtrack.tracking.online import OnlineTracker
 
-RUN_INFO = "run_info.json"
 RUN_FORMAT = "sbmvtrack-test"
 # Keys of run_info.json that must agree for a resumed run to reuse a folder.
 _IDENTITY_KEYS = ("dataset", "checkpoint_sha256", "config", "int_boxes", "result_names")
@@ -100,16 +108,6 @@ class RunSpec:
     def stem(self, name: str) -> str:
         """File stem of sequence ``name``'s results under this run's name style."""
         return result_stem(self.dataset, name, self.result_names)
-
-
-def sequence_files(out_dir: str | Path, name: str) -> tuple[Path, Path, Path]:
-    """(boxes, times, rates) paths of a sequence."""
-    out = Path(out_dir)
-    return out / f"{name}.txt", out / f"{name}_time.txt", out / f"{name}_rates.json"
-
-
-def is_finished(out_dir: str | Path, name: str) -> bool:
-    return all(p.is_file() for p in sequence_files(out_dir, name))
 
 
 def remove_stale_temp_files(out_dir: str | Path) -> list[Path]:
@@ -294,16 +292,6 @@ def prepare_output(spec: RunSpec, model: torch.nn.Module) -> dict:
     return info
 
 
-def _select(names: list[str], wanted: list[str] | None, dataset: str) -> list[str]:
-    if not wanted:
-        return names
-    known, chosen = set(names), set(wanted)
-    unknown = [n for n in wanted if n not in known]
-    if unknown:
-        raise RunnerError(f"{dataset}: no such sequence(s): {', '.join(unknown)}")
-    return [n for n in names if n in chosen]
-
-
 def _device(name: str) -> str:
     if name == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
@@ -332,7 +320,9 @@ def cmd_test(args: argparse.Namespace) -> int:
     checkpoint = str(checkpoint)
     result_names = getattr(args, "result_names", "plain")
     dataset = build_benchmark(args.dataset, args.root)
-    names = _select(dataset.sequence_names(), args.sequences, args.dataset)
+    names, unknown = select_names(dataset.sequence_names(), args.sequences)
+    if unknown:
+        raise RunnerError(f"{args.dataset}: no such sequence(s): {', '.join(unknown)}")
     _check_sequences(dataset, [n for n in names
                                if not is_finished(out_dir, result_stem(args.dataset, n, result_names))])
     model, cfg = load_inference_model(checkpoint, cfg, map_location=device)

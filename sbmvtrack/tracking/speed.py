@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from sbmvtrack.config import Config
+from sbmvtrack.timing import interleaved, latency_stats, matmul_peak_gflops, measure_latency, probe_inputs
 from sbmvtrack.tracking.online import OnlineTracker
 
 FRAME_SIZE = (1280, 720)  # width, height
@@ -44,8 +45,6 @@ def synthetic_clip(frames: int = CLIP_FRAMES, size: tuple[int, int] = FRAME_SIZE
 
 def tracking_latency(cfg: Config, model: nn.Module, frames: int, device: str = "cpu") -> dict:
     """``{"tracking_latency": {mean_ms, p95_ms, median_ms, runs}, "tracking_fps": float, ...}``."""
-    from sbmvtrack.profile import measure_latency  # profile imports this module lazily; no cycle at import
-
     if frames < 1:
         raise ValueError(f"tracking_latency: frames must be >= 1, got {frames}")
     dev = torch.device(device)
@@ -76,47 +75,6 @@ def tracking_latency(cfg: Config, model: nn.Module, frames: int, device: str = "
 BASELINE = "eager-unfused"  # the training graph in eager fp32: what every speed-up is relative to
 
 
-def latency_stats(times_ms: list[float]) -> dict[str, float]:
-    """Mean, median, p95 of per-call milliseconds, and the FPS each of them gives (1000 / ms)."""
-    ordered = sorted(times_ms)
-    p95 = ordered[min(len(ordered) - 1, int(round(0.95 * (len(ordered) - 1))))]
-    stats = {"mean_ms": float(np.mean(ordered)), "median_ms": float(np.median(ordered)), "p95_ms": p95,
-             "runs": len(ordered)}
-    stats.update({f"fps_{k}": 1e3 / stats[f"{k}_ms"] for k in ("mean", "median", "p95")})
-    return stats
-
-
-def matmul_peak_gflops(n: int = 2048, runs: int = 10) -> float:
-    """Best-of-``runs`` fp32 GFLOP/s of an n x n matmul: the ceiling a dense fp32 forward can reach here."""
-    import time
-
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    for _ in range(3):
-        a @ b
-    best = float("inf")
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        a @ b
-        best = min(best, time.perf_counter() - t0)
-    return 2 * n**3 / best / 1e9
-
-
-def _interleaved(calls: dict[str, object], runs: int, warmup: int) -> dict[str, list[float]]:
-    """Round-robin timing: each round calls every entry once, so load drift hits all entries alike."""
-    import time
-
-    for _ in range(warmup):
-        for fn in calls.values():
-            fn()
-    times: dict[str, list[float]] = {k: [] for k in calls}
-    for _ in range(runs):
-        for name, fn in calls.items():
-            t0 = time.perf_counter()
-            fn()
-            times[name].append((time.perf_counter() - t0) * 1e3)
-    return times
-
-
 def backend_label(name: str, precision: str) -> str:
     return name if precision == "fp32" else f"{name}-{precision}"
 
@@ -129,7 +87,6 @@ def compare_backends(cfg: Config, model: nn.Module, backends: list[str], runs: i
     ``model_latency``, ``model_fps`` (1000 / median), ``tracking_latency``, ``tracking_fps`` (1000 / mean,
     as :func:`tracking_latency`), the setup (compile / export) seconds and the speed-ups over the baseline.
     """
-    from sbmvtrack.profile import probe_inputs
     from sbmvtrack.tracking.backends import build_backend
 
     built = {BASELINE: build_backend(model, "eager", fuse=False)}
@@ -139,7 +96,7 @@ def compare_backends(cfg: Config, model: nn.Module, backends: list[str], runs: i
     rows: dict[str, dict] = {}
     if runs > 0:
         with torch.inference_mode():
-            model_times = _interleaved({k: (lambda b=b: b(z1, z2, x)) for k, b in built.items()}, runs, WARMUP)
+            model_times = interleaved({k: (lambda b=b: b(z1, z2, x)) for k, b in built.items()}, runs, WARMUP)
         for label, times in model_times.items():
             stats = latency_stats(times)
             rows[label] = {**built[label].describe(), "model_latency": stats, "model_fps": stats["fps_median"]}
@@ -150,7 +107,7 @@ def compare_backends(cfg: Config, model: nn.Module, backends: list[str], runs: i
             tracker = OnlineTracker(backend, cfg.tracker, cfg.model, device=device, record_rates=False)
             tracker.init(clip[0], box)
             steps[label] = _clip_stepper(tracker, clip)
-        for label, times in _interleaved(steps, frames, WARMUP).items():
+        for label, times in interleaved(steps, frames, WARMUP).items():
             stats = latency_stats(times)
             rows.setdefault(label, built[label].describe())
             rows[label].update({"tracking_latency": stats, "tracking_fps": stats["fps_mean"]})

@@ -41,9 +41,8 @@ import cv2
 import numpy as np
 
 from sbmvtrack.config import load_config
-from sbmvtrack.data.datasets.textfiles import frame_number, list_images
+from sbmvtrack.data.datasets.textfiles import format_boxes, frame_number, list_images
 from sbmvtrack.data.images import decode_bgr
-from sbmvtrack.evaluation.results import format_boxes
 from sbmvtrack.fileio import default_file_mode
 from sbmvtrack.runtime import apply_policy
 

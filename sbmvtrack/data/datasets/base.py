@@ -95,6 +95,15 @@ def missing_frame_folders(frame_dir: Path, names: list[str]) -> list[str]:
 _DIGITS = re.compile(r"(\d+)")
 
 
+def select_names(names: list[str], wanted: list[str] | None) -> tuple[list[str], list[str]]:
+    """(the ``wanted`` names in ``names``' order, or all of ``names`` when none is wanted; the wanted names
+    that ``names`` lacks, in ``wanted``'s order) of a `--sequences` selection."""
+    if not wanted:
+        return list(names), []
+    known, chosen = set(names), set(wanted)
+    return [n for n in names if n in chosen], [n for n in wanted if n not in known]
+
+
 def numeric_sort_key(path: str | Path) -> tuple:
     """Sort key that orders 'img2.jpg' before 'img10.jpg' (frames are always sorted numerically)."""
     parts = _DIGITS.split(Path(path).name)

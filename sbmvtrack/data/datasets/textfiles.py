@@ -1,5 +1,8 @@
-"""Parsing of the small text files dataset readers share: box tables, flag lists, frame folders.
+"""The small text files of datasets and results: box tables, flag lists, frame folders.
 
+One box-file format for annotations and tracker results: values separated by commas, tabs,
+semicolons or blanks in any mix, UTF-8 with or without a byte-order mark, LF or CRLF line ends
+(:func:`numbered_lines`); boxes are written as one ``x,y,w,h`` line each (:func:`format_boxes`).
 Every parse error names the file and the 1-based line, so a user can open the file and fix it.
 
 Speed: a well-formed file is parsed by numpy's C reader (``np.loadtxt``) in one call; only a file it
@@ -13,6 +16,7 @@ from __future__ import annotations
 import io
 import os
 import re
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +43,29 @@ class FrameCountError(AnnotationError):
 
 def split_values(line: str) -> list[str]:
     return [t for t in _SEPARATORS.split(line.strip()) if t]
+
+
+def numbered_lines(path: str | Path) -> Iterator[tuple[int, str, list[str]]]:
+    """(1-based line number, the stripped line, its values) of every line of a text file (BOM and CRLF
+    removed); blank lines are yielded too (no values), for a reader to skip or refuse."""
+    with open(path, encoding="utf-8-sig") as f:
+        for lineno, line in enumerate(f, start=1):
+            text = line.strip()
+            yield lineno, text, split_values(text)
+
+
+def format_boxes(boxes: np.ndarray, int_boxes: bool = False) -> str:
+    """One ``x,y,w,h`` line per row: floats with 4 decimals, or truncated toward zero (OSTrack family)."""
+    boxes = np.asarray(boxes, dtype=np.float64)
+    if boxes.ndim != 2 or boxes.shape[1] != 4:
+        raise ValueError(f"boxes must be an (N, 4) array, got shape {boxes.shape}")
+    if int_boxes:
+        if not np.isfinite(boxes).all():
+            raise ValueError("int-truncated boxes cannot hold NaN or inf")
+        rows = (",".join(str(int(v)) for v in row) for row in np.trunc(boxes))
+    else:
+        rows = (",".join(f"{v:.4f}" for v in row) for row in boxes)
+    return "".join(f"{r}\n" for r in rows)
 
 
 def _to_float(token: str, path: Path, lineno: int) -> float:
@@ -80,18 +107,14 @@ def read_table(path: str | Path, ncols: int | None = None) -> np.ndarray:
 def _slow_table(path: Path, ncols: int | None) -> np.ndarray:
     rows: list[list[float]] = []
     width = ncols
-    with open(path, encoding="utf-8-sig") as f:
-        for lineno, line in enumerate(f, start=1):
-            tokens = split_values(line)
-            if not tokens:
-                continue
-            if width is None:
-                width = len(tokens)
-            if len(tokens) != width:
-                raise AnnotationError(
-                    f"{path}:{lineno}: expected {width} values, got {len(tokens)}: {line.strip()!r}"
-                )
-            rows.append([_to_float(t, path, lineno) for t in tokens])
+    for lineno, line, tokens in numbered_lines(path):
+        if not tokens:
+            continue
+        if width is None:
+            width = len(tokens)
+        if len(tokens) != width:
+            raise AnnotationError(f"{path}:{lineno}: expected {width} values, got {len(tokens)}: {line!r}")
+        rows.append([_to_float(t, path, lineno) for t in tokens])
     if not rows:
         return np.zeros((0, width or 0), dtype=np.float64)
     return np.asarray(rows, dtype=np.float64)
@@ -112,13 +135,12 @@ def read_flags(path: str | Path) -> np.ndarray:
     if fast is not None and np.isfinite(fast).all():
         return np.trunc(fast).astype(np.int64).reshape(-1)  # int(float(token)), as the slow reader
     values: list[int] = []
-    with open(path, encoding="utf-8-sig") as f:
-        for lineno, line in enumerate(f, start=1):
-            for token in split_values(line):
-                try:
-                    values.append(int(float(token)))
-                except ValueError:
-                    raise AnnotationError(f"{path}:{lineno}: flag '{token}' is not an integer") from None
+    for lineno, _, tokens in numbered_lines(path):
+        for token in tokens:
+            try:
+                values.append(int(float(token)))
+            except ValueError:
+                raise AnnotationError(f"{path}:{lineno}: flag '{token}' is not an integer") from None
     return np.asarray(values, dtype=np.int64)
 
 
