@@ -37,11 +37,11 @@ HERE = Path(__file__).resolve()
 
 
 def _dataset(root: str, t: int, s: int, pairs: int):
-    from sbmvtrack.config import DataConfig, DatasetSpec
+    from sbmvtrack.config import DataConfig, DatasetSpec, ModelConfig
     from sbmvtrack.data.loader import build_train_dataset
 
     cfg = DataConfig(datasets=[DatasetSpec(name="synthetic_train", root=root)], pairs_per_epoch=pairs)
-    return build_train_dataset(cfg, t, s, seed=0)
+    return build_train_dataset(cfg, ModelConfig(template_size=t, search_size=s), seed=0)
 
 
 def child_single(root: str, pairs: int) -> dict:

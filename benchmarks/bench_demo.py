@@ -42,7 +42,7 @@ def training_step_seconds(data: Path, rounds: int, steps: int) -> dict[str, floa
     cfg = training_config(default_config_path(), data, FULL)
     from sbmvtrack.data import build_train_dataset
 
-    dataset = build_train_dataset(cfg.data, cfg.model.template_size, cfg.model.search_size, cfg.train.seed)
+    dataset = build_train_dataset(cfg.data, cfg.model, cfg.train.seed)
     items = [dataset[i] for i in range(cfg.train.batch_size)]
     batch = {k: torch.stack([it[k] for it in items]) for k in items[0]}
     torch.manual_seed(0)

@@ -67,7 +67,7 @@ def measure(args: argparse.Namespace, data: Path, run_dir: Path) -> dict:
     overrides = [
         f"data.datasets=[{{name: got10k, root: '{data}', split: train}}]",
         f"train.batch_size={args.batch}", f"data.pairs_per_epoch={args.batch * world * total}",
-        f"data.num_workers={args.workers}", f"train.device={args.device}", f"train.amp={args.amp}",
+        f"data.num_workers={args.workers}", f"train.device={args.device}", f"train.amp='{args.amp}'",
         "train.epochs=1", f"train.max_steps={total}", f"train.log_every={args.log_every}",
         "train.ckpt_every_epochs=0", "train.ckpt_every_minutes=0"]
     if args.compile:

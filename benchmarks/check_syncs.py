@@ -36,7 +36,7 @@ def main() -> None:
             f"data.datasets=[{{name: got10k, root: '{args.data}', split: train}}]", "train.batch_size=8",
             f"data.pairs_per_epoch={8 * args.steps}", "train.epochs=1", f"train.max_steps={args.steps}",
             f"train.log_every={args.log_every}", "train.ckpt_every_epochs=0", "train.ckpt_every_minutes=0",
-            "train.device=cuda", f"train.amp={args.amp}", "data.num_workers=2"])
+            "train.device=cuda", f"train.amp='{args.amp}'", "data.num_workers=2"])
         trainer = Trainer(cfg, Path(tmp) / "run")
         syncs: dict[int, list[str]] = {}
 

@@ -17,7 +17,6 @@ still loads from old files and stored configs, at its new home.
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import math
 import os
 import re
@@ -85,13 +84,17 @@ def one_of(*choices: str) -> Rule:
     return lambda value, _section: None if value in choices else f"must be one of {', '.join(choices)}"
 
 
-def one_of_names(module: str, name: str, *extra: str) -> Rule:
-    """Like ``one_of``, with the choices read from ``module.name`` (kept where the code uses them)."""
-
-    def rule(value: Any, section: Any) -> str | None:
-        return one_of(*extra, *getattr(importlib.import_module(module), name))(value, section)
-
-    return rule
+# Choice lists of the config's named values, defined here, where the fields they check are; the code
+# that branches on them imports them from here (the RPM geometry and the dataset registry are keyed
+# by these names, and their tests check the keys match).
+RPM_LAYOUTS = ("column_left", "column_left_swap", "column_right", "column_right_swap", "row_top", "row_top_swap",
+               "row_bottom", "row_bottom_swap")  # column layouts first, then row layouts (rpm.py relies on it)
+EWSB_MODES = ("off", "unweighted", "weighted", "full")
+MVTM_MODES = ("off", "rec", "con", "both")
+MVTM_SEARCH_MASKS = ("cox", "none")
+MVTM_STOP_GRAD_MODES = ("none", "clean", "anchor", "both")
+DATASET_NAMES = ("lasot", "got10k", "trackingnet", "coco", "uav123", "uav123_10fps", "uav20l", "uavdt",
+                 "visdrone2018", "visdrone2019", "uavtrack112", "uavtrack112_l", "synthetic", "synthetic_train")
 
 
 def list_of(count: int | None, item: Rule, what: str) -> Rule:
@@ -175,8 +178,8 @@ class ModelConfig:
     search_factor: float = checked(4.0, above(0))
     head_channels: int = checked(256, _multiple_of(8, 8))  # first width of the centre head; later layers halve it
     # RPM canvas layout: 'random' draws one per sample; any fixed name pins it (see models/rpm.py).
-    train_layout: str = checked("random", one_of_names("sbmvtrack.models.rpm", "LAYOUTS", "random"))
-    eval_layout: str = checked("column_left", one_of_names("sbmvtrack.models.rpm", "LAYOUTS"))
+    train_layout: str = checked("random", one_of("random", *RPM_LAYOUTS))
+    eval_layout: str = checked("column_left", one_of(*RPM_LAYOUTS))
     # Optional official E-SpikeFormer ImageNet checkpoint for backbone init (.pth, state dict in 'model').
     pretrained: str | None = checked(None, optional(_non_empty))
     # From-scratch training only: calibrate every BatchNorm on one batch so that each NI-LIF neuron fires
@@ -200,7 +203,7 @@ class TrackingLossConfig:
 @dataclass
 class EWSBConfig:
     # 'off' | 'unweighted' (omega = 1/L) | 'weighted' (energy weights, no saturation term) | 'full'
-    mode: str = checked("full", one_of_names("sbmvtrack.losses.ewsb", "EWSB_MODES"))
+    mode: str = checked("full", one_of(*EWSB_MODES))
     weight: float = checked(1.0, at_least(0))  # lambda_EWSB
     r_tar: float = checked(0.12, between(0, 1))
     lambda_budget: float = checked(1.0, at_least(0))
@@ -212,20 +215,20 @@ class EWSBConfig:
 @dataclass
 class MVTMConfig:
     # 'off' | 'rec' | 'con' | 'both'
-    mode: str = checked("both", one_of_names("sbmvtrack.losses.mvtm", "MVTM_MODES"))
+    mode: str = checked("both", one_of(*MVTM_MODES))
     weight: float = checked(1.0, at_least(0))  # lambda_MVTM
     lambda_con: float = checked(0.5, at_least(0))
     mask_ratio: float = checked(0.3, between(0, 1))  # Lambda ~ Poisson(int(mask_ratio * cells))
     mask_block: int = checked(16, at_least(1))  # px; one mask cell per backbone token
     # how X is masked: 'cox' (same process as templates) or 'none'
-    search_mask: str = checked("cox", one_of_names("sbmvtrack.losses.mvtm", "SEARCH_MASKS"))
+    search_mask: str = checked("cox", one_of(*MVTM_SEARCH_MASKS))
     # TAP Gaussian std as a fraction of the box w, h (not in the paper; see losses/mvtm.py)
     tap_sigma: float = checked(0.25, above(0))
     proj_hidden: int = checked(256, at_least(1))
     proj_dim: int = checked(128, at_least(1))
     # stop-gradient (not in the paper, whose equations let gradients flow through both sides): 'none',
     # 'clean' (L_rec's clean targets q_i), 'anchor' (L_con's Z1 anchor q_1) or 'both'
-    stop_grad: str = checked("none", one_of_names("sbmvtrack.losses.mvtm", "STOP_GRAD_MODES"))
+    stop_grad: str = checked("none", one_of(*MVTM_STOP_GRAD_MODES))
 
 
 @dataclass
@@ -237,7 +240,7 @@ class LossConfig:
 
 @dataclass
 class DatasetSpec:
-    name: str = checked("synthetic_train", one_of_names("sbmvtrack.data.datasets", "DATASET_NAMES"))
+    name: str = checked("synthetic_train", one_of(*DATASET_NAMES))
     # Root folder of the dataset; null means: look it up in the user's paths file (see sbmvtrack/paths.py).
     root: str | None = checked(None, optional(_non_empty))
     split: str | None = None

@@ -88,8 +88,8 @@ def test_onnx_export_runs_in_onnxruntime_and_matches(calibrated, clip_and_refere
 
 def test_onnxruntime_spikes_equal_eager(calibrated, tmp_path):
     ort = pytest.importorskip("onnxruntime", reason="the onnx extra is part of `make` installs")
-    from sbmvtrack.export import export_onnx
     from sbmvtrack.models.fuse import fuse_for_inference, reference_activations, spike_agreement
+    from sbmvtrack.tracking.onnx_graph import export_onnx
 
     cfg, model = calibrated
     path = export_onnx(fuse_for_inference(model), tmp_path / "spikes.onnx", with_spikes=True)
@@ -107,7 +107,6 @@ def test_onnxruntime_spikes_equal_eager(calibrated, tmp_path):
     print(f"onnxruntime spike flips: {agreement.flips} of {agreement.elements}")
 
 
-@pytest.mark.slow
 def test_compile_backend_tracks_like_eager(calibrated, clip_and_reference):
     # torch.compile (inductor, C++ codegen) of the tiny network: 40-160 s on 2 busy cores the first
     # time, seconds when inductor's cache in /tmp has the kernels. The one compile test of the suite.

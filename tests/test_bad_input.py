@@ -536,7 +536,7 @@ def test_synth_on_a_full_disk_then_a_rerun_cleans_its_own_partial_output(tmp_pat
         file = open(*args, **kwargs)
         return _FullFile(file) if written["n"] > 3 else file  # the 4th frame finds the disk full
 
-    monkeypatch.setattr(synthetic, "open", open_filling_up, raising=False)
+    monkeypatch.setattr(synthetic.writer, "open", open_filling_up, raising=False)
     line = error_line(capsys, main(["data", "synth", str(out), "--train", "0", "--test", "1", "--frames", "6"]))
     assert f"{out}/test/data_seq/UAV123/synth_001/000004.jpg: the disk is full (ENOSPC)" in line
     monkeypatch.undo()  # space freed

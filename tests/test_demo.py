@@ -6,7 +6,6 @@ import pytest
 from sbmvtrack.demo import README_END, README_START, SMOKE, default_config_path, publish_readme, run_demo
 
 
-@pytest.mark.slow
 def test_demo_smoke_run_writes_the_whole_report(tmp_path):
     readme = tmp_path / "README.md"
     readme.write_text(f"# title\n\n{README_START}\nold\n{README_END}\n\nrest\n")

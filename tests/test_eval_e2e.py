@@ -19,7 +19,6 @@ from sbmvtrack.training.checkpoint import save_inference_model
 TINY = "configs/sbmvtrack_tiny.yaml"
 
 
-@pytest.mark.slow
 def test_test_then_eval_on_synthetic(tmp_path, capsys):
     torch.set_num_threads(1)
     generate_synthetic(tmp_path / "synth", n_train=0, n_test=4, seed=2, frames=8, workers=1)

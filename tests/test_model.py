@@ -172,3 +172,10 @@ def test_profile_json_keys_and_latency(capsys):
     assert 0 < latency["mean_ms"] <= latency["p95_ms"]  # p95 of two runs: the slower one
     assert latency["runs"] * latency["mean_ms"] < wall_ms  # milliseconds, measured inside this call
     assert report["model_fps"] == pytest.approx(1e3 / latency["median_ms"])
+
+
+def test_rpm_geometry_covers_exactly_the_config_layout_names():
+    from sbmvtrack.config import RPM_LAYOUTS
+    from sbmvtrack.models.rpm import _placements
+
+    assert tuple(_placements(1, 2)) == RPM_LAYOUTS

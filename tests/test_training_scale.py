@@ -205,7 +205,6 @@ def test_channels_last_trains_to_the_same_loss(tmp_path):
     assert nhwc == pytest.approx(plain, rel=1e-4)
 
 
-@pytest.mark.slow  # dynamo traces ~13 block graphs: 10-50 s on this 2-core machine, by its load
 def test_compile_trains_the_tiny_network_with_unchanged_weight_names(tmp_path):
     # backend 'eager': dynamo captures every block's graph but skips code generation, so the test stays
     # cheap; one step, one layout and no recorder keep it to one graph per block.

@@ -59,7 +59,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from sbmvtrack.config import Config, from_dict, load_config, to_dict
+from sbmvtrack.config import Config, from_dict, load_config, to_dict, upgrade_config_dict
 from sbmvtrack.data.datasets.base import Sequence, select_names
 from sbmvtrack.data.images import read_image_rgb
 from sbmvtrack.evaluation.results import (
@@ -277,6 +277,8 @@ def prepare_output(spec: RunSpec, model: torch.nn.Module) -> dict:
     info = json.loads(json.dumps(info))  # the form it has once read back
     if path.is_file():
         old = read_json(path)
+        if isinstance(old.get("config"), dict):  # a folder written before a config key moved still resumes
+            old["config"] = upgrade_config_dict(old["config"], str(path))
         for key in _IDENTITY_KEYS:
             if old.get(key, _IDENTITY_DEFAULTS.get(key)) != info[key]:
                 raise RunnerError(f"{spec.out_dir} holds results of a different run ('{key}' differs from "
@@ -284,8 +286,6 @@ def prepare_output(spec: RunSpec, model: torch.nn.Module) -> dict:
     else:
         write_json(path, info)
     return info
-
-
 
 
 def _check_sequences(dataset, names: list[str]) -> None:

@@ -39,9 +39,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from sbmvtrack.config import EWSBConfig
-
-EWSB_MODES = ("off", "unweighted", "weighted", "full")
+from sbmvtrack.config import EWSB_MODES, EWSBConfig
 
 
 def energy_weights(costs: Mapping[str, float], weighted: bool = True) -> dict[str, float]:

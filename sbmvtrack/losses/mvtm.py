@@ -61,9 +61,9 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
-MVTM_MODES = ("off", "rec", "con", "both")
-SEARCH_MASKS = ("cox", "none")
-STOP_GRAD_MODES = ("none", "clean", "anchor", "both")
+from sbmvtrack.config import MVTM_MODES
+from sbmvtrack.config import MVTM_SEARCH_MASKS as SEARCH_MASKS
+
 VIEWS = ("z1", "z2", "x")
 
 

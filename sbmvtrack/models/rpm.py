@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from sbmvtrack.config import RPM_LAYOUTS
+
 STRIDE = 16
 
 
@@ -48,7 +50,7 @@ def _placements(t: int, s: int) -> dict[str, Placement]:
     }
 
 
-LAYOUTS = tuple(_placements(1, 2))
+LAYOUTS = RPM_LAYOUTS  # the config names them; _placements gives each its geometry
 REGIONS = ("z1", "z2", "x")
 
 

@@ -231,7 +231,7 @@ def build_backend(model: nn.Module, name: str = "eager", precision: str = "fp32"
         with torch.inference_mode():
             backend(*example_inputs(net.cfg))  # compiles now, for the tracker's shapes
     else:
-        from sbmvtrack.export import export_onnx
+        from .onnx_graph import export_onnx
 
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(onnx_path) if onnx_path else Path(tmp) / "sbmvtrack.onnx"

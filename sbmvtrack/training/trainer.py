@@ -67,7 +67,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from sbmvtrack.config import Config, ConfigError, save_config, to_dict
+from sbmvtrack.config import Config, ConfigError, save_config, to_dict, upgrade_config_dict
 from sbmvtrack.fileio import remove_stale_temp_files, write_text_atomic
 from sbmvtrack.losses.objective import STAT_KEYS
 from sbmvtrack.training import checkpoint as ckpt
@@ -215,7 +215,10 @@ class Trainer:
                             if self.val_loader is not None else None)
 
     def _restore(self, path: Path, state: dict) -> None:
-        changed = resume_config_changes(to_dict(self.cfg), state.get("config", {}))
+        saved = state.get("config", {})
+        # a checkpoint written before a config key moved compares in today's layout
+        saved = upgrade_config_dict(saved, str(path)) if isinstance(saved, dict) and saved else saved
+        changed = resume_config_changes(to_dict(self.cfg), saved)
         if changed and self.info.is_main:
             print(f"warning: resuming {path.name} with a config that differs in: {', '.join(changed)}",
                   file=sys.stderr)

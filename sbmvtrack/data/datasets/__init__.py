@@ -22,6 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from sbmvtrack.config import DATASET_NAMES
+
 if TYPE_CHECKING:
     from .base import SequenceDataset
 
@@ -59,7 +61,8 @@ _REGISTRY: dict[str, _Reader] = {
     "synthetic_train": _Reader("got10k", "GOT10k", False, "train", renamed=True),
 }
 
-DATASET_NAMES: list[str] = list(_REGISTRY)
+if tuple(_REGISTRY) != DATASET_NAMES:  # the config's choice list and the registry name the same datasets
+    raise ImportError(f"dataset registry {tuple(_REGISTRY)} != config.DATASET_NAMES {DATASET_NAMES}")
 # One test set each (`sbmvtrack data verify` checks their first-frame boxes).
 BENCHMARK_NAMES: list[str] = list(_BENCHMARKS)
 # The split `sbmvtrack test` / `eval` read where a dataset is also a training set (LaSOT: its test protocol).
