@@ -297,7 +297,7 @@ def _last_logged(run_dir: Path) -> dict:
 def run_job(job: Job) -> dict:
     """Train, test and score one (variant, seed); resumable, and a no-op once ``result.json`` exists."""
     from .demo import run_tracker, score
-    from .evaluation import energy_report as er
+    from .evaluation.energy_analysis import analyze_run
     from .evaluation.metrics import summarize
 
     run_dir = Path(job.run_dir)
@@ -311,7 +311,7 @@ def run_job(job: Job) -> dict:
     run_tracker(cfg, checkpoint, test_root, results, workers=1)
     (ev,), sequences = score({job.variant: results}, test_root)
     occluded = [ev.sequences[s.name] for s in sequences if any(s.attributes.get(a) for a in OCCLUSION)]
-    run = er.analyze_run(results, job.variant)
+    run = analyze_run(results, job.variant)
     result = {
         "variant": job.variant, "seed": job.seed,
         "success_auc": 100 * ev.summary.success_auc, "precision": 100 * ev.summary.precision,
