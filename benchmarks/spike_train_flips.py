@@ -25,13 +25,11 @@ from sbmvtrack.runtime import apply_policy, set_wait_policy
 
 set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
 
-import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from sbmvtrack.checkpoint import load_inference_model  # noqa: E402
 from sbmvtrack.data.datasets import build_dataset  # noqa: E402
-from sbmvtrack.data.images import read_image_rgb  # noqa: E402
-from sbmvtrack.data.processing import crop_square, normalize_image  # noqa: E402
+from sbmvtrack.evaluation.diagnostics import gt_crops  # noqa: E402
 from sbmvtrack.models.head import decode_boxes  # noqa: E402
 from sbmvtrack.models.neuron import NILIF  # noqa: E402
 
@@ -55,26 +53,14 @@ def run_mode(model: torch.nn.Module, inputs: tuple, spike_mode: bool) -> tuple[d
     return out, levels
 
 
-def crops(cfg, sequences, stride: int):
-    m = cfg.model
-    for seq in sequences:
-        z = crop_square(read_image_rgb(seq.frames[0]), seq.boxes[0], m.template_factor, m.template_size)
-        z1 = torch.from_numpy(normalize_image(z.image)).unsqueeze(0)
-        for k in range(stride, len(seq), stride):
-            gt = seq.boxes[k]
-            if not np.isfinite(gt).all() or gt[2] <= 0 or gt[3] <= 0:
-                continue
-            x = crop_square(read_image_rgb(seq.frames[k]), gt, m.search_factor, m.search_size)
-            yield z1, z1, torch.from_numpy(normalize_image(x.image)).unsqueeze(0)
-
-
 def measure(checkpoint: str, root: str, stride: int) -> dict:
     model, cfg = load_inference_model(checkpoint)
     model.eval()
     sequences = list(build_dataset("synthetic", root))
     frames = flipped = total = frames_with_flip = boxes_moved = 0
     max_map_diff = max_box_px = 0.0
-    for inputs in crops(cfg, sequences, stride):
+    for z1, x, _, _ in gt_crops(cfg, sequences, stride):
+        inputs = (z1, z1, x)
         out_i, lev_i = run_mode(model, inputs, spike_mode=False)
         out_s, lev_s = run_mode(model, inputs, spike_mode=True)
         diff = sum(int((a != b).sum()) for a, b in zip(lev_i, lev_s, strict=True))

@@ -13,16 +13,17 @@ mismatch between training labels and inference decoding shows up as a difference
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch import nn
+from torch import Tensor, nn
 
 from sbmvtrack.config import Config
 from sbmvtrack.data.datasets.base import Sequence
 from sbmvtrack.data.images import read_image_rgb
-from sbmvtrack.data.processing import crop_square, normalize_image
+from sbmvtrack.data.processing import Crop, crop_square, normalize_image
 from sbmvtrack.models.head import decode_boxes
 from sbmvtrack.tracking.online import crop_box_to_image, hann_window
 
@@ -79,29 +80,38 @@ def bias_on_training_pairs(model: nn.Module, cfg: Config, pairs: int = 64, seed:
     return _summarize(np.concatenate(preds), np.concatenate(gts))
 
 
-@torch.inference_mode()
-def bias_on_gt_crops(model: nn.Module, cfg: Config, sequences: list[Sequence], stride: int = 10) -> SizeBias:
-    """Size bias on every ``stride``-th visible frame, search crop centred on the ground truth."""
-    model.eval()
+GtCrop = tuple[Tensor, Tensor, Crop, np.ndarray]
+
+
+def gt_crops(cfg: Config, sequences: list[Sequence], stride: int = 10) -> Iterator[GtCrop]:
+    """(template z1, search x, its crop, ground truth) for every ``stride``-th visible frame of each
+    sequence: the template from frame 0, the search crop centred on the ground truth (no tracker feedback)."""
     m_cfg = cfg.model
-    preds, gts = [], []
     for seq in sequences:
-        first = read_image_rgb(seq.frames[0])
-        z = crop_square(first, seq.boxes[0], m_cfg.template_factor, m_cfg.template_size)
+        z = crop_square(read_image_rgb(seq.frames[0]), seq.boxes[0], m_cfg.template_factor, m_cfg.template_size)
         z1 = torch.from_numpy(normalize_image(z.image)).unsqueeze(0)
         for k in range(stride, len(seq), stride):
             gt = seq.boxes[k]
             if not np.isfinite(gt).all() or gt[2] <= 0 or gt[3] <= 0:
                 continue
             crop = crop_square(read_image_rgb(seq.frames[k]), gt, m_cfg.search_factor, m_cfg.search_size)
-            x = torch.from_numpy(normalize_image(crop.image)).unsqueeze(0)
-            out = model(z1, z1, x)
-            score = out["score_map"]
-            if cfg.tracker.hann_window:
-                score = score * torch.from_numpy(hann_window(*score.shape[-2:])).to(score.dtype)
-            pred = decode_boxes(score, out["size_map"], out["offset_map"])[0].double().numpy()
-            preds.append(crop_box_to_image(pred, crop, m_cfg.search_size))
-            gts.append(gt)
+            yield z1, torch.from_numpy(normalize_image(crop.image)).unsqueeze(0), crop, gt
+
+
+@torch.inference_mode()
+def bias_on_gt_crops(model: nn.Module, cfg: Config, sequences: list[Sequence], stride: int = 10) -> SizeBias:
+    """Size bias on every ``stride``-th visible frame, search crop centred on the ground truth."""
+    model.eval()
+    m_cfg = cfg.model
+    preds, gts = [], []
+    for z1, x, crop, gt in gt_crops(cfg, sequences, stride):
+        out = model(z1, z1, x)
+        score = out["score_map"]
+        if cfg.tracker.hann_window:
+            score = score * torch.from_numpy(hann_window(*score.shape[-2:])).to(score.dtype)
+        pred = decode_boxes(score, out["size_map"], out["offset_map"])[0].double().numpy()
+        preds.append(crop_box_to_image(pred, crop, m_cfg.search_size))
+        gts.append(gt)
     if not preds:
         raise ValueError("no visible frames to measure the size bias on")
     return _summarize(np.stack(preds), np.stack(gts))
