@@ -111,7 +111,9 @@ def cmd_profile(args) -> int:
         model, cfg = load_inference_model(args.checkpoint, load_config(args.config, args.set))
     else:
         cfg = load_config(args.config, args.set)
-        model = build_model(cfg.model)
+        with torch.random.fork_rng():  # the random init is the config's seed's, so the report repeats
+            torch.manual_seed(cfg.train.seed)
+            model = build_model(cfg.model)
         if firing_init.applies(cfg.model):  # a random-init model, as training would start it
             firing_init.init_firing_band(model, probe_inputs(cfg, seed=1))
     frames = getattr(args, "tracking_frames", 0)

@@ -172,6 +172,13 @@ def test_profile_json_keys_and_latency(capsys):
     assert 0 < latency["mean_ms"] <= latency["p95_ms"]  # p95 of two runs: the slower one
     assert latency["runs"] * latency["mean_ms"] < wall_ms  # milliseconds, measured inside this call
     assert report["model_fps"] == pytest.approx(1e3 / latency["median_ms"])
+    # the random init follows train.seed: the same rates and energy again, other ones for another seed
+    assert main(["profile", "configs/sbmvtrack_tiny.yaml", "--json", "--runs", "0", "--tracking-frames", "0"]) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert (again["energy_mj"], again["avg_firing_rate"]) == (report["energy_mj"], report["avg_firing_rate"])
+    assert main(["profile", "configs/sbmvtrack_tiny.yaml", "--json", "--runs", "0", "--tracking-frames", "0",
+                 "--set", "train.seed=7"]) == 0
+    assert json.loads(capsys.readouterr().out)["energy_mj"] != report["energy_mj"]
 
 
 def test_rpm_geometry_covers_exactly_the_config_layout_names():
