@@ -8,10 +8,15 @@
 Results are written in the runner's format (``<seq>.txt`` boxes, ``<seq>_time.txt`` per-frame seconds),
 so ``sbmvtrack eval`` scores them with the same code and convention. OpenCV runs on one thread here
 (``cv2.setNumThreads(1)``), which is how its FPS is reported.
+
+Each (tracker, sequence) runs in a fresh process: MIL keeps state between trackers of one process that
+``cv2.setRNGSeed`` does not reset (a second identical run in the same process moved its boxes by up to
+46 px), so only a fresh process makes every tracker's boxes a function of the sequence alone.
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
@@ -84,12 +89,10 @@ def run_opencv(tracker: str, sequences: list[Sequence], out_dir: Path, workers: 
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = [(tracker, s.name, list(s.frames), s.boxes[0], str(out_dir)) for s in sequences
             if not ((out_dir / f"{s.name}.txt").is_file() and (out_dir / f"{s.name}_time.txt").is_file())]
-    if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+    if jobs:
+        with ProcessPoolExecutor(max_workers=max(1, min(workers, len(jobs))), max_tasks_per_child=1,
+                                 mp_context=multiprocessing.get_context("spawn")) as pool:
             list(pool.map(_run_one, jobs))
-    else:
-        for job in jobs:
-            _run_one(job)
     return results_fps(out_dir, sequences)
 
 
