@@ -208,12 +208,12 @@ def gradient_norms(cfg: Config) -> dict[str, float]:
     return {"track": norm(track.total), "ewsb": norm(ewsb.total)}
 
 
-def calibrated_lambda(plan: Plan, data_root: Path, out: Path) -> dict:
-    """The scaled lambda_EWSB (cached in ``out/ewsb_lambda.json``)."""
+def calibrated_lambda(plan: Plan, data_root: Path, out: Path, extra: tuple[str, ...] = ()) -> dict:
+    """The scaled lambda_EWSB (cached in ``out/ewsb_lambda.json``); ``extra``: the runs' extra overrides."""
     path = out / LAMBDA_FILE
     if path.is_file():
         return json.loads(path.read_text())
-    cfg = variant_config(plan, plan.variants[CALIBRATION_VARIANT], data_root, seed=0, ewsb_weight=1.0)
+    cfg = variant_config(plan, plan.variants[CALIBRATION_VARIANT], data_root, 0, extra, ewsb_weight=1.0)
     before = torch.get_num_threads()
     torch.set_num_threads(TRAIN_THREADS)
     try:
@@ -379,14 +379,10 @@ def format_tables(plan: Plan, agg: dict[str, dict], lam: dict | None, seeds: int
                 continue
             variant = plan.variants[key]
             weight = row["ewsb_weight"]
-            lam_text = "off" if _ewsb_off(row) else f"{weight:.4g} ({variant.ewsb_lambda})"
+            lam_text = "off" if row["ewsb_mode"] == "off" else f"{weight:.4g} ({variant.ewsb_lambda})"
             cells = " | ".join(_cell(row[c], d) for c, _, d in COLUMNS)
             lines.append(f"| {label} | {lam_text} | {len(row['seeds'])} | {cells} | {_cell(row['train_r_ew'], 3)} |")
     return "\n".join(lines)
-
-
-def _ewsb_off(row: dict) -> bool:
-    return row.get("ewsb_mode") == "off"
 
 
 def power_accuracy_plot(plan: Plan, agg: dict[str, dict], path: Path) -> None:
@@ -424,8 +420,7 @@ def run_study(folder: Path, output: Path, seeds: int, jobs: int = 1, only: list[
     output.mkdir(parents=True, exist_ok=True)
     data_root = data if data is not None else make_data(output / "data", settings)
     needs_scale = any(plan.variants[k].ewsb_lambda == "scaled" for k in keys)
-    lam = calibrated_lambda(dataclasses.replace(plan, overrides=plan.overrides + extra), data_root, output) \
-        if needs_scale else None
+    lam = calibrated_lambda(plan, data_root, output, extra) if needs_scale else None
     full_table = full_layer_table(plan)
     todo = []
     modes = {}
