@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q torch==2.13.0
 	# The contrib build (same cv2 plus the classic trackers) cannot sit beside the plain one.
 	$(PY) -m pip uninstall -y -q opencv-python-headless 2>/dev/null || true
-	$(PY) -m pip install -q -e ".[dev,onnx]"
+	$(PY) -m pip install -q -e ".[dev,onnx,photos]"
 	touch $(STAMP)
 
 # Writes only under runs/demo/ (the report is runs/demo/report/summary.md).

@@ -1,16 +1,18 @@
 """`sbmvtrack demo`: the whole system on the embedded default data, on a CPU, in a few minutes.
 
-1. generate the synthetic UAV benchmark: a GOT-10k-layout training split and UAV123-layout validation and
-   test splits, each from its own random stream (data/synthetic.py), so test sequences are never seen in
-   training or tuning; the test split keeps the generator settings it always had;
-2. train ``configs/sbmvtrack_tiny.yaml`` on the training split for a fixed number of optimizer steps, so the
-   same seed gives the same weights on a busy machine as on a quiet one (only the time differs);
-3. choose the tracker's scale damping (``tracker.size_update_rate``) on the **validation** split;
-4. run the tracker on the **test** split with the chosen setting and with the paper's inference setting
+1. generate two benchmarks, each with train / validation / test splits from random streams of their own:
+   the **photo** benchmark (real photographs, held out by source photo: a test photo is never seen in
+   training or validation, :mod:`sbmvtrack.data.photo`) and the **synthetic** one (its test split keeps
+   the generator settings it always had, :mod:`sbmvtrack.data.synthetic`);
+2. train ``configs/demo.yaml`` (the tiny config on half photo, half synthetic pairs) for a fixed number of
+   optimizer steps, so the same seed gives the same weights on a busy machine as on a quiet one;
+3. choose the tracker's scale damping (``tracker.size_update_rate``) on the two **validation** splits;
+4. run the tracker on both **test** splits with the chosen setting and with the paper's inference setting
    (1.0), beside OpenCV's CSRT, KCF and MIL and a "box stays where it started" baseline, and score all
    of them with the same OPE code (``ostrack`` convention);
-5. write a report folder under ``OUTPUT/report``: metrics JSON, success / precision plots, the energy
-   report, the size-bias diagnostics, the validation sweep, an annotated video and ``summary.md``.
+5. write a report folder under ``OUTPUT/report``: ``metrics.json`` (one block per test split), plots and
+   energy report per split, the size and aspect bias, the validation sweep, an annotated video of a photo
+   test sequence and ``summary.md``.
 
 The demo writes only under its output folder. ``--readme README.md`` (the maintainers' ``make readme-demo``)
 also publishes the measured summary into the README's demo section.
@@ -38,7 +40,8 @@ TINY = "sbmvtrack_tiny"
 PAPER_INFERENCE = "sbmvtrack_tiny_paper_inference"  # the same weights, size_update_rate 1.0 (OSTrack, the paper)
 STATIC = "static_baseline"
 SIZE_RATES = (1.0, 0.5, 0.25)  # candidates of tracker.size_update_rate, compared on validation
-BAR_TRACKER = "opencv_csrt"  # the tiny spiking tracker must beat this one's success AUC on the test split
+BAR_TRACKER = "opencv_csrt"  # the tiny spiking tracker must beat this one's success AUC on each test split
+BENCHMARKS = ("photo", "synthetic")  # data/<benchmark>/{train,val,test}
 # Training runs one torch thread beside its one loader worker: the same on every machine with >= 2 cores, so
 # the weights are too (a reduction's order, hence its float result, can depend on the thread count).
 TRAIN_THREADS = 1
@@ -46,30 +49,42 @@ README_START, README_END = "<!-- demo-summary:start -->", "<!-- demo-summary:end
 
 
 @dataclass(frozen=True)
-class DemoSettings:
+class Split:
+    """The sizes of one benchmark's splits."""
+
     n_train: int
     n_val: int
     n_test: int
     train_frames: int
+    val_frames: int
     test_frames: int
+
+
+@dataclass(frozen=True)
+class DemoSettings:
+    photo: Split
+    synthetic: Split
     opencv: tuple[str, ...]
     workers: int  # tracking processes
     overrides: tuple[str, ...]
 
+    def split(self, benchmark: str) -> Split:
+        return getattr(self, benchmark)
 
-# The training budget is the tiny config's schedule (epochs x pairs_per_epoch / batch optimizer steps), a
-# count, never a wall-clock time. The whole demo stays within 8 minutes on 2 quiet cores
-# (benchmarks/bench_demo.py prints the phase times).
-FULL = DemoSettings(n_train=200, n_val=8, n_test=8, train_frames=50, test_frames=250, opencv=("csrt", "kcf", "mil"),
-                    workers=2, overrides=())
-SMOKE = DemoSettings(n_train=3, n_val=2, n_test=2, train_frames=12, test_frames=16, opencv=("kcf",), workers=1,
-                     overrides=("train.max_steps=2", "train.batch_size=4", "data.pairs_per_epoch=8",
-                                "data.num_workers=0", "data.max_gap=8", "train.log_every=1"))
+
+# The training budget is the demo config's schedule (epochs x pairs_per_epoch / batch optimizer steps), a
+# count, never a wall-clock time (benchmarks/bench_demo.py prints the phase times). The synthetic test split
+# is the one the demo always reported (8 x 250 frames, seed 0).
+FULL = DemoSettings(photo=Split(200, 16, 8, 50, 150, 250), synthetic=Split(200, 8, 8, 50, 250, 250),
+                    opencv=("csrt", "kcf", "mil"), workers=2, overrides=())
+SMOKE = DemoSettings(photo=Split(3, 2, 2, 12, 16, 16), synthetic=Split(3, 1, 2, 12, 16, 16), opencv=("kcf",),
+                     workers=1, overrides=("train.max_steps=2", "train.batch_size=4", "data.pairs_per_epoch=8",
+                                           "data.num_workers=0", "data.max_gap=8", "train.log_every=1"))
 
 
 def default_config_path() -> Path:
-    here = Path("configs/sbmvtrack_tiny.yaml")
-    return here if here.is_file() else Path(__file__).resolve().parent.parent / "configs" / "sbmvtrack_tiny.yaml"
+    here = Path("configs/demo.yaml")
+    return here if here.is_file() else Path(__file__).resolve().parent.parent / "configs" / "demo.yaml"
 
 
 def _step(msg: str) -> float:
@@ -77,29 +92,45 @@ def _step(msg: str) -> float:
     return time.perf_counter()
 
 
-def make_data(out: Path, s: DemoSettings) -> Path:
-    """The synthetic benchmark under ``out``, reused when an earlier run generated the same one."""
-    from .data.synthetic import MANIFEST, generate_synthetic
+def _generate(benchmark: str, out: Path, s: Split) -> None:
+    if benchmark == "photo":
+        from .data.photo import generate_photo_benchmark as generate
+    else:
+        from .data.synthetic import generate_synthetic as generate
+    if s.val_frames != s.test_frames:  # the writer gives val and test one length: write val apart
+        generate(out, s.n_train, s.n_test, seed=0, frames=s.test_frames, train_frames=s.train_frames)
+        generate(out / "val-only", 0, 0, seed=0, frames=s.val_frames, n_val=s.n_val)
+        shutil.move(out / "val-only" / "val", out / "val")
+        shutil.rmtree(out / "val-only")
+    else:
+        generate(out, s.n_train, s.n_test, seed=0, frames=s.test_frames, train_frames=s.train_frames, n_val=s.n_val)
+    write_text_atomic(out / "demo-split.json", json.dumps(dataclasses.asdict(s)) + "\n")
 
-    manifest = out / MANIFEST
-    want = {"train": s.n_train, "val": s.n_val, "test": s.n_test, "test_frames": s.test_frames,
-            "train_frames": s.train_frames}
-    if manifest.is_file():
-        m = json.loads(manifest.read_text())
-        have = {"train": m["train"]["sequences"], "val": m.get("val", {}).get("sequences"),
-                "test": m["test"]["sequences"], "test_frames": m["test"]["frames"],
-                "train_frames": m["train"]["frames"]}
-        if have == want:
-            return out
+
+def make_data(out: Path, s: DemoSettings | Split, benchmark: str = "synthetic") -> Path:
+    """One benchmark under ``out``, reused when an earlier run generated the same one."""
+    split = s if isinstance(s, Split) else s.split(benchmark)
+    stamp = out / "demo-split.json"
+    if stamp.is_file() and json.loads(stamp.read_text()) == dataclasses.asdict(split):
+        return out
+    if out.exists():
         shutil.rmtree(out)
-    generate_synthetic(out, s.n_train, s.n_test, seed=0, frames=s.test_frames, train_frames=s.train_frames,
-                       n_val=s.n_val)
+    _generate(benchmark, out, split)
     return out
 
 
-def training_config(cfg_path: Path, data_root: Path, s: DemoSettings) -> Config:
-    """The config trained on ``data_root`` for its full schedule (no wall-clock limit)."""
-    return load_config(cfg_path, [f"data.datasets.0.root={data_root}", "train.max_minutes=null", *s.overrides])
+def training_config(cfg_path: Path, data: dict[str, Path], s: DemoSettings) -> Config:
+    """The config trained on the demo's data for its full schedule (no wall-clock limit). Its datasets are
+    the benchmarks' training splits in the config's order (``data/photo``, ``data/synthetic`` roots)."""
+    base = load_config(cfg_path)
+    roots = []
+    for i, d in enumerate(base.data.datasets):
+        name = Path(d.root).name
+        if name not in data:
+            raise ValueError(f"{cfg_path}: data.datasets.{i}.root '{d.root}' is none of the demo's benchmarks "
+                             f"({', '.join(BENCHMARKS)})")
+        roots.append(f"data.datasets.{i}.root={data[name]}")
+    return load_config(cfg_path, [*roots, "train.max_minutes=null", *s.overrides])
 
 
 def train_tiny(cfg: Config, run_dir: Path) -> tuple[Path, dict]:
@@ -122,7 +153,7 @@ def with_size_rate(cfg: Config, rate: float) -> Config:
 
 
 def run_tracker(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, workers: int) -> dict[str, float]:
-    """The spiking tracker over one synthetic split into ``out_dir`` (resumable); sequence -> FPS."""
+    """The spiking tracker over one benchmark split into ``out_dir`` (resumable); sequence -> FPS."""
     from .data.datasets import build_dataset
     from .evaluation.runner import RunSpec, prepare_output, run_benchmark
     from .training.checkpoint import load_inference_model
@@ -143,34 +174,44 @@ def score(result_dirs: dict[str, Path], root: Path) -> tuple[list, list]:
     return [evaluate_results_dir(d, sequences, "ostrack", False, name) for name, d in result_dirs.items()], sequences
 
 
-def choose_size_rate(cfg: Config, checkpoint: Path, val_root: Path, out: Path, workers: int) -> tuple[float, dict]:
-    """The candidate of SIZE_RATES with the best validation success AUC (ties go to the larger rate)."""
-    dirs = {}
+def choose_size_rate(cfg: Config, checkpoint: Path, val_roots: dict[str, Path], out: Path,
+                     workers: int) -> tuple[float, dict]:
+    """The candidate of SIZE_RATES with the best mean validation success AUC over the benchmarks (each
+    benchmark counts once; ties go to the larger rate). Returns it and the sweep, rate -> split -> AUC."""
+    sweep: dict[float, dict[str, float]] = {}
     for rate in SIZE_RATES:
-        dirs[rate] = out / f"size_rate_{rate:g}"
-        run_tracker(with_size_rate(cfg, rate), checkpoint, val_root, dirs[rate], workers)
-    evals, _ = score({f"{r:g}": d for r, d in dirs.items()}, val_root)
-    sweep = {float(ev.name): 100.0 * ev.summary.success_auc for ev in evals}
-    best = max(SIZE_RATES, key=lambda r: (round(sweep[r], 6), r))
+        sweep[rate] = {}
+        for bench, root in val_roots.items():
+            d = out / bench / f"size_rate_{rate:g}"
+            run_tracker(with_size_rate(cfg, rate), checkpoint, root, d, workers)
+            (ev,), _ = score({f"{rate:g}": d}, root)
+            sweep[rate][f"{bench}_val"] = 100.0 * ev.summary.success_auc
+        sweep[rate]["mean"] = sum(sweep[rate].values()) / len(val_roots)
+    best = max(SIZE_RATES, key=lambda r: (round(sweep[r]["mean"], 6), r))
     return best, sweep
 
 
-def run_opencv_trackers(trackers: tuple[str, ...], root: Path, out: Path, workers: int) -> dict[str, float]:
+def run_opencv_trackers(trackers: tuple[str, ...], roots: dict[str, Path], out: Path,
+                        workers: int) -> dict[str, dict[str, float]]:
+    """Every OpenCV tracker on every split; split -> tracker -> FPS."""
     from .data.datasets import build_dataset
     from .evaluation.baselines import opencv_name, run_opencv
 
-    sequences = list(build_dataset("synthetic", root))
-    return {opencv_name(t): run_opencv(t, sequences, out / opencv_name(t), workers) for t in trackers}
+    fps = {}
+    for split, root in roots.items():
+        sequences = list(build_dataset("synthetic", root))
+        fps[split] = {opencv_name(t): run_opencv(t, sequences, out / split / opencv_name(t), workers)
+                      for t in trackers}
+    return fps
 
 
-def evaluate(result_dirs: dict[str, Path], test_root: Path, report: Path) -> dict:
+def evaluate(result_dirs: dict[str, Path], test_root: Path, report: Path, label: str) -> dict:
     from .evaluation.report import to_json, write_plots
 
     evals, sequences = score(result_dirs, test_root)
-    metrics = to_json(evals, sequences, "synthetic", "ostrack", False, attributes=True)
-    write_text_atomic(report / "metrics.json", json.dumps(metrics, indent=1) + "\n")
-    write_plots(evals, sequences, report, "synthetic", "ostrack", attributes=False)
-    return metrics
+    report.mkdir(parents=True, exist_ok=True)
+    write_plots(evals, sequences, report, label, "ostrack", attributes=False)
+    return to_json(evals, sequences, label, "ostrack", False, attributes=True)
 
 
 def energy(results: Path, test_root: Path, report: Path) -> dict:
@@ -187,14 +228,17 @@ def energy(results: Path, test_root: Path, report: Path) -> dict:
     return blob["datasets"][run.dataset]["runs"][run.name]
 
 
-def size_bias(cfg: Config, checkpoint: Path, test_root: Path) -> dict:
+def size_bias(cfg: Config, checkpoint: Path, test_roots: dict[str, Path]) -> dict:
+    """Size and aspect bias: on training pairs and on each test split's ground-truth-centred crops."""
     from .data.datasets import build_dataset
     from .evaluation.diagnostics import bias_on_gt_crops, bias_on_training_pairs
     from .training.checkpoint import load_inference_model
 
     model, cfg = load_inference_model(checkpoint, cfg)
-    return {"training_pairs": bias_on_training_pairs(model, cfg).to_dict(),
-            "gt_crops_test": bias_on_gt_crops(model, cfg, list(build_dataset("synthetic", test_root))).to_dict()}
+    out = {"training_pairs": bias_on_training_pairs(model, cfg).to_dict()}
+    for split, root in test_roots.items():
+        out[f"gt_crops_{split}"] = bias_on_gt_crops(model, cfg, list(build_dataset("synthetic", root))).to_dict()
+    return out
 
 
 def annotated_video(config: Path, checkpoint: Path, test_root: Path, report: Path) -> Path:
@@ -215,39 +259,56 @@ def _row(name: str, m: dict, extra: str) -> str:
     return f"| {name} | {m['success_auc']:.1f} | {m['precision']:.1f} | {m['norm_precision']:.1f} | {extra} |"
 
 
-def summary_table(metrics: dict, energy_run: dict, fps: dict[str, float], info: dict) -> str:
-    t = metrics["trackers"]
+SPLIT_TITLES = {
+    "photo_test": "Photo benchmark (real photographs; test photos never seen in training or validation), "
+                  "held-out **test** split",
+    "synthetic_test": "Synthetic UAV benchmark, held-out **test** split (the generator settings it always had)",
+}
+
+
+def split_table(split: str, block: dict, energy_run: dict, fps: dict[str, float], info: dict) -> list[str]:
+    t = block["trackers"]
     rate = info["size_rate"]
     mj, ann, sfr = energy_run["energy_mj"], energy_run["dense_ann_mj"], energy_run["avg_sfr"]
     lines = [
-        f"Synthetic UAV benchmark, held-out **test** split ({metrics['sequences']} sequences x "
-        f"{info['test_frames']} frames, the generator settings it always had), OPE, convention "
-        f"`{metrics['convention']}`:",
+        f"{SPLIT_TITLES[split]} ({block['sequences']} sequences x {info['frames'][split]} frames), OPE, "
+        f"convention `{block['convention']}`:",
         "",
         "| tracker | success AUC | precision@20 | norm. precision | mJ/frame | dense ANN mJ | Avg SFR "
         "| FPS (CPU, 1 thread) |",
         "|---|---|---|---|---|---|---|---|",
-        _row(f"{TINY} (trained here; size_update_rate {rate:g}, chosen on validation)", t[TINY],
-             f"{mj:.4f} | {ann:.4f} | {sfr:.3f} | {fps[TINY]:.1f}"),
+        _row(f"{TINY} (trained here, seed {info['seed']}; size_update_rate {rate:g}, chosen on validation)",
+             t[TINY], f"{mj:.4f} | {ann:.4f} | {sfr:.3f} | {fps[TINY]:.1f}"),
         _row("same weights, size_update_rate 1.0 (paper inference)", t[PAPER_INFERENCE], "- | - | - | -"),
     ]
     for name in sorted(k for k in t if k.startswith("opencv_")):
         lines.append(_row(f"OpenCV {name.removeprefix('opencv_').upper()}", t[name], f"- | - | - | {fps[name]:.1f}"))
     lines.append(_row("static baseline (initial box)", t[STATIC], "- | - | - | -"))
-    sweep = ", ".join(f"{r:g}: {a:.1f}" for r, a in info["val_sweep"].items())
     bar = t.get(BAR_TRACKER)
     gap = t[TINY]["success_auc"] - bar["success_auc"] if bar else float("nan")
     paper_gap = t[TINY]["success_auc"] - t[PAPER_INFERENCE]["success_auc"]
+    lines += ["", f"Bar (above OpenCV CSRT): {'met' if gap > 0 else 'NOT met'} ({gap:+.1f} AUC); paper inference "
+                  f"{paper_gap:+.1f} AUC below the chosen row.", ""]
+    return lines
+
+
+def _bias_text(b: dict) -> str:
+    return f"{b['log_w']:+.3f} / {b['log_h']:+.3f} / {b['log_aspect']:+.3f} (IoU {b['iou']:.2f})"
+
+
+def summary_table(metrics: dict, energy_runs: dict, fps: dict[str, dict[str, float]], info: dict) -> str:
+    lines = [f"One training seed (train.seed {info['seed']}); the three-seed mean and s.d. are printed by "
+             "`benchmarks/bench_demo_seeds.py` (README).", ""]
+    for split, block in metrics.items():
+        lines += split_table(split, block, energy_runs[split], fps[split], info)
+    rows = ", ".join(f"{r:g}: " + " / ".join(f"{v:.1f}" for v in a.values()) for r, a in info["val_sweep"].items())
+    cols = " / ".join(next(iter(info["val_sweep"].values())))
     bias = info["size_bias"]
     lines += [
-        "",
-        f"Bar (tiny spiking tracker above OpenCV CSRT on test): {'met' if gap > 0 else 'NOT met'} ({gap:+.1f} AUC).",
-        f"Validation sweep of tracker.size_update_rate (success AUC on {info['n_val']} validation sequences): "
-        f"{sweep}; chosen {rate:g}. Paper inference is {paper_gap:.1f} AUC below the chosen row.",
-        f"Size bias, mean log(pred/GT) w / h (IoU): training pairs {bias['training_pairs']['log_w']:+.3f} / "
-        f"{bias['training_pairs']['log_h']:+.3f} ({bias['training_pairs']['iou']:.2f}); test frames cropped at "
-        f"the ground truth {bias['gt_crops_test']['log_w']:+.3f} / {bias['gt_crops_test']['log_h']:+.3f} "
-        f"({bias['gt_crops_test']['iou']:.2f}).",
+        f"Validation sweep of tracker.size_update_rate (success AUC, {cols}; {info['n_val']}): {rows}; "
+        f"chosen {info['size_rate']:g}.",
+        "Size bias, mean log(pred/GT) of w / h / aspect w:h: "
+        + "; ".join(f"{k.replace('_', ' ')} {_bias_text(v)}" for k, v in bias.items()) + ".",
         f"Training: {info['train'].get('steps', '?')} steps (fixed), batch {info['batch']}, {info['precision']}, "
         f"{info['seconds']['train']:.0f} s; whole demo {info['seconds']['total']:.0f} s (data "
         f"{info['seconds']['data']:.0f} s, validation {info['seconds']['val']:.0f} s, test "
@@ -281,7 +342,19 @@ def earlier_seconds(report: Path, checkpoint: Path) -> dict[str, float]:
     return earlier.get("seconds", {}) if earlier.get("checkpoint") == str(checkpoint) else {}
 
 
-def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | None = None) -> dict:
+def _test_split(cfg: Config, chosen: Config, checkpoint: Path, root: Path, results: Path, workers: int) -> None:
+    """The chosen and the paper-inference rows of the spiking tracker on one test split."""
+    run_tracker(chosen, checkpoint, root, results / TINY, workers)
+    if chosen.tracker.size_update_rate == 1.0:  # the chosen setting is the paper's: one run serves both rows
+        shutil.copytree(results / TINY, results / PAPER_INFERENCE, dirs_exist_ok=True)
+    else:
+        run_tracker(with_size_rate(cfg, 1.0), checkpoint, root, results / PAPER_INFERENCE, workers)
+
+
+def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | None = None,
+             data_dir: Path | None = None) -> dict:
+    """The whole demo into ``output`` (data under ``data_dir``, default ``output/data``)."""
+    from .data.datasets import build_dataset
     from .evaluation.baselines import results_fps, write_static_baseline
 
     start = time.perf_counter()
@@ -290,63 +363,66 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     report.mkdir(parents=True, exist_ok=True)
     # A rerun over finished outputs reuses them; its summary keeps the times of the run that computed them.
     reused = earlier_seconds(report, output / "train" / "model_final.pt")
-    t = _step(f"1/5 synthetic benchmark (train / val / test) -> {output / 'data'}")
-    data = make_data(output / "data", settings)
+    data_dir = data_dir or output / "data"
+    t = _step(f"1/5 photo and synthetic benchmarks (train / val / test) -> {data_dir}")
+    data = {b: make_data(data_dir / b, settings, b) for b in BENCHMARKS}
+    tests = {f"{b}_test": data[b] / "test" for b in BENCHMARKS}
     seconds["data"] = time.perf_counter() - t
     cfg = training_config(config, data, settings)
     # The OpenCV trackers need no training: they run on the core that training leaves to its one loader
     # worker, in a process of their own, while the network trains (the weights do not depend on load).
     opencv_pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-    opencv_job = opencv_pool.submit(run_opencv_trackers, settings.opencv, data / "test", output / "results", 1)
+    opencv_job = opencv_pool.submit(run_opencv_trackers, settings.opencv, tests, output / "results", 1)
     t = _step(f"2/5 training {config} ({cfg.train.epochs} epochs x {cfg.data.pairs_per_epoch} pairs) -> "
               f"{output / 'train'}")
     checkpoint, train_summary = train_tiny(cfg, output / "train")
     seconds["train"] = time.perf_counter() - t
-    t = _step(f"3/5 choosing tracker.size_update_rate among {SIZE_RATES} on the validation split")
-    rate, sweep = choose_size_rate(cfg, checkpoint, data / "val", output / "val", settings.workers)
+    t = _step(f"3/5 choosing tracker.size_update_rate among {SIZE_RATES} on the validation splits")
+    rate, sweep = choose_size_rate(cfg, checkpoint, {b: data[b] / "val" for b in BENCHMARKS}, output / "val",
+                                   settings.workers)
     chosen = with_size_rate(cfg, rate)
     save_config(chosen, report / "chosen_config.yaml")
     seconds["val"] = time.perf_counter() - t
-    t = _step("4/5 the test split: spiking tracker (chosen and paper inference), OpenCV trackers, static box")
-    results = output / "results"
-    run_tracker(chosen, checkpoint, data / "test", results / TINY, settings.workers)
-    if rate == 1.0:  # the chosen setting is the paper's: the same run serves both rows
-        shutil.copytree(results / TINY, results / PAPER_INFERENCE, dirs_exist_ok=True)
-    else:
-        run_tracker(with_size_rate(cfg, 1.0), checkpoint, data / "test", results / PAPER_INFERENCE, settings.workers)
+    t = _step("4/5 the test splits: spiking tracker (chosen and paper inference), OpenCV trackers, static box")
+    for split, root in tests.items():
+        _test_split(cfg, chosen, checkpoint, root, output / "results" / split, settings.workers)
     seconds["test"] = time.perf_counter() - t
     t = time.perf_counter()
     fps = opencv_job.result()
     opencv_pool.shutdown()
     seconds["opencv"] = time.perf_counter() - t  # what is left of it once training and testing are done
-    from .data.datasets import build_dataset
-
-    test_sequences = list(build_dataset("synthetic", data / "test"))
-    fps[TINY] = results_fps(results / TINY, test_sequences)  # from the per-frame times, also when reused
-    write_static_baseline(test_sequences, results / STATIC)
     _step(f"5/5 evaluation, energy report, size bias and annotated video -> {report}")
-    names = [TINY, PAPER_INFERENCE, *(k for k in fps if k.startswith("opencv_")), STATIC]
-    metrics = evaluate({name: results / name for name in names}, data / "test", report)
-    energy_run = energy(results / TINY, data / "test", report)
-    bias = size_bias(chosen, checkpoint, data / "test")
-    annotated_video(report / "chosen_config.yaml", checkpoint, data / "test", report)
+    metrics, energy_runs = {}, {}
+    for split, root in tests.items():
+        results = output / "results" / split
+        sequences = list(build_dataset("synthetic", root))
+        fps[split][TINY] = results_fps(results / TINY, sequences)  # from the per-frame times, also when reused
+        write_static_baseline(sequences, results / STATIC)
+        names = [TINY, PAPER_INFERENCE, *(k for k in fps[split] if k.startswith("opencv_")), STATIC]
+        metrics[split] = evaluate({name: results / name for name in names}, root, report / split, split)
+        energy_runs[split] = energy(results / TINY, root, report / split)
+    write_text_atomic(report / "metrics.json", json.dumps(metrics, indent=1) + "\n")
+    bias = size_bias(chosen, checkpoint, tests)
+    annotated_video(report / "chosen_config.yaml", checkpoint, tests["photo_test"], report)
     seconds["total"] = time.perf_counter() - start
     if reused:
         seconds = {k: reused.get(k, v) for k, v in seconds.items()}
-    info = {"checkpoint": str(checkpoint), "times_reused": bool(reused),
+    n_val = ", ".join(f"{settings.split(b).n_val} x {settings.split(b).val_frames} {b}" for b in BENCHMARKS)
+    info = {"checkpoint": str(checkpoint), "times_reused": bool(reused), "seed": cfg.train.seed,
             "size_rate": rate, "val_sweep": sweep, "size_bias": bias, "train": train_summary, "seconds": seconds,
-            "n_val": settings.n_val, "test_frames": settings.test_frames, "batch": cfg.train.batch_size,
+            "n_val": f"validation sequences {n_val}",
+            "frames": {f"{b}_test": settings.split(b).test_frames for b in BENCHMARKS}, "batch": cfg.train.batch_size,
             "precision": "fp32" if cfg.train.amp == "off" else f"{cfg.train.amp} autocast",
             "e_mac_pj": cfg.energy.e_mac_pj, "e_ac_pj": cfg.energy.e_ac_pj}
     write_text_atomic(report / "demo.json", json.dumps(info, indent=1, default=str) + "\n")
-    summary = summary_table(metrics, energy_run, fps, info)
+    summary = summary_table(metrics, energy_runs, fps, info)
     write_text_atomic(report / "summary.md", summary + "\n")
     if readme is not None:
-        publish_readme(readme, summary, report / "success.png")
+        publish_readme(readme, summary, report / "photo_test" / "success.png")
     print(summary)
-    t_ = metrics["trackers"]
-    return {"success_auc": t_[TINY]["success_auc"], "static_success_auc": t_[STATIC]["success_auc"],
-            "size_rate": rate, "seconds": seconds, "report": str(report)}
+    return {"success_auc": {s: m["trackers"][TINY]["success_auc"] for s, m in metrics.items()},
+            "csrt_success_auc": {s: m["trackers"].get(BAR_TRACKER, {}).get("success_auc") for s, m in metrics.items()},
+            "size_rate": rate, "val_sweep": sweep, "seconds": seconds, "report": str(report)}
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

@@ -36,8 +36,9 @@ class SizeBias:
     samples: int
 
     def to_dict(self) -> dict[str, float | int]:
-        return {"log_w": round(self.log_w, 4), "log_h": round(self.log_h, 4), "iou": round(self.iou, 4),
-                "samples": self.samples}
+        # log_aspect: mean log of (pred w/h) / (GT w/h); 0 keeps the aspect, -0.5 is 40 % too narrow
+        return {"log_w": round(self.log_w, 4), "log_h": round(self.log_h, 4),
+                "log_aspect": round(self.log_w - self.log_h, 4), "iou": round(self.iou, 4), "samples": self.samples}
 
 
 def _iou_xywh(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -68,9 +68,14 @@ class Occluder:
     sprite: Sprite
 
 
+SpriteMaker = Callable[[np.random.Generator, int], Sprite]  # (rng, radius) -> an occluder's sprite
+
+
 def plan_occluders(rng: np.random.Generator, style: Style, centres: np.ndarray, wh: np.ndarray,
-                   cam: np.ndarray, ground_size: tuple[int, int], clean: int) -> list[Occluder]:
-    """Canopies put on the target's path (partial or full occlusion) plus incidental trees."""
+                   cam: np.ndarray, ground_size: tuple[int, int], clean: int,
+                   make_sprite: SpriteMaker = make_canopy) -> list[Occluder]:
+    """Occluders (by default tree canopies) put on the target's path (partial or full occlusion) plus
+    incidental ones elsewhere."""
     n = len(centres)
     early = centres[: clean + 1] + cam[: clean + 1]
     clear = float(wh[: clean + 1].max()) + 4
@@ -90,19 +95,19 @@ def plan_occluders(rng: np.random.Generator, style: Style, centres: np.ndarray, 
             offset = side * rng.uniform(0.45, 0.8) * np.array([math.cos(angle), math.sin(angle)])
         centre = centres[t] + cam[t] + offset
         if off_start(centre, radius):
-            placed.append(_occluder_at(rng, centre, int(max(4, radius))))
+            placed.append(_occluder_at(rng, centre, int(max(4, radius)), make_sprite))
     for _ in range(int(rng.integers(2, 8))):
         radius = int(rng.integers(8, 26))
         c = rng.random(2) * np.asarray(ground_size, dtype=np.float64)
         if off_start(c, radius):
-            placed.append(_occluder_at(rng, c, radius))
+            placed.append(_occluder_at(rng, c, radius, make_sprite))
     return placed
 
 
-def _occluder_at(rng: np.random.Generator, centre: np.ndarray, radius: int) -> Occluder:
-    sprite = make_canopy(rng, radius)
-    half = sprite.alpha.shape[0] // 2
-    return Occluder(int(round(centre[0])) - half, int(round(centre[1])) - half, sprite)
+def _occluder_at(rng: np.random.Generator, centre: np.ndarray, radius: int, make_sprite: SpriteMaker) -> Occluder:
+    sprite = make_sprite(rng, radius)
+    half_h, half_w = sprite.alpha.shape[0] // 2, sprite.alpha.shape[1] // 2
+    return Occluder(int(round(centre[0])) - half_w, int(round(centre[1])) - half_h, sprite)
 
 
 def occlusion_alpha(occluders: list[Occluder], cam: np.ndarray, win: tuple[int, int, int, int]) -> np.ndarray:

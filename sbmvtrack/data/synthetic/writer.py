@@ -9,6 +9,8 @@ import shutil
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -17,7 +19,7 @@ import numpy as np
 from sbmvtrack.config import write_text_atomic
 from sbmvtrack.lifetime import die_with_parent
 
-from .sequence import SequenceTask, render_sequence
+from .sequence import FrameWriter, SequenceTask, render_sequence
 from .truth import UAV123_ATTRIBUTES
 
 DEFAULT_TRAIN = 40
@@ -28,6 +30,18 @@ JPEG_QUALITY = 82
 MANIFEST = "synthetic.json"
 PARTIAL = ".synthetic-partial"  # present while a run writes: the folder's content is ours to replace
 EVAL_SPLITS = ("val", "test")  # UAV123 layout, evaluated with the test split's generator settings
+
+
+@dataclass(frozen=True)
+class Generator:
+    """What renders a benchmark's sequences and how its UAV123-layout sequences are named."""
+
+    module: str  # recorded in the manifest
+    render: Callable[[SequenceTask, FrameWriter], dict]  # module-level, so worker processes can import it
+    prefix: str  # sequence names PREFIX_001, ...
+
+
+SYNTHETIC = Generator("sbmvtrack.data.synthetic", render_sequence, "synth")
 
 
 def write_jpeg(path: str, frame: np.ndarray) -> None:
@@ -47,17 +61,17 @@ def _box_lines(boxes: np.ndarray, fmt: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def test_name(index: int) -> str:
-    return f"synth_{index + 1:03d}"
+def test_name(index: int, prefix: str = SYNTHETIC.prefix) -> str:
+    return f"{prefix}_{index + 1:03d}"
 
 
 def train_name(index: int) -> str:
     return f"GOT-10k_Train_{index + 1:06d}"
 
 
-def _make_task(out: Path, split: str, index: int, seed: int, frames: int) -> SequenceTask:
+def _make_task(out: Path, split: str, index: int, seed: int, frames: int, prefix: str) -> SequenceTask:
     if split in EVAL_SPLITS:
-        folder = out / split / "data_seq" / "UAV123" / test_name(index)
+        folder = out / split / "data_seq" / "UAV123" / test_name(index, prefix)
         paths = [str(folder / f"{k + 1:06d}.jpg") for k in range(frames)]
     else:
         folder = out / "train" / train_name(index)
@@ -66,9 +80,9 @@ def _make_task(out: Path, split: str, index: int, seed: int, frames: int) -> Seq
     return SequenceTask(split, index, seed, frames, paths)
 
 
-def write_test_annotations(out: Path, split: str, index: int, result: dict) -> None:
+def write_test_annotations(out: Path, split: str, index: int, result: dict, prefix: str) -> None:
     anno = out / split / "anno" / "UAV123"
-    name = test_name(index)
+    name = test_name(index, prefix)
     write_text_atomic(anno / f"{name}.txt", _box_lines(result["truth"].box, "%d"))
     flags = ",".join(str(int(result["attributes"][k])) for k in UAV123_ATTRIBUTES)
     write_text_atomic(anno / "att" / f"{name}.txt", flags + "\n")
@@ -92,11 +106,11 @@ def write_train_annotations(out: Path, index: int, result: dict) -> None:
         f"motion_adverb: smoothly\nresolution: ({w}, {h})\n"))
 
 
-def _run_task(args: tuple[str, SequenceTask]) -> tuple[str, int, dict]:
-    out, task = args
-    result = render_sequence(task, write_jpeg)
+def _run_task(args: tuple[str, SequenceTask, Generator]) -> tuple[str, int, dict]:
+    out, task, kind = args
+    result = kind.render(task, write_jpeg)
     if task.split in EVAL_SPLITS:
-        write_test_annotations(Path(out), task.split, task.index, result)
+        write_test_annotations(Path(out), task.split, task.index, result, kind.prefix)
     else:
         write_train_annotations(Path(out), task.index, result)
     return task.split, task.index, {"size": list(result["size"]), "frames": task.frames,
@@ -123,25 +137,26 @@ def _prepare_out(out: Path) -> None:
 
 def generate_synthetic(out: Path, n_train: int = DEFAULT_TRAIN, n_test: int = DEFAULT_TEST, seed: int = 0,
                        frames: int | None = None, train_frames: int = TRAIN_FRAMES,
-                       workers: int | None = None, n_val: int = 0) -> dict:
+                       workers: int | None = None, n_val: int = 0, kind: Generator = SYNTHETIC) -> dict:
     """Write the synthetic benchmark under ``out`` (layout in the module docstring); return its manifest.
 
     ``frames`` is the length of each test sequence (default 250); training sequences have
     ``train_frames`` frames. ``n_val`` validation sequences (``OUT/val``, UAV123 layout) are drawn with
     the test split's settings from a random stream of their own, for choosing tracker settings.
-    ``workers`` processes render sequences in parallel (default: up to 2).
+    ``workers`` processes render sequences in parallel (default: up to 2). ``kind`` is the generator
+    (this package's by default; :mod:`sbmvtrack.data.photo` writes the same layouts from real photos).
     """
     out = Path(out)
     test_frames = frames or DEFAULT_TEST_FRAMES
     if min(n_train, n_test, n_val) < 0 or test_frames < 2 or train_frames < 2:
         raise ValueError("need n_train, n_val, n_test >= 0 and at least 2 frames per sequence")
     _prepare_out(out)
-    tasks = [_make_task(out, "train", i, seed, train_frames) for i in range(n_train)]
-    tasks += [_make_task(out, "val", i, seed, test_frames) for i in range(n_val)]
-    tasks += [_make_task(out, "test", i, seed, test_frames) for i in range(n_test)]
+    tasks = [_make_task(out, "train", i, seed, train_frames, kind.prefix) for i in range(n_train)]
+    tasks += [_make_task(out, "val", i, seed, test_frames, kind.prefix) for i in range(n_val)]
+    tasks += [_make_task(out, "test", i, seed, test_frames, kind.prefix) for i in range(n_test)]
     workers = workers or min(2, os.cpu_count() or 1)
     start = time.perf_counter()
-    jobs = [(str(out), t) for t in tasks]
+    jobs = [(str(out), t, kind) for t in tasks]
     if workers > 1 and len(tasks) > 1:
         with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
             results = list(pool.map(_run_task, jobs))
@@ -150,14 +165,14 @@ def generate_synthetic(out: Path, n_train: int = DEFAULT_TRAIN, n_test: int = DE
     if n_train:
         write_text_atomic(out / "train" / "list.txt", "".join(f"{train_name(i)}\n" for i in range(n_train)))
     manifest = {
-        "generator": "sbmvtrack.data.synthetic", "seed": seed,
+        "generator": kind.module, "seed": seed,
         "train": {"layout": "GOT-10k", "dataset": "synthetic_train", "root": str(out), "sequences": n_train,
                   "frames": train_frames},
         "test": {"layout": "UAV123", "dataset": "synthetic", "root": str(out / "test"), "sequences": n_test,
                  "frames": test_frames},
         "val": {"layout": "UAV123", "dataset": "synthetic", "root": str(out / "val"), "sequences": n_val,
                 "frames": test_frames},
-        "sequences": {f"{split}/{train_name(i) if split == 'train' else test_name(i)}": info
+        "sequences": {f"{split}/{train_name(i) if split == 'train' else test_name(i, kind.prefix)}": info
                       for split, i, info in results},
     }
     write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=1) + "\n")
