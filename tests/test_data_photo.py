@@ -1,0 +1,155 @@
+"""The photo benchmark: made of real photographs, held out by source photo, with targets whose colours
+are those of their surroundings; and the demo's two test splits pinned by a stored hash."""
+
+from __future__ import annotations
+
+import hashlib
+from concurrent.futures import ProcessPoolExecutor
+
+import cv2
+import numpy as np
+import pytest
+
+from sbmvtrack.data.datasets import build_dataset
+from sbmvtrack.data.photo import PHOTOS, SPLIT_SOURCES, PhotoSourceError, generate_photo_benchmark, sources
+from sbmvtrack.data.photo import sequence as photo_sequence
+from sbmvtrack.data.synthetic.sequence import SequenceTask, render_sequence
+from sbmvtrack.demo import FULL
+
+# sha256 of every frame's pixels, box and attribute of the demo's test splits (sbmvtrack.demo.FULL, seed 0).
+# A change to a test split must fail here until these are updated on purpose (and said so in the change).
+TEST_SPLIT_SHA256 = {
+    "photo": "41d3b3ed84db7efbf9f10f3b90d942f7df7e180c33ffe708dda7f4c4ddc8fc34",
+    "synthetic": "c1f84069ee618f2a126d75bfc088b12ebb748856659d99bf2e6c1b4b2fe3d1db",
+}
+SATURATION_TOLERANCE = 0.10  # |mean over sequences of (target - background)| on the 0..1 saturation scale
+HUE_SPREAD_TOLERANCE = 0.10  # the same for the hue spread (1 - resultant length of the hue angles)
+
+
+def _render(render, split: str, index: int, frames: int, seed: int = 0) -> tuple[dict, dict]:
+    got: dict[str, np.ndarray] = {}
+    task = SequenceTask(split, index, seed, frames, [str(t) for t in range(frames)])
+    result = render(task, lambda path, frame: got.__setitem__(path, frame))
+    return got, result
+
+
+def test_every_photo_is_in_exactly_one_split():
+    sources_by_split = [set(v) for v in SPLIT_SOURCES.values()]
+    assert sum(len(s) for s in sources_by_split) == len(set().union(*sources_by_split))  # disjoint
+    assert {p.source for p in PHOTOS} == set().union(*sources_by_split)
+    assert all(p.licence for p in PHOTOS)
+
+
+def test_a_split_renders_from_its_own_photos_only(monkeypatch):
+    """Every photo a sequence reads (ground, target, distractors, clutter, occluders) is of its split."""
+    seen: dict[str, set[str]] = {s: set() for s in SPLIT_SOURCES}
+    split_now = {}
+    real = sources.load_photo
+
+    def spy(photo):
+        seen[split_now["split"]].add(photo.source)
+        return real(photo)
+
+    monkeypatch.setattr(photo_sequence, "load_photo", spy)
+    for split in SPLIT_SOURCES:
+        split_now["split"] = split
+        for i in range(3):
+            _render(photo_sequence.render_photo_sequence, split, i, 4)
+        assert seen[split] and seen[split] <= set(SPLIT_SOURCES[split]), split
+
+
+def _colour_stats(pixels: np.ndarray) -> tuple[float, float]:
+    hsv = cv2.cvtColor(np.ascontiguousarray(pixels).reshape(-1, 1, 3), cv2.COLOR_BGR2HSV).reshape(-1, 3)
+    sat = hsv[:, 1].astype(np.float64) / 255.0
+    theta = hsv[sat > 0.15, 0].astype(np.float64) * (2 * np.pi / 180.0)
+    spread = 1.0 - abs(np.exp(1j * theta).mean()) if len(theta) else 0.0
+    return float(sat.mean()), float(spread)
+
+
+def colour_gap(render, split: str, n: int) -> np.ndarray:
+    """Mean over ``n`` sequences of (target - background) saturation and hue spread on the first frame. The
+    target is the inner half of its box; the background, 8 patches of the same size elsewhere in the frame."""
+    gaps = []
+    for i in range(n):
+        frames, result = _render(render, split, i, 8)
+        frame = frames["0"]
+        x, y, w, h = (int(v) for v in result["truth"].box[0])
+        inner = frame[y + h // 4 : y + h - h // 4, x + w // 4 : x + w - w // 4]
+        ih, iw = inner.shape[:2]
+        rng = np.random.default_rng(i)
+        patches = []
+        while len(patches) < 8:
+            px, py = int(rng.integers(0, frame.shape[1] - iw)), int(rng.integers(0, frame.shape[0] - ih))
+            if px + iw < x or px > x + w or py + ih < y or py > y + h:
+                patches.append(_colour_stats(frame[py : py + ih, px : px + iw]))
+        gaps.append(np.subtract(_colour_stats(inner), np.mean(patches, axis=0)))
+    return np.mean(gaps, axis=0)
+
+
+@pytest.mark.parametrize("split", ["train", "test"])
+def test_targets_share_the_colour_statistics_of_their_background(split):
+    sat, hue = colour_gap(photo_sequence.render_photo_sequence, split, 12)
+    assert abs(sat) < SATURATION_TOLERANCE and abs(hue) < HUE_SPREAD_TOLERANCE, (sat, hue)
+
+
+def test_the_colour_check_catches_the_synthetic_shortcut():
+    """The same measure on the synthetic generator: saturated targets on a desaturated ground."""
+    sat, hue = colour_gap(render_sequence, "train", 12)
+    assert sat > 3 * SATURATION_TOLERANCE and hue > HUE_SPREAD_TOLERANCE, (sat, hue)
+
+
+def test_writes_the_layouts_the_readers_read(tmp_path):
+    manifest = generate_photo_benchmark(tmp_path, n_train=2, n_test=2, n_val=1, frames=20, train_frames=10,
+                                        workers=1)
+    assert manifest["generator"] == "sbmvtrack.data.photo"
+    test = build_dataset("synthetic", tmp_path / "test")
+    assert test.sequence_names() == ["photo_001", "photo_002"]
+    assert build_dataset("synthetic", tmp_path / "val").sequence_names() == ["photo_001"]
+    train = build_dataset("synthetic_train", tmp_path)
+    assert len(train.sequence_names()) == 2
+    for seq in test:
+        assert len(seq) == 20 and seq.visible[0]
+        b = seq.boxes[seq.visible]
+        image = cv2.imread(seq.frames[0])
+        assert (b[:, 2:] >= 2).all() and (b[:, 0] + b[:, 2] <= image.shape[1]).all()
+
+
+def test_sequences_change_appearance_and_are_deterministic():
+    frames, result = _render(photo_sequence.render_photo_sequence, "train", 5, 30)
+    again, result2 = _render(photo_sequence.render_photo_sequence, "train", 5, 30)
+    assert all(np.array_equal(frames[k], again[k]) for k in frames)
+    np.testing.assert_array_equal(result["truth"].box, result2["truth"].box)
+    boxes = result["truth"].box[np.isfinite(result["truth"].box[:, 0])]
+    assert np.ptp(boxes[:, 0]) > 0 and np.ptp(boxes[:, 2] * boxes[:, 3]) > 0  # it moves and changes size
+    other, _ = _render(photo_sequence.render_photo_sequence, "train", 6, 30)
+    assert not np.array_equal(frames["0"], other["0"])
+
+
+def test_a_missing_photo_package_names_it(monkeypatch):
+    monkeypatch.setattr(sources.importlib.util, "find_spec", lambda name: None)
+    with pytest.raises(PhotoSourceError, match="skimage.*photos"):
+        sources.photo_path(PHOTOS[0])
+
+
+def _split_digest(job: tuple[str, int]) -> str:
+    benchmark, index = job
+    render = photo_sequence.render_photo_sequence if benchmark == "photo" else render_sequence
+    frames = FULL.split(benchmark).test_frames
+    h = hashlib.sha256()
+    task = SequenceTask("test", index, 0, frames, [str(t) for t in range(frames)])
+    result = render(task, lambda path, frame: h.update(frame.tobytes()))
+    h.update(np.nan_to_num(result["truth"].box, nan=-1.0).tobytes())
+    h.update(repr(sorted(result["attributes"].items())).encode())
+    return h.hexdigest()
+
+
+def split_digest(benchmark: str) -> str:
+    jobs = [(benchmark, i) for i in range(FULL.split(benchmark).n_test)]
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        parts = list(pool.map(_split_digest, jobs))
+    return hashlib.sha256("".join(parts).encode()).hexdigest()
+
+
+@pytest.mark.parametrize("benchmark", ["photo", "synthetic"])
+def test_the_demo_test_splits_are_pinned(benchmark):
+    assert split_digest(benchmark) == TEST_SPLIT_SHA256[benchmark]
