@@ -35,7 +35,7 @@ COMMANDS = {
     "profile": "sbmvtrack.profile:cmd_profile",
     "data verify": "sbmvtrack.data.verify:cmd_verify",
     "data synth": "sbmvtrack.data.synthetic:cmd_synth",
-    "train": "sbmvtrack.training.trainer:cmd_train",
+    "train": "sbmvtrack.training.command:cmd_train",
     "test": "sbmvtrack.evaluation.runner:cmd_test",
     "eval": "sbmvtrack.evaluation.report:cmd_eval",
     "energy": "sbmvtrack.evaluation.energy_report:cmd_energy",

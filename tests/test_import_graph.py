@@ -1,10 +1,13 @@
-"""The import graph between sbmvtrack's packages: no cycle, and every import in the pipeline's direction.
+"""The import graph between sbmvtrack's packages and between its modules: no cycle, and every import in
+the pipeline's direction.
 
 Nodes are the subpackages (``models``, ``losses``, ``data``, ``training``, ``tracking``, ``evaluation``)
 and the top-level modules (``config``, ``cli``, ...). Every ``import`` statement counts, function-level
 ones included, read with :mod:`ast` (nothing is imported). ``ALLOWED`` is the intended direction of
 docs/architecture.md written out: models -> losses -> data -> training and models -> tracking ->
-evaluation, the foundation modules below everything, the commands on top.
+evaluation, the foundation modules below everything, the commands on top. The same edges between single
+modules (``sbmvtrack.evaluation.report`` -> ``sbmvtrack.evaluation.plots``) must hold no cycle either: a
+cycle hidden by an import inside a function is still one.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import ast
 import functools
 import re
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 
 import sbmvtrack
@@ -73,22 +77,25 @@ def _known(module: str) -> str:
     return module
 
 
-def _imported(node: ast.Import | ast.ImportFrom, module: str, is_package: bool) -> list[str]:
+def _imported(node: ast.Import | ast.ImportFrom, module: str, is_package: bool,
+              known: Callable[[str], str] = _known) -> list[str]:
     """The modules one import statement in ``module`` reads (relative imports resolved)."""
     if isinstance(node, ast.Import):
-        return [_known(alias.name) for alias in node.names]
+        return [known(alias.name) for alias in node.names]
     base = node.module or ""
     if node.level:
         here = module.split(".") if is_package else module.split(".")[:-1]
         anchor = ".".join(here[: len(here) - node.level + 1])
         base = f"{anchor}.{base}" if base else anchor
-    return [_known(f"{base}.{alias.name}") for alias in node.names]
+    return [known(f"{base}.{alias.name}") for alias in node.names]
 
 
-def import_targets(tree: ast.AST, module: str, is_package: bool = False) -> list[tuple[int, str]]:
-    """(line, imported module) of every import statement anywhere in ``tree``, function bodies included."""
+def import_targets(tree: ast.AST, module: str, is_package: bool = False,
+                   known: Callable[[str], str] = _known) -> list[tuple[int, str]]:
+    """(line, imported module) of every import statement anywhere in ``tree``, function bodies included;
+    ``known`` maps a dotted name to the module it reads."""
     found = {(node.lineno, target) for node in ast.walk(tree) if isinstance(node, (ast.Import, ast.ImportFrom))
-             for target in _imported(node, module, is_package)}
+             for target in _imported(node, module, is_package, known)}
     return sorted(found)
 
 
@@ -125,6 +132,27 @@ def named_edges() -> dict[Edge, list[str]]:
                     where = f"{path.relative_to(ROOT.parent)}:{node.lineno} names '{node.value}'"
                     edges[node_of(module), node_of(target)].append(where)
     return edges
+
+
+def module_edges(modules: dict[str, Path]) -> dict[Edge, list[str]]:
+    """(importer module, imported module) -> 'file:line' of each import between two of ``modules``."""
+    edges: dict[Edge, list[str]] = defaultdict(list)
+    for module, path in modules.items():
+        known = functools.partial(_known_in, modules=modules)
+        for line, target in import_targets(_parse(path), module, path.name == "__init__.py", known):
+            if target in modules and target != module:
+                edges[module, target].append(f"{path.name}:{line}")
+    return edges
+
+
+def _known_in(module: str, modules: dict[str, Path]) -> str:
+    while module not in modules and "." in module:
+        module = module.rpartition(".")[0]
+    return module
+
+
+# Module cycles broken on another branch: removed from here when that branch is merged.
+KNOWN_MODULE_CYCLES = [{"sbmvtrack.tracking.backends", "sbmvtrack.tracking.onnx_graph"}]
 
 
 def _reachable(graph: dict[str, set[str]], start: str) -> set[str]:
@@ -186,6 +214,26 @@ def test_no_import_cycle_between_packages():
     found = cycle_groups(edges)
     report = "\n".join(_describe_group(group, cycle, edges) for group, cycle in found)
     assert not found, "import cycles between packages:\n" + report
+
+
+def test_no_import_cycle_between_modules():
+    edges = module_edges(MODULES)
+    found = [(group, cycle) for group, cycle in cycle_groups(edges) if group not in KNOWN_MODULE_CYCLES]
+    report = "\n".join(_describe_group(group, cycle, edges) for group, cycle in found)
+    assert not found, "import cycles between modules:\n" + report
+
+
+def test_the_module_cycle_check_sees_a_cycle_hidden_in_a_function(tmp_path):
+    package = tmp_path / "pkg"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "a.py").write_text("from pkg import b\n")
+    (package / "b.py").write_text("def f():\n    from .c import g\n")
+    (package / "c.py").write_text("import pkg.a\n")
+    (package / "d.py").write_text("from pkg.a import x\n")
+    modules = {f"pkg.{p.stem}" if p.stem != "__init__" else "pkg": p for p in package.glob("*.py")}
+    groups = cycle_groups(module_edges(modules))
+    assert groups == [({"pkg.a", "pkg.b", "pkg.c"}, ["pkg.a", "pkg.b", "pkg.c", "pkg.a"])]
 
 
 def test_imports_follow_the_pipeline_direction():

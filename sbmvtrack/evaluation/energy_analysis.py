@@ -44,6 +44,7 @@ from sbmvtrack.evaluation.results import (
     read_json,
     result_stem,
 )
+from sbmvtrack.evaluation.scoring import UAV_TAG_DATASETS, evaluate_results_dir
 
 # Paper Table 1 (success AUC %, power mJ): reference points only, never measured here.
 PAPER_SUCCESS = {
@@ -224,7 +225,6 @@ def analyze_run(results_dir: str | Path, name: str | None = None) -> RunEnergy:
 def add_accuracy(run: RunEnergy, dataset: str | None, root: str | None, convention: str = "ostrack") -> None:
     """Set ``run.success_auc`` from ``--dataset/--root``, else from the run's own dataset root if present."""
     from sbmvtrack.data.datasets import DATASET_NAMES, build_benchmark
-    from sbmvtrack.evaluation.report import UAV_TAG_DATASETS, evaluate_results_dir
 
     if run.dataset not in DATASET_NAMES:
         run.accuracy_note = f"{RUN_INFO} names no known dataset ('{run.dataset}'): no accuracy"

@@ -28,47 +28,22 @@ import argparse
 import json
 import math
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 from sbmvtrack.data.datasets.base import AnnotationError, DatasetLayoutError, Sequence, select_names
 from sbmvtrack.evaluation import plots
-from sbmvtrack.evaluation.metrics import SequenceScores, Summary, evaluate_sequence, summarize
-from sbmvtrack.evaluation.results import ResultFileError, find_box_file, folder_labels, read_boxes
-
-UAV_TAG_DATASETS = frozenset({"uav123", "uav123_10fps"})
+from sbmvtrack.evaluation.metrics import Summary, summarize
+from sbmvtrack.evaluation.results import ResultFileError, folder_labels
+from sbmvtrack.evaluation.scoring import (  # noqa: F401  re-exported: the scoring API's old home
+    UAV_TAG_DATASETS,
+    TrackerEvaluation,
+    convention_label,
+    evaluate_results_dir,
+)
 
 
 class EvalError(ValueError):
     """The evaluation request itself is wrong (e.g. an unknown sequence name)."""
-
-
-@dataclass
-class TrackerEvaluation:
-    name: str
-    results_dir: Path
-    sequences: dict[str, SequenceScores]
-    summary: Summary
-
-
-def convention_label(convention: str, uav_tag: bool) -> str:
-    return f"{convention} (uav tag)" if convention == "ostrack" and uav_tag else convention
-
-
-def evaluate_results_dir(
-    results_dir: str | Path, sequences: list[Sequence], convention: str, uav_tag: bool = False,
-    name: str | None = None,
-) -> TrackerEvaluation:
-    """Score every sequence's box file in ``results_dir``; a missing, doubled or short file is an error."""
-    results_dir = Path(results_dir)
-    if not results_dir.is_dir():
-        raise ResultFileError(f"results folder not found: {results_dir}")
-    scores = {}
-    for seq in sequences:
-        path = find_box_file(results_dir, seq.dataset, seq.name)
-        pred = read_boxes(path, expected_len=len(seq))
-        scores[seq.name] = evaluate_sequence(pred, seq.boxes, convention, uav_tag, name=seq.name)
-    return TrackerEvaluation(name or results_dir.name, results_dir, scores, summarize(list(scores.values())))
 
 
 def attribute_summaries(ev: TrackerEvaluation, sequences: list[Sequence]) -> dict[str, tuple[int, Summary]]:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from sbmvtrack.checkpoint import CHECKPOINT_DIR
 from sbmvtrack.config import ConfigError, load_config
+from sbmvtrack.training.trainer import train
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -17,7 +18,6 @@ def cmd_train(args: argparse.Namespace) -> int:
     (a bad dataset root, a broken checkpoint, a full disk) reach the command line's error boundary.
     """
     from sbmvtrack.preflight import check_device, check_output_dir
-    from sbmvtrack.training.trainer import train  # here, not at the top: trainer.py re-exports cmd_train
 
     try:
         cfg = load_config(args.config, args.set)

@@ -74,7 +74,6 @@ from sbmvtrack.training import checkpoint as ckpt
 from sbmvtrack.training import distributed as ddp
 from sbmvtrack.training import scale
 from sbmvtrack.training.batches import epoch_batches, release_workers, to_device
-from sbmvtrack.training.command import cmd_train  # noqa: F401  re-export: sbmvtrack.training.command
 from sbmvtrack.training.components import (
     Components,  # noqa: F401  re-export: sbmvtrack.training.components
     ComponentsFactory,
@@ -88,9 +87,9 @@ from sbmvtrack.training.schedule import BACKBONE_GROUP, HEAD_GROUP, WarmupStepSc
 from sbmvtrack.training.seeding import isolated_rng, rank_seed, seed_everything, shared_seed
 from sbmvtrack.training.summary import format_summary
 
-# study.py, demo.py and cli.py import these from here; their homes are the modules named above
+# study.py and demo.py import these from here; their homes are the modules named above
 # (re-export: build_components -> components, epoch_batches -> batches, rank_seed / seed_everything ->
-# seeding, TrainingError -> errors, cmd_train -> command).
+# seeding, TrainingError -> errors). `sbmvtrack train` is training/command.py, which imports this module.
 
 
 class _ObjectiveStep(nn.Module):
