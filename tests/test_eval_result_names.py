@@ -15,7 +15,14 @@ import torch
 from sbmvtrack.cli import main
 from sbmvtrack.config import load_config
 from sbmvtrack.evaluation.energy_analysis import add_accuracy, analyze_run
-from sbmvtrack.evaluation.results import ResultFileError, find_box_file, read_json, result_stem, write_boxes
+from sbmvtrack.evaluation.results import (
+    ResultFileError,
+    find_box_file,
+    read_boxes,
+    read_json,
+    result_stem,
+    write_boxes,
+)
 from sbmvtrack.models import build_model
 from sbmvtrack.training.checkpoint import save_inference_model
 
@@ -105,7 +112,7 @@ def write_frames_and_gt(root: Path, name: str, n: int) -> None:
         cv2.imwrite(str(folder / f"{k + 1:06d}.jpg"), img)
         rows.append(f"{x},{y},18,14")
         x, y = x + 1.5, y + 1.0
-    (root / "anno").mkdir()
+    (root / "anno").mkdir(exist_ok=True)
     (root / "anno" / f"{name}.txt").write_text("\n".join(rows) + "\n")
 
 
@@ -136,3 +143,30 @@ def test_test_writes_pytracking_names_and_eval_and_energy_read_them(tmp_path, ca
     run = analyze_run(out)
     add_accuracy(run, "uav123_10fps", str(root))
     assert run.success_auc == pytest.approx(doc["trackers"]["tiny"]["success_auc"] / 100, abs=1e-4)
+
+
+@pytest.mark.parametrize("style", ["plain", "pytracking"])
+def test_parallel_workers_write_the_asked_for_names_and_resume_finds_them(tmp_path, capsys, style):
+    root = tmp_path / "uav10"
+    lengths = {"uav6": 37, "uav2": 45}  # the two shortest UAV123@10fps sequences
+    for name, n in lengths.items():
+        write_frames_and_gt(root, name, n)
+    cfg = load_config(TINY)
+    torch.manual_seed(0)
+    ckpt = save_inference_model(tmp_path / "tiny.pt", build_model(cfg.model).eval(), cfg)
+    out = tmp_path / "results" / "tiny"
+    argv = ["test", TINY, "--checkpoint", str(ckpt), "--dataset", "uav123_10fps", "--root", str(root),
+            "--output", str(out), "--threads", "1", "--device", "cpu", "--sequences", "uav6", "uav2",
+            "--workers", "2", "--result-names", style]
+    assert main(argv) == 0
+    assert "2 sequences tracked, 0 already finished" in capsys.readouterr().out
+    stems = sorted(result_stem("uav123_10fps", n, style) for n in lengths)
+    assert stems == (["uav2", "uav6"] if style == "plain" else ["uav_uav2", "uav_uav6"])
+    expected = sorted(f"{s}{suffix}" for s in stems for suffix in (".txt", "_rates.json", "_time.txt"))
+    assert sorted(p.name for p in out.iterdir()) == ["run_info.json", *expected]
+    for name, n in lengths.items():
+        assert len(read_boxes(out / f"{result_stem('uav123_10fps', name, style)}.txt")) == n
+    written = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    assert main(argv) == 0  # resume: both found finished under the asked-for names, and kept
+    assert "0 sequences tracked, 2 already finished" in capsys.readouterr().out
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == written

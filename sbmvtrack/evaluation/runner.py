@@ -200,7 +200,7 @@ def _worker(spec: RunSpec, name: str) -> tuple[str, float]:
     """One sequence in a pool worker; the model is loaded on the worker's first sequence only."""
     tracker, dataset = _worker_state(spec)
     boxes, times, rates = track_sequence(tracker, dataset.get_sequence(name))
-    write_sequence(spec.out_dir, name, boxes, times, rates, spec.int_boxes)
+    write_sequence(spec.out_dir, spec.stem(name), boxes, times, rates, spec.int_boxes)  # as the serial path
     return name, float(len(times) / max(times.sum(), 1e-9))
 
 
