@@ -18,7 +18,6 @@ one, never a truncated one. Temp names start with ``.`` and end in ``.tmp``; dis
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import pickle
 import re
@@ -29,7 +28,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from sbmvtrack.config import Config, ConfigError, from_dict, to_dict
+from sbmvtrack.config import Config, ConfigError, derive, from_dict, to_dict
 from sbmvtrack.fileio import atomic_open
 
 CHECKPOINT_DIR = "checkpoints"
@@ -154,7 +153,7 @@ def load_inference_model(checkpoint_path: str | os.PathLike, cfg: Config | None 
             cfg = from_dict(Config, state["config"], f"{path} (stored config)")
         except ConfigError as err:
             raise CheckpointError(str(err)) from err
-    model = build_model(dataclasses.replace(cfg.model, pretrained=None))
+    model = build_model(derive(cfg.model, {"pretrained": None}, "model"))
     problem = weights_mismatch(model.state_dict(), state["model"])
     if problem:  # one line, not torch's line per tensor
         raise CheckpointError(f"{path}: weights do not match the network of this config ({problem})"

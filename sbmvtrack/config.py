@@ -31,7 +31,7 @@ import yaml
 
 from .fileio import write_text_atomic
 
-__all__ = ["Config", "ConfigError", "load_config", "save_config", "write_text_atomic"]
+__all__ = ["Config", "ConfigError", "derive", "load_config", "save_config", "with_overrides", "write_text_atomic"]
 
 
 class ConfigError(ValueError):
@@ -634,6 +634,45 @@ def merge_tree(base: dict, update: dict) -> dict:
         else:
             out[key] = value
     return out
+
+
+Section = typing.TypeVar("Section")
+
+
+def _plain(value: Any) -> Any:
+    """A value as a config tree holds it: sections (and lists of them) as dicts."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return dataclasses.asdict(value)
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    return value
+
+
+def derive(cfg: Section, changes: dict[str, Any], prefix: str = "", source: str = "derived config") -> Section:
+    """A copy of ``cfg`` with each dotted key of ``changes`` set, checked by the rules a loaded config
+    meets (``dataclasses.replace`` skips them); a bad value fails naming its key.
+
+    ``cfg`` is a whole :class:`Config` (keys such as ``tracker.size_update_rate``) or one section, whose
+    dotted name ``prefix`` gives (``derive(cfg.model, {"pretrained": None}, "model")``) for the messages.
+    """
+    tree = to_dict(cfg)
+    for key, value in changes.items():
+        _set_dotted(tree, key, _plain(value), f"{source} ({key})")
+    return from_dict(type(cfg), tree, source, prefix)
+
+
+def with_overrides(cfg: Config, overrides: list[str], source: str = "derived config") -> Config:
+    """``cfg`` with ``key=value`` overrides (YAML values, as ``--set``) applied and checked; a bad value
+    fails naming the override."""
+    tree = to_dict(cfg)
+    apply_overrides(tree, overrides)
+    try:
+        return from_dict(Config, tree, f"{source} + --set")
+    except ConfigError as err:
+        text = _override_of(err.key, overrides)
+        if text is None or err.body is None:
+            raise
+        raise ConfigError(f"{source}: --set {text}: {err.body}", err.key, err.body) from None
 
 
 def save_config(cfg: Config, path: str | os.PathLike) -> None:

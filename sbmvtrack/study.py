@@ -40,6 +40,7 @@ from .config import (
     Config,
     ConfigError,
     apply_overrides,
+    derive,
     from_dict,
     load_config,
     merge_tree,
@@ -173,8 +174,7 @@ def variant_config(plan: Plan, variant: Variant, data_root: Path, seed: int, ext
     if variant.ewsb_lambda == "scaled" and cfg.loss.ewsb.mode != "off":
         if ewsb_weight is None:
             raise StudyError(f"variant '{variant.key}' needs the calibrated lambda_EWSB")
-        cfg = dataclasses.replace(cfg, loss=dataclasses.replace(
-            cfg.loss, ewsb=dataclasses.replace(cfg.loss.ewsb, weight=ewsb_weight)))
+        cfg = derive(cfg, {"loss.ewsb.weight": ewsb_weight}, source=f"study variant '{variant.key}'")
     return cfg
 
 

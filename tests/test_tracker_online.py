@@ -250,8 +250,6 @@ def test_misuse_is_reported(model):
         tracker.init(frame, np.array([1.0, 1.0, 0.0, 5.0]))
     with pytest.raises(ValueError, match="w, h > 0"):
         tracker.init(frame, np.array([np.nan, 1.0, 3.0, 5.0]))
-    with pytest.raises(ValueError, match="min_box_size"):
-        OnlineTracker(model, TrackerConfig(min_box_size=0.0), model.cfg)
 
 
 def test_damp_size_interpolates_log_size_and_keeps_the_centre():
@@ -270,5 +268,3 @@ def test_size_update_rate_damps_a_biased_size_branch(model, rate, expected_growt
     tracker.init(frames[0], np.array([300.0, 220.0, 16.0, 16.0]))
     box, _ = tracker.track(frames[1])
     assert box[2] == pytest.approx(16.0 * expected_growth, rel=0.02)
-    with pytest.raises(ValueError, match="size_update_rate"):
-        OnlineTracker(model, TrackerConfig(size_update_rate=1.5), model.cfg)

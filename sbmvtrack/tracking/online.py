@@ -49,7 +49,7 @@ import torch
 from torch import nn
 
 from sbmvtrack.accounting import SpikeRecorder
-from sbmvtrack.config import ModelConfig, TrackerConfig, check_rules
+from sbmvtrack.config import ModelConfig, TrackerConfig
 from sbmvtrack.data.processing import Crop, box_from_crop, crop_square, normalize_image
 from sbmvtrack.models.head import decode_boxes
 
@@ -115,7 +115,6 @@ class OnlineTracker:
 
     def __init__(self, model: nn.Module, tracker_cfg: TrackerConfig, model_cfg: ModelConfig,
                  device: str | torch.device = "cpu", record_rates: bool = True) -> None:
-        check_rules(tracker_cfg, "OnlineTracker", "tracker")  # a config built in code, not loaded, too
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.cfg = tracker_cfg

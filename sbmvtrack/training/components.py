@@ -7,7 +7,6 @@ network and data set; :func:`build_components` is the real pipeline of the confi
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -15,7 +14,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from sbmvtrack.config import Config
+from sbmvtrack.config import Config, derive
 from sbmvtrack.training import scale
 from sbmvtrack.training.distributed import DistInfo
 
@@ -60,7 +59,7 @@ def build_components(cfg: Config, paths_file: str | None, info: DistInfo, batch_
                                 prefetch_factor=d.prefetch_factor)
     val_loader = None
     if d.val_datasets:
-        val_cfg = dataclasses.replace(d, datasets=d.val_datasets, pairs_per_epoch=d.val_pairs)
+        val_cfg = derive(d, {"datasets": d.val_datasets, "pairs_per_epoch": d.val_pairs}, "data")
         val_set = build_train_dataset(val_cfg, cfg.model, cfg.train.seed + 1, paths_file)
         # Validation runs once per epoch: its workers are started for the pass and not kept.
         val_loader = build_train_loader(val_set, batch_per_rank, d.num_workers, cfg.train.seed + 1, info.rank, world,
