@@ -11,9 +11,18 @@ the recipe, plus overrides) and the tables that list them. For every variant and
 3. scores it (success AUC, precision, success on the POC / FOC occlusion sequences) and estimates its
    energy from the measured firing rates, for the tiny model and for the full model at those rates;
 
-and writes ``tables.md`` (one table per paper table, mean +- sample s.d. over seeds), ``study.json`` and
-``power_accuracy.png``. A finished (variant, seed) leaves ``result.json`` and is never retrained; an
-interrupted training resumes from its last checkpoint.
+and writes ``tables.md`` (one table per paper table, mean +- sample s.d. over seeds), ``study.json`` (strict
+JSON: an undefined number is null) and ``power_accuracy.png``.
+
+Every output is cached under its identity (sbmvtrack/experiments.py): the data, the lambda calibration
+(``ewsb_lambda.json``), and per (variant, seed) the training run, the test results and ``result.json``.
+Each is reused only when the config (seeds included), the data manifest, the package version and, for
+results, the checkpoint's hash are unchanged; otherwise it is rebuilt, with one line naming what changed
+(``study.json`` records 'reused' or why under ``reuse``). An interrupted training resumes from its newest
+checkpoint. A change of the tracker settings alone re-tests without retraining.
+
+An ablation file contributes its ``loss`` section and its ``name``; its ``base`` must be the plan's
+``full_model`` (the file is a loss change of that model), and any other key is refused naming the file.
 
 Scaled lambda_EWSB: a few hundred CPU steps are too few for the paper's lambda_EWSB = 1 to move the rates
 (its gradient is ~1e-4 of the tracking loss's), so the study also runs EWSB with lambda chosen such that,
@@ -48,13 +57,25 @@ from .config import (
     to_dict,
     write_text_atomic,
 )
+from .experiments import (
+    CacheCheck,
+    SyntheticData,
+    json_cache,
+    json_text,
+    run_split,
+    score,
+    synthetic_data,
+    torch_threads,
+    train_model,
+    training_identity,
+)
+from .identity import json_sha256
 
 PLAN_FILE = "study.yaml"
 RESULT = "result.json"
 LAMBDA_FILE = "ewsb_lambda.json"
 OCCLUSION = ("POC", "FOC")  # UAV123 partial / full occlusion attributes
 CALIBRATION_VARIANT = "ewsb"
-TRAIN_THREADS = 1  # as the demo: the weights do not depend on the core count
 
 
 @dataclass(frozen=True)
@@ -64,6 +85,8 @@ class Variant:
     ewsb_lambda: str  # 'paper' | 'scaled'
     overrides: tuple[str, ...]
     min_seeds: int = 0  # this variant runs max(--seeds, min_seeds) seeds
+    loss: dict = dataclasses.field(default_factory=dict)  # the ablation file's own loss keys
+    name: str | None = None  # the ablation file's run name
 
 
 @dataclass(frozen=True)
@@ -103,50 +126,107 @@ def _strings(value, where: str) -> tuple[str, ...]:
     return tuple(value)
 
 
+PLAN_KEYS = ("recipe", "full_model", "set", "tracker_set", "ewsb_grad_fraction", "variants", "tables")
+VARIANT_KEYS = ("config", "ewsb_lambda", "set", "seeds")
+TABLE_KEYS = ("name", "title", "rows")
+# An ablation file's keys the study reads: `loss` is merged on the recipe; `base` must be the plan's
+# full_model (the file is a loss change of that model, which the study moves onto the recipe); `name`
+# names the variant's runs. Any other key would change what the file trains alone but not in the study.
+ABLATION_KEYS = ("loss", "base", "name")
+
+
+def _only(tree: dict, allowed: tuple[str, ...], where: str) -> None:
+    unknown = sorted(str(k) for k in tree if k not in allowed)
+    if unknown:
+        raise StudyError(f"{where}: unknown key(s) {', '.join(unknown)} (allowed: {', '.join(allowed)})")
+
+
+def _read_variant(folder: Path, key: str, spec, where: str) -> Variant:
+    if not isinstance(spec, dict):
+        raise StudyError(f"{where}: must be a mapping")
+    _only(spec, VARIANT_KEYS, where)
+    min_seeds = spec.get("seeds", 0)
+    if not isinstance(min_seeds, int) or isinstance(min_seeds, bool) or min_seeds < 0:
+        raise StudyError(f"{where}.seeds: must be a count >= 0, got {min_seeds!r}")
+    config = folder / _need(spec, "config", str, where)
+    if not config.is_file():
+        raise StudyError(f"{where}.config: file not found: {config}")
+    lam = spec.get("ewsb_lambda", "paper")
+    if lam not in ("paper", "scaled"):
+        raise StudyError(f"{where}.ewsb_lambda: must be 'paper' or 'scaled', got {lam!r}")
+    return Variant(key, config, lam, _strings(spec.get("set", []), f"{where}.set"), min_seeds)
+
+
+def _read_table(i: int, t, variants: dict[str, Variant], path: Path) -> Table:
+    where = f"{path}: tables.{i}"
+    if not isinstance(t, dict):
+        raise StudyError(f"{where}: must be a mapping")
+    _only(t, TABLE_KEYS, where)
+    rows = []
+    for j, row in enumerate(_need(t, "rows", list, where)):
+        if not (isinstance(row, list) and len(row) == 2 and all(isinstance(v, str) for v in row)):
+            raise StudyError(f"{where}.rows.{j}: must be [label, variant], got {row!r}")
+        if row[1] not in variants:
+            raise StudyError(f"{where}.rows.{j}: unknown variant '{row[1]}' (have: {', '.join(variants)})")
+        rows.append((row[0], row[1]))
+    return Table(_need(t, "name", str, where), _need(t, "title", str, where), tuple(rows))
+
+
+def _config_file(folder: Path, tree: dict, key: str, where: str) -> Path:
+    """The config file the plan names under ``key``: it exists and loads."""
+    path = folder / _need(tree, key, str, where)
+    if not path.is_file():
+        raise StudyError(f"{where}: {key}: file not found: {path}")
+    try:
+        load_config(path)
+    except ConfigError as err:
+        raise StudyError(f"{where}: {key}: {err}") from err
+    return path
+
+
+def read_ablation(variant: Variant, full_model: Path) -> Variant:
+    """``variant`` with its ablation file's ``loss`` and ``name``; any other key, or a ``base`` other than
+    the plan's full model, is refused naming the file and the key."""
+    own = read_yaml(variant.config, StudyError) or {}
+    if not isinstance(own, dict):
+        raise StudyError(f"{variant.config}: must be a mapping")
+    unknown = sorted(str(k) for k in own if k not in ABLATION_KEYS)
+    if unknown:
+        raise StudyError(f"{variant.config}: key '{unknown[0]}' is not read by the study (it reads only "
+                         f"{', '.join(ABLATION_KEYS)}: put other changes in the variant's `set`)")
+    base = own.get("base")
+    same_model = isinstance(base, str) and (variant.config.parent / base).resolve() == full_model.resolve()
+    if base is not None and not same_model:
+        raise StudyError(f"{variant.config}: key 'base' is {base!r}, not the plan's full_model {full_model}: the study "
+                         "moves the file's loss section onto the recipe, which holds only for a loss change of it")
+    loss, name = own.get("loss") or {}, own.get("name")
+    if not isinstance(loss, dict):
+        raise StudyError(f"{variant.config}: key 'loss' must be a mapping, got {loss!r}")
+    if name is not None and not isinstance(name, str):
+        raise StudyError(f"{variant.config}: key 'name' must be a string, got {name!r}")
+    return dataclasses.replace(variant, loss=loss, name=name)
+
+
 def read_plan(folder: str | Path) -> Plan:
-    """The study plan ``folder/study.yaml``, every file it names checked to exist."""
+    """The study plan ``folder/study.yaml``: every key checked, every file it names checked to exist (and
+    the configs to load)."""
     folder = Path(folder)
     path = folder / PLAN_FILE
+    where = str(path)
     tree = read_yaml(path, StudyError, f"{path}: no study plan (see configs/ablations/{PLAN_FILE})")
     if not isinstance(tree, dict):
         raise StudyError(f"{path}: must be a mapping")
-    variants = {}
-    for key, spec in _need(tree, "variants", dict, str(path)).items():
-        where = f"{path}: variants.{key}"
-        if not isinstance(spec, dict):
-            raise StudyError(f"{where}: must be a mapping")
-        unknown = set(spec) - {"config", "ewsb_lambda", "set", "seeds"}
-        if unknown:
-            raise StudyError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} "
-                             "(allowed: config, ewsb_lambda, set, seeds)")
-        min_seeds = spec.get("seeds", 0)
-        if not isinstance(min_seeds, int) or isinstance(min_seeds, bool) or min_seeds < 0:
-            raise StudyError(f"{where}.seeds: must be a count >= 0, got {min_seeds!r}")
-        config = folder / _need(spec, "config", str, where)
-        if not config.is_file():
-            raise StudyError(f"{where}.config: file not found: {config}")
-        lam = spec.get("ewsb_lambda", "paper")
-        if lam not in ("paper", "scaled"):
-            raise StudyError(f"{where}.ewsb_lambda: must be 'paper' or 'scaled', got {lam!r}")
-        variants[str(key)] = Variant(str(key), config, lam, _strings(spec.get("set", []), f"{where}.set"), min_seeds)
-    tables = []
-    for i, t in enumerate(_need(tree, "tables", list, str(path))):
-        where = f"{path}: tables.{i}"
-        rows = []
-        for j, row in enumerate(_need(t, "rows", list, where)):
-            if not (isinstance(row, list) and len(row) == 2 and all(isinstance(v, str) for v in row)):
-                raise StudyError(f"{where}.rows.{j}: must be [label, variant], got {row!r}")
-            if row[1] not in variants:
-                raise StudyError(f"{where}.rows.{j}: unknown variant '{row[1]}' (have: {', '.join(variants)})")
-            rows.append((row[0], row[1]))
-        tables.append(Table(_need(t, "name", str, where), _need(t, "title", str, where), tuple(rows)))
+    _only(tree, PLAN_KEYS, where)
+    variants = {str(key): _read_variant(folder, str(key), spec, f"{path}: variants.{key}")
+                for key, spec in _need(tree, "variants", dict, where).items()}
+    tables = [_read_table(i, t, variants, path) for i, t in enumerate(_need(tree, "tables", list, where))]
     if CALIBRATION_VARIANT not in variants and any(v.ewsb_lambda == "scaled" for v in variants.values()):
         raise StudyError(f"{path}: scaled lambda needs the calibration variant '{CALIBRATION_VARIANT}'")
-    fraction = _need(tree, "ewsb_grad_fraction", (int, float), str(path))
-    if not fraction > 0:
-        raise StudyError(f"{path}: ewsb_grad_fraction must be > 0, got {fraction}")
-    where = str(path)
-    recipe, full = (folder / _need(tree, key, str, where) for key in ("recipe", "full_model"))
+    fraction = _need(tree, "ewsb_grad_fraction", (int, float), where)
+    if isinstance(fraction, bool) or not (math.isfinite(fraction) and fraction > 0):
+        raise StudyError(f"{path}: ewsb_grad_fraction must be a number > 0, got {fraction}")
+    recipe, full = (_config_file(folder, tree, key, where) for key in ("recipe", "full_model"))
+    variants = {key: read_ablation(v, full) for key, v in variants.items()}
     return Plan(folder, recipe, full, _strings(tree.get("set", []), f"{where}: set"),
                 _strings(tree.get("tracker_set", []), f"{where}: tracker_set"), float(fraction), variants,
                 tuple(tables))
@@ -159,13 +239,12 @@ def read_plan(folder: str | Path) -> Plan:
 
 def variant_config(plan: Plan, variant: Variant, data_root: Path, seed: int, extra: tuple[str, ...] = (),
                    ewsb_weight: float | None = None) -> Config:
-    """The recipe with the variant's own ``loss`` keys merged on top, then the plan's and the variant's overrides."""
-    own = read_yaml(variant.config, StudyError) or {}
-    if not isinstance(own, dict):
-        raise StudyError(f"{variant.config}: must be a mapping")
+    """The recipe with the variant's own ``loss`` keys merged on top, then the plan's and the variant's
+    overrides; named after the ablation file's ``name`` and the variant."""
     overrides = [f"data.datasets.0.root={data_root}", "train.max_minutes=null", f"train.seed={seed}",
                  *plan.overrides, *plan.tracker_overrides, *variant.overrides, *extra]
-    tree = merge_tree(to_dict(load_config(plan.recipe)), {"loss": own.get("loss", {}), "name": f"study_{variant.key}"})
+    name = f"{variant.name}-{variant.key}" if variant.name else f"study_{variant.key}"
+    tree = merge_tree(to_dict(load_config(plan.recipe)), {"loss": variant.loss, "name": name})
     try:
         apply_overrides(tree, overrides)  # after the ablation's loss keys: a row's `set` wins over its file
         cfg = from_dict(Config, tree, f"{plan.recipe} + loss of {variant.config} + overrides")
@@ -208,26 +287,25 @@ def gradient_norms(cfg: Config) -> dict[str, float]:
     return {"track": norm(track.total), "ewsb": norm(ewsb.total)}
 
 
-def calibrated_lambda(plan: Plan, data_root: Path, out: Path, extra: tuple[str, ...] = ()) -> dict:
-    """The scaled lambda_EWSB (cached in ``out/ewsb_lambda.json``); ``extra``: the runs' extra overrides."""
-    path = out / LAMBDA_FILE
-    if path.is_file():
-        return json.loads(path.read_text())
+def calibrated_lambda(plan: Plan, data_root: Path, out: Path, extra: tuple[str, ...] = ()) -> tuple[dict, CacheCheck]:
+    """The scaled lambda_EWSB, cached in ``out/ewsb_lambda.json`` under the calibration run's identity;
+    ``extra``: the runs' extra overrides."""
     cfg = variant_config(plan, plan.variants[CALIBRATION_VARIANT], data_root, 0, extra, ewsb_weight=1.0)
-    before = torch.get_num_threads()
-    torch.set_num_threads(TRAIN_THREADS)
-    try:
-        norms = gradient_norms(cfg)
-    finally:
-        torch.set_num_threads(before)
-    if not norms["ewsb"] > 0:
-        raise StudyError("EWSB has no gradient at step 0 (every rate at its target?): cannot scale lambda")
-    blob = {"fraction": plan.ewsb_grad_fraction, "grad_norm_track": norms["track"], "grad_norm_ewsb": norms["ewsb"],
-            "lambda_scaled": plan.ewsb_grad_fraction * norms["track"] / norms["ewsb"],
-            "lambda_paper": load_config(plan.recipe).loss.ewsb.weight,
-            "calibrated_on": f"variant '{CALIBRATION_VARIANT}', seed 0, first training batch, step 0"}
-    write_text_atomic(path, json.dumps(blob, indent=1) + "\n")
-    return blob
+    lambda_paper = load_config(plan.recipe).loss.ewsb.weight
+    identity = {**training_identity(cfg), "fraction": plan.ewsb_grad_fraction, "lambda_paper": lambda_paper}
+
+    def calibrate() -> dict:
+        with torch_threads():
+            norms = gradient_norms(cfg)
+        if not norms["ewsb"] > 0:
+            raise StudyError("EWSB has no gradient at step 0 (every rate at its target?): cannot scale lambda")
+        return {"fraction": plan.ewsb_grad_fraction, "grad_norm_track": norms["track"],
+                "grad_norm_ewsb": norms["ewsb"],
+                "lambda_scaled": plan.ewsb_grad_fraction * norms["track"] / norms["ewsb"],
+                "lambda_paper": lambda_paper,
+                "calibrated_on": f"variant '{CALIBRATION_VARIANT}', seed 0, first training batch, step 0"}
+
+    return json_cache(out / LAMBDA_FILE, identity, "ewsb lambda", calibrate)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -243,16 +321,6 @@ class Job:
     run_dir: str
     data_root: str
     full_table: list  # the full model's layer table rows (accounting.LayerCost as dicts)
-
-
-def _train(cfg: Config, run_dir: Path) -> Path:
-    from .training.trainer import train
-
-    final = run_dir / "model_final.pt"
-    if not final.is_file():
-        torch.set_num_threads(TRAIN_THREADS)
-        train(cfg, run_dir, resume=True)
-    return final
 
 
 def full_model_energy(full_table: list, tiny_rates: dict[str, float], cfg: Config) -> float:
@@ -295,24 +363,29 @@ def _last_logged(run_dir: Path) -> dict:
 
 
 def run_job(job: Job) -> dict:
-    """Train, test and score one (variant, seed); resumable, and a no-op once ``result.json`` exists."""
-    from .demo import run_tracker, score
+    """Train, test and score one (variant, seed): each step reused when its identity is unchanged, an
+    interrupted one resumed. Returns {'result': result.json's content, 'reuse': step -> status}."""
+    run_dir = Path(job.run_dir)
+    cfg = from_dict(Config, job.config, f"study variant {job.variant}")
+    trained = train_model(cfg, run_dir / "train")
+    test_root = Path(job.data_root) / "test"
+    tested = run_split(cfg, trained.checkpoint, test_root, run_dir / "results", workers=1)
+    identity = {"results": tested.identity, "full_model": json_sha256(job.full_table), "occlusion": list(OCCLUSION)}
+    result, check = json_cache(run_dir / RESULT, identity, "result",
+                               lambda: _score_run(job, cfg, run_dir, test_root))
+    return {"result": result, "reuse": {"training": trained.check.status, "results": tested.check.status,
+                                        "result": check.status}}
+
+
+def _score_run(job: Job, cfg: Config, run_dir: Path, test_root: Path) -> dict:
     from .evaluation.energy_analysis import analyze_run
     from .evaluation.metrics import summarize
 
-    run_dir = Path(job.run_dir)
-    done = run_dir / RESULT
-    if done.is_file():
-        return json.loads(done.read_text())
-    cfg = from_dict(Config, job.config, f"study variant {job.variant}")
-    checkpoint = _train(cfg, run_dir / "train")
-    test_root = Path(job.data_root) / "test"
     results = run_dir / "results"
-    run_tracker(cfg, checkpoint, test_root, results, workers=1)
     (ev,), sequences = score({job.variant: results}, test_root)
     occluded = [ev.sequences[s.name] for s in sequences if any(s.attributes.get(a) for a in OCCLUSION)]
     run = analyze_run(results, job.variant)
-    result = {
+    return {
         "variant": job.variant, "seed": job.seed,
         "success_auc": 100 * ev.summary.success_auc, "precision": 100 * ev.summary.precision,
         "occlusion_success_auc": 100 * summarize(occluded).success_auc if occluded else None,
@@ -321,8 +394,6 @@ def run_job(job: Job) -> dict:
         "energy_mj_full_model": full_model_energy(job.full_table, run.rates, cfg),
         "ewsb_weight": cfg.loss.ewsb.weight, "train_last_log": _last_logged(run_dir / "train"),
     }
-    write_text_atomic(done, json.dumps(result, indent=1) + "\n")
-    return result
 
 
 # ----------------------------------------------------------------------------------------------
@@ -406,9 +477,16 @@ def full_layer_table(plan: Plan) -> list[dict]:
     return [dataclasses.asdict(row) for row in layer_table(model)]
 
 
+def study_data(output: Path, settings) -> tuple[Path, CacheCheck]:
+    """The synthetic benchmark of the demo's ``settings`` under ``output/data``."""
+    spec = SyntheticData(settings.n_train, settings.n_val, settings.n_test, settings.train_frames,
+                         settings.test_frames)
+    return synthetic_data(output / "data", spec)
+
+
 def run_study(folder: Path, output: Path, seeds: int, jobs: int = 1, only: list[str] | None = None,
               data: Path | None = None, smoke: bool = False) -> dict:
-    from .demo import FULL, SMOKE, make_data
+    from .demo import FULL, SMOKE
 
     plan = read_plan(folder)
     keys = list(plan.variants) if not only else only
@@ -418,43 +496,43 @@ def run_study(folder: Path, output: Path, seeds: int, jobs: int = 1, only: list[
     settings = SMOKE if smoke else FULL
     extra = settings.overrides
     output.mkdir(parents=True, exist_ok=True)
-    data_root = data if data is not None else make_data(output / "data", settings)
+    reuse: dict = {}
+    if data is None:
+        data, check = study_data(output, settings)
+        reuse["data"] = check.status
     needs_scale = any(plan.variants[k].ewsb_lambda == "scaled" for k in keys)
-    lam = calibrated_lambda(plan, data_root, output, extra) if needs_scale else None
+    lam = None
+    if needs_scale:
+        lam, check = calibrated_lambda(plan, data, output, extra)
+        reuse["ewsb_lambda"] = check.status
     full_table = full_layer_table(plan)
     todo = []
     modes = {}
     for key in keys:
         for seed in range(max(seeds, plan.variants[key].min_seeds)):
-            cfg = variant_config(plan, plan.variants[key], data_root, seed, extra,
+            cfg = variant_config(plan, plan.variants[key], data, seed, extra,
                                  lam["lambda_scaled"] if lam else None)
             modes[key] = cfg.loss.ewsb.mode
-            todo.append(Job(key, seed, to_dict(cfg), str(output / "runs" / key / f"seed{seed}"), str(data_root),
+            todo.append(Job(key, seed, to_dict(cfg), str(output / "runs" / key / f"seed{seed}"), str(data),
                             full_table))
     if jobs > 1:
         with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-            results = list(pool.map(run_job, todo))
+            done = list(pool.map(run_job, todo))
     else:
-        results = [run_job(job) for job in todo]
+        done = [run_job(job) for job in todo]
+    results = [d["result"] for d in done]
+    reuse["runs"] = {f"{job.variant}/seed{job.seed}": d["reuse"] for job, d in zip(todo, done, strict=True)}
     agg = aggregate(results)
     for key, row in agg.items():
         row["ewsb_mode"] = modes[key]
     text = format_tables(plan, agg, lam, seeds)
     blob = {"plan": str(folder / PLAN_FILE), "seeds": seeds, "smoke": smoke, "ewsb_lambda": lam,
-            "variants": agg, "runs": results}
-    write_text_atomic(output / "study.json", json.dumps(blob, indent=1, default=_json_default) + "\n")
+            "variants": agg, "runs": results, "reuse": reuse}
+    write_text_atomic(output / "study.json", json_text(blob))
     write_text_atomic(output / "tables.md", text + "\n")
     power_accuracy_plot(plan, agg, output / "power_accuracy.png")
     print(text)
-    return blob
-
-
-def _json_default(obj):
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serializable: {type(obj).__name__}")
+    return json.loads(json_text(blob))
 
 
 def cmd_study(args: argparse.Namespace) -> int:

@@ -24,10 +24,10 @@ import sbmvtrack
 ROOT = Path(sbmvtrack.__file__).parent
 PACKAGE = "sbmvtrack"
 
-_FOUNDATION = {"fileio", "lifetime", "runtime", "config", "preflight", "paths", "timing"}
+_FOUNDATION = {"fileio", "lifetime", "runtime", "config", "preflight", "paths", "timing", "identity"}
 _MODEL_LEVEL = _FOUNDATION | {"models", "accounting", "energy", "checkpoint"}
 _BELOW_COMMANDS = _MODEL_LEVEL | {"losses", "data", "training", "tracking", "evaluation"}
-_COMMANDS = {"profile", "export", "demo", "study", "cli"}
+_COMMANDS = {"profile", "export", "demo", "study", "cli", "experiments"}
 
 # node -> the nodes it may import. A node missing here fails the test: a new module gets its place.
 # Inside the foundation and inside the model level the order is left to the cycle check.
@@ -48,6 +48,8 @@ ALLOWED: dict[str, set[str]] = {
     # commands, on top (the cycle check still applies among them)
     "profile": _MODEL_LEVEL | {"tracking"},
     "export": _MODEL_LEVEL | {"tracking"},
+    # the pipeline the demo and the study share: below both of them
+    "experiments": _BELOW_COMMANDS,
     "demo": _BELOW_COMMANDS | (_COMMANDS - {"demo", "study"}),
     "study": _BELOW_COMMANDS | (_COMMANDS - {"study"}),
     "cli": _BELOW_COMMANDS | _COMMANDS | {"sbmvtrack"},

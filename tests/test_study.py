@@ -1,27 +1,41 @@
-"""The ablation study command (sbmvtrack/study.py) at its smoke setting: tables, logs, resume, bad plans."""
+"""The ablation study command (sbmvtrack/study.py) at its smoke setting: tables, logs, caches keyed by
+identity (reuse, rerun on a changed plan or recipe), bad plans, and the published tables."""
 
 import json
+import math
 import shutil
 from pathlib import Path
 
 import pytest
 
-from sbmvtrack.study import StudyError, read_plan, run_study, variant_config
+from sbmvtrack.study import (
+    StudyError,
+    aggregate,
+    format_tables,
+    mean_sd,
+    read_plan,
+    run_study,
+    variant_config,
+)
 from sbmvtrack.training.logger import LOG_NAME, read_log
 
 ABLATIONS = Path(__file__).resolve().parent.parent / "configs" / "ablations"
+DOCS = ABLATIONS.parent.parent / "docs" / "study"
+FULL_MODEL = ABLATIONS.parent / "sbmvtrack.yaml"
+RECIPE = ABLATIONS.parent / "sbmvtrack_tiny.yaml"
 VARIANTS = ["baseline", "ewsb"]
 SEEDS = {"baseline": [0, 1], "ewsb": [0]}  # baseline asks for 2 seeds in its plan, the run for 1
 
 
-def _small_plan(folder: Path) -> Path:
+def _small_plan(folder: Path, recipe: Path = RECIPE, fraction: float = 0.1, rate: float = 0.5) -> Path:
     """A two-variant plan over the repository's recipe and ablation files (the real plan is checked below)."""
-    folder.mkdir()
-    for name in ("baseline.yaml", "ewsb_only.yaml"):
-        shutil.copy(ABLATIONS / name, folder / name)
+    folder.mkdir(exist_ok=True)
+    for name in ("baseline.yaml", "ewsb_only.yaml"):  # their base is the full model, named absolutely
+        text = (ABLATIONS / name).read_text().replace("base: ../sbmvtrack.yaml", f"base: {FULL_MODEL}")
+        (folder / name).write_text(text)
     (folder / "study.yaml").write_text(
-        f"recipe: {ABLATIONS.parent / 'sbmvtrack_tiny.yaml'}\nfull_model: {ABLATIONS.parent / 'sbmvtrack.yaml'}\n"
-        "tracker_set: ['tracker.size_update_rate=0.5']\newsb_grad_fraction: 0.1\n"
+        f"recipe: {recipe}\nfull_model: {FULL_MODEL}\n"
+        f"tracker_set: ['tracker.size_update_rate={rate}']\newsb_grad_fraction: {fraction}\n"
         "variants:\n  baseline: {config: baseline.yaml, seeds: 2}\n"
         "  ewsb: {config: ewsb_only.yaml, ewsb_lambda: scaled}\n"
         "tables:\n  - {name: components, title: 'Table 2', rows: [[baseline, baseline], [EWSB, ewsb]]}\n"
@@ -80,12 +94,22 @@ def test_r_ew_and_saturation_are_logged_with_ewsb_off(study):
     assert all(r.get("loss_ewsb", 0) == 0 for r in base)  # logged, but no loss term
 
 
+def _statuses(blob: dict) -> dict[str, str]:
+    """Every cache's status in a study's ``reuse`` record, by name ('runs/ewsb/seed0/training': ...)."""
+    reuse = blob["reuse"]
+    out = {k: v for k, v in reuse.items() if k != "runs"}
+    out.update({f"runs/{run}/{step}": status for run, steps in reuse["runs"].items() for step, status in steps.items()})
+    return out
+
+
 def test_study_resumes_without_retraining(study):
     plan, out, blob = study
+    assert set(_statuses(blob).values()) == {"new"}
     before = _mtimes(out)
     assert len(before) == 2 * 3
     again = run_study(plan, out, seeds=1, smoke=True)
     assert _mtimes(out) == before and again["variants"] == blob["variants"]
+    assert set(_statuses(again).values()) == {"reused"} and len(_statuses(again)) == 2 + 3 * 3
     # a run interrupted after training (no result yet) is tested again, not retrained
     run = out / "runs" / "ewsb" / "seed0"
     first = json.loads((run / "result.json").read_text())
@@ -93,9 +117,95 @@ def test_study_resumes_without_retraining(study):
     shutil.rmtree(run / "results")
     model = run / "train" / "model_final.pt"
     trained = model.stat().st_mtime_ns
-    run_study(plan, out, seeds=1, smoke=True)
+    third = run_study(plan, out, seeds=1, smoke=True)
     assert model.stat().st_mtime_ns == trained
     assert json.loads((run / "result.json").read_text()) == first
+    assert third["reuse"]["runs"]["ewsb/seed0"] == {"training": "reused", "results": "new", "result": "new"}
+
+
+@pytest.fixture
+def copied(study, tmp_path):
+    """A copy of the finished study to change inputs of; its data stay the original's (same root)."""
+    _, out, _ = study
+    copy = tmp_path / "out"
+    shutil.copytree(out, copy, ignore=shutil.ignore_patterns("data"))
+    return copy, out / "data"
+
+
+def _changed(blob: dict, changed: dict[str, str]) -> None:
+    """Caches in ``changed`` (name -> the field named in their status) were rebuilt; all others reused."""
+    for name, status in _statuses(blob).items():
+        if name in changed:
+            assert status.startswith("rebuilt: ") and changed[name] in status, (name, status)
+        else:
+            assert status == "reused", (name, status)
+
+
+def test_a_changed_tracker_setting_retests_without_retraining(copied, tmp_path, capsys):
+    out, data = copied
+    before = _mtimes(out)
+    blob = run_study(_small_plan(tmp_path / "plan", rate=0.25), out, seeds=1, smoke=True, data=data)
+    runs = ("baseline/seed0", "baseline/seed1", "ewsb/seed0")
+    rate = "config.tracker.size_update_rate"
+    _changed(blob, {f"runs/{r}/{step}": rate for r in runs for step in ("results", "result")})
+    after = _mtimes(out)
+    assert all(after[k] == t for k, t in before.items() if k.endswith("model_final.pt"))
+    assert all(after[k] != t for k, t in before.items() if k.endswith("result.json"))
+    assert "results: rebuilt: config.tracker.size_update_rate changed" in capsys.readouterr().err
+
+
+def test_a_changed_gradient_fraction_recalibrates_and_retrains_only_the_scaled_rows(copied, tmp_path, capsys):
+    out, data = copied
+    blob = run_study(_small_plan(tmp_path / "plan", fraction=0.2), out, seeds=1, smoke=True, data=data)
+    weight = "config.loss.ewsb.weight"
+    _changed(blob, {"ewsb_lambda": "fraction", "runs/ewsb/seed0/training": weight,
+                    "runs/ewsb/seed0/results": weight, "runs/ewsb/seed0/result": weight})
+    assert blob["ewsb_lambda"]["fraction"] == 0.2
+    assert blob["variants"]["ewsb"]["ewsb_weight"] == pytest.approx(blob["ewsb_lambda"]["lambda_scaled"])
+    assert "ewsb lambda: rebuilt: fraction changed" in capsys.readouterr().err
+
+
+def test_a_changed_recipe_retrains(copied, tmp_path):
+    out, data = copied
+    recipe = tmp_path / "recipe.yaml"
+    text = RECIPE.read_text()
+    assert "  lr_head: 2.0e-3\n" in text
+    recipe.write_text(text.replace("  lr_head: 2.0e-3\n", "  lr_head: 1.0e-3\n"))
+    blob = run_study(_small_plan(tmp_path / "plan", recipe=recipe), out, seeds=1, smoke=True, data=data,
+                     only=["baseline"])
+    lr = "config.train.lr_head"
+    _changed(blob, {f"runs/baseline/seed{k}/{step}": lr for k in (0, 1) for step in ("training", "results", "result")})
+
+
+def test_study_json_is_strict_json_and_the_sd_is_the_sample_sd(study):
+    _, out, blob = study
+
+    def refuse(constant):
+        raise ValueError(f"not JSON: {constant}")
+
+    assert json.loads((out / "study.json").read_text(), parse_constant=refuse)["variants"] == blob["variants"]
+    a, b = (r["success_auc"] for r in blob["runs"] if r["variant"] == "baseline")
+    assert a != b
+    assert blob["variants"]["baseline"]["success_auc"] == pytest.approx([(a + b) / 2, abs(a - b) / math.sqrt(2)])
+
+
+def test_mean_sd_is_the_sample_sd():
+    assert mean_sd([1.0, 2.0, 4.0]) == pytest.approx((7 / 3, math.sqrt(7 / 3)))  # ddof=1: sum of squares / 2
+    assert mean_sd([5.0]) == (5.0, 0.0)
+    runs = [{"variant": "v", "seed": s, "ewsb_weight": 1.0, "success_auc": x, "precision": 1.0,
+             "occlusion_success_auc": None, "avg_sfr": 0.1, "energy_mj": 0.1, "energy_mj_full_model": 1.0,
+             "train_last_log": {"r_ew": 0.2}} for s, x in enumerate([1.0, 2.0, 4.0])]
+    row = aggregate(runs)["v"]
+    assert row["success_auc"] == pytest.approx((7 / 3, math.sqrt(7 / 3))) and row["occlusion_success_auc"] is None
+    assert row["precision"] == (1.0, 0.0) and row["seeds"] == [0, 1, 2]
+
+
+def test_the_published_tables_agree_with_the_published_study_json():
+    blob = json.loads((DOCS / "study.json").read_text())
+    published = {k: {c: v for c, v in row.items() if c != "ewsb_mode"} for k, row in blob["variants"].items()}
+    assert json.loads(json.dumps(aggregate(blob["runs"]))) == published  # each row's mean and s.d. of its runs
+    text = format_tables(read_plan(ABLATIONS), blob["variants"], blob["ewsb_lambda"], blob["seeds"])
+    assert (DOCS / "tables.md").read_text() == text + "\n"
 
 
 def test_variant_config_merges_only_the_ablation_loss_and_the_overrides(tmp_path):

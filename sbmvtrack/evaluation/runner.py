@@ -43,8 +43,6 @@ SIGKILL, it leaves no worker running and writing (see :mod:`sbmvtrack.lifetime`)
 from __future__ import annotations
 
 import argparse
-import hashlib
-import json
 import os
 import sys
 import time
@@ -73,6 +71,7 @@ from sbmvtrack.evaluation.results import (
     write_times,
 )
 from sbmvtrack.fileio import remove_stale_temp_files
+from sbmvtrack.identity import as_stored, file_sha256, identity_changes
 from sbmvtrack.lifetime import init_pool_worker
 from sbmvtrack.runtime import available_cores, cores_shared_with, init_worker, resolve_auto_device
 from sbmvtrack.tracking.online import OnlineTracker
@@ -248,14 +247,6 @@ def run_benchmark(spec: RunSpec, names: list[str], workers: int = 1, on_frame: F
     return fps
 
 
-def file_sha256(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def build_run_info(spec: RunSpec, model: torch.nn.Module) -> dict:
     from sbmvtrack.accounting import layer_table
 
@@ -274,15 +265,17 @@ def prepare_output(spec: RunSpec, model: torch.nn.Module) -> dict:
     """Write ``run_info.json``, or check that an existing one describes the same run."""
     path = Path(spec.out_dir) / RUN_INFO
     info = build_run_info(spec, model)
-    info = json.loads(json.dumps(info))  # the form it has once read back
+    info = as_stored(info)
     if path.is_file():
         old = read_json(path)
         if isinstance(old.get("config"), dict):  # a folder written before a config key moved still resumes
             old["config"] = upgrade_config_dict(old["config"], str(path))
-        for key in _IDENTITY_KEYS:
-            if old.get(key, _IDENTITY_DEFAULTS.get(key)) != info[key]:
-                raise RunnerError(f"{spec.out_dir} holds results of a different run ('{key}' differs from "
-                                  f"{path.name}); choose another --output or remove that folder")
+        changed = identity_changes(old, info, _IDENTITY_KEYS, _IDENTITY_DEFAULTS)
+        if changed:
+            key = changed[0].split(".")[0]
+            detail = f": {', '.join(changed)}" if key != changed[0] else ""
+            raise RunnerError(f"{spec.out_dir} holds results of a different run ('{key}' differs from "
+                              f"{path.name}{detail}); choose another --output or remove that folder")
     else:
         write_json(path, info)
     return info

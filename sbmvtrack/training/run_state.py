@@ -9,6 +9,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from sbmvtrack.identity import diff_keys
 from sbmvtrack.training import checkpoint as ckpt
 from sbmvtrack.training.errors import TrainingError
 
@@ -26,19 +27,6 @@ def refuse_existing_run(run_dir: Path, resume: bool) -> None:
     if found is not None and not resume:
         raise TrainingError(f"{run_dir} already holds checkpoints (newest: {found.name}); pass --resume "
                             "to continue that run, or choose another --output")
-
-
-def diff_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
-    """Dotted keys whose values differ between two nested dicts (a key missing on one side differs)."""
-    keys = []
-    for k in sorted(set(a) | set(b)):
-        full = f"{prefix}{k}"
-        va, vb = a.get(k), b.get(k)
-        if isinstance(va, dict) and isinstance(vb, dict):
-            keys.extend(diff_keys(va, vb, f"{full}."))
-        elif va != vb:
-            keys.append(full)
-    return keys
 
 
 def resume_config_changes(config: dict, saved: dict) -> list[str]:

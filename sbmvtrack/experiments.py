@@ -1,0 +1,285 @@
+"""The experiment pipeline that ``sbmvtrack demo`` and ``sbmvtrack study`` share: the synthetic data,
+training at a fixed thread count, tracking a split and scoring it, each output cached under an identity.
+
+Every cache keeps its identity (:mod:`sbmvtrack.identity`: the resolved config with its seeds, the data
+manifest's hash, the package version and, for tracking results, the checkpoint's hash) beside it:
+``identity.json`` in a cached folder, ``<name>.identity.json`` beside a cached JSON file. A run reuses a
+cache only when the identity it would write is equal; otherwise it rebuilds the cache and prints one line
+naming the fields that differ. Each check is returned as a :class:`CacheCheck` for the caller's report.
+
+- A *folder* cache (a training run, a results folder) gets its identity before it is built, so an
+  interrupted build resumes under the same identity (training from its newest checkpoint, tracking
+  from its finished sequences); a changed identity empties the folder first.
+- A *file* cache (the synthetic data's manifest, a JSON result) gets its identity after it is written,
+  so a file whose build was interrupted is never reused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import shutil
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from sbmvtrack.config import Config, to_dict
+from sbmvtrack.fileio import write_text_atomic
+from sbmvtrack.identity import (
+    as_stored,
+    file_sha256,
+    identity_changes,
+    package_version,
+    read_identity,
+    write_identity,
+)
+
+# Training runs one torch thread (beside at most one loader worker): the same on every machine with
+# >= 2 cores, so the weights are too (a reduction's order, hence its float result, can depend on the
+# thread count).
+TRAIN_THREADS = 1
+IDENTITY = "identity.json"
+FINAL_MODEL = "model_final.pt"
+MANIFEST_NAMES = ("synthetic.json",)  # data manifests looked for in a data root and the folders above it
+_SHOWN_CHANGES = 6
+
+
+# ----------------------------------------------------------------------------------------------
+# Reuse or rebuild
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CacheCheck:
+    """What became of one cache: ``status`` is 'reused', 'resumed', 'new', or 'rebuilt: <why>'."""
+
+    what: str
+    path: str
+    status: str
+
+    @property
+    def reused(self) -> bool:
+        return self.status == "reused"
+
+    def line(self) -> str:
+        return f"{self.what}: {self.status} ({self.path})"
+
+
+def _why_rebuilt(stored: dict | None, identity: dict, present: bool) -> str | None:
+    """None when ``stored`` matches; else why the cache is rebuilt."""
+    if not present:
+        return "new"
+    if stored is None:
+        return "rebuilt: no stored identity"
+    changed = identity_changes(stored, as_stored(identity))
+    if not changed:
+        return None
+    more = f" and {len(changed) - _SHOWN_CHANGES} more" if len(changed) > _SHOWN_CHANGES else ""
+    return f"rebuilt: {', '.join(changed[:_SHOWN_CHANGES])}{more} changed"
+
+
+def announce(check: CacheCheck) -> CacheCheck:
+    print(f"[cache] {check.line()}", file=sys.stderr, flush=True)
+    return check
+
+
+def folder_cache(folder: Path, identity: dict, what: str, finished: Callable[[Path], bool]) -> CacheCheck:
+    """Keep ``folder`` when its stored identity equals ``identity`` ('reused' when ``finished(folder)``,
+    else 'resumed'); otherwise empty it and store ``identity``, so it is built afresh under it."""
+    folder = Path(folder)
+    present = folder.is_dir() and any(folder.iterdir())
+    why = _why_rebuilt(read_identity(folder / IDENTITY), identity, present)
+    if why is None:
+        return announce(CacheCheck(what, str(folder), "reused" if finished(folder) else "resumed"))
+    if folder.exists():
+        shutil.rmtree(folder)
+    write_identity(folder / IDENTITY, identity)
+    return announce(CacheCheck(what, str(folder), why))
+
+
+def identity_path_of(path: Path) -> Path:
+    """Where the identity of the cached file ``path`` is stored: ``<stem>.identity.json`` beside it."""
+    return path.with_name(f"{path.stem}.identity.json")
+
+
+def finite(value: Any) -> Any:
+    """``value`` with every NaN / infinity replaced by None (JSON has no such number)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite(v) for v in value]
+    return value
+
+
+def json_text(value: Any) -> str:
+    """Strict JSON of ``value`` (non-finite numbers as null), paths as strings."""
+    return json.dumps(finite(value), indent=1, allow_nan=False, default=_json_default) + "\n"
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    raise TypeError(f"not JSON serializable: {type(obj).__name__}")
+
+
+def json_cache(path: Path, identity: dict, what: str, build: Callable[[], dict]) -> tuple[dict, CacheCheck]:
+    """The JSON file ``path`` when the identity stored beside it equals ``identity``, else ``build()``
+    written there (then its identity). Returns the value as read back from the file."""
+    path = Path(path)
+    id_path = identity_path_of(path)
+    why = _why_rebuilt(read_identity(id_path), identity, path.is_file())
+    if why is None:
+        return json.loads(path.read_text(encoding="utf-8")), announce(CacheCheck(what, str(path), "reused"))
+    id_path.unlink(missing_ok=True)  # the file is not this identity's until both are written
+    text = json_text(build())
+    write_text_atomic(path, text)
+    write_identity(id_path, identity)
+    return json.loads(text), announce(CacheCheck(what, str(path), why))
+
+
+# ----------------------------------------------------------------------------------------------
+# Identities
+# ----------------------------------------------------------------------------------------------
+
+
+def data_manifest(root: str | os.PathLike | None) -> str | None:
+    """sha256 of the manifest of the data set holding ``root`` (in ``root`` or a folder above it, so a
+    split folder finds its set's manifest); None when there is none."""
+    if root is None:
+        return None
+    here = Path(root).resolve()
+    for folder in (here, *list(here.parents)[:2]):
+        for name in MANIFEST_NAMES:
+            if (folder / name).is_file():
+                return file_sha256(folder / name)
+    return None
+
+
+def training_identity(cfg: Config) -> dict:
+    """What a training run's weights depend on: every config section but the tracker's, and the data."""
+    tree = to_dict(cfg)
+    tree.pop("tracker")  # inference settings: no training step reads them
+    roots = [d["root"] for d in (*tree["data"]["datasets"], *tree["data"]["val_datasets"])]
+    return {"version": package_version(), "config": tree, "data_manifests": [data_manifest(r) for r in roots]}
+
+
+def results_identity(cfg: Config, checkpoint: Path, root: Path, dataset: str) -> dict:
+    """What a results folder depends on: the tracking config, the weights (by hash) and the split."""
+    return {"version": package_version(), "config": to_dict(cfg), "checkpoint_sha256": file_sha256(checkpoint),
+            "dataset": dataset, "data_manifest": data_manifest(root), "split": Path(root).name}
+
+
+# ----------------------------------------------------------------------------------------------
+# The pipeline
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SyntheticData:
+    """The synthetic benchmark's generation: sequence counts and lengths, and the seed."""
+
+    n_train: int
+    n_val: int
+    n_test: int
+    train_frames: int
+    test_frames: int
+    seed: int = 0
+
+
+def synthetic_data(out: Path, spec: SyntheticData, workers: int | None = None) -> tuple[Path, CacheCheck]:
+    """The synthetic benchmark under ``out``, reused when it was generated with the same ``spec``."""
+    from sbmvtrack.data.synthetic import MANIFEST, generate_synthetic
+
+    out = Path(out)
+    identity = {"version": package_version(), "generator": "sbmvtrack.data.synthetic", **dataclasses.asdict(spec)}
+    id_path = out / IDENTITY
+    why = _why_rebuilt(read_identity(id_path), identity, (out / MANIFEST).is_file())
+    if why is None:
+        return out, announce(CacheCheck("data", str(out), "reused"))
+    id_path.unlink(missing_ok=True)
+    generate_synthetic(out, spec.n_train, spec.n_test, seed=spec.seed, frames=spec.test_frames,
+                       train_frames=spec.train_frames, n_val=spec.n_val, workers=workers)
+    write_identity(id_path, identity)
+    return out, announce(CacheCheck("data", str(out), why))
+
+
+@contextmanager
+def torch_threads(n: int = TRAIN_THREADS) -> Iterator[None]:
+    """Run the body with ``n`` torch threads; the thread count before is restored, also on an error."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+@dataclass(frozen=True)
+class Trained:
+    checkpoint: Path  # the final weights
+    summary: dict  # the trainer's summary.json
+    check: CacheCheck
+
+
+def train_model(cfg: Config, run_dir: Path) -> Trained:
+    """``cfg`` trained into ``run_dir`` at TRAIN_THREADS threads, or the finished run there of the same
+    identity (an unfinished one resumes from its newest checkpoint)."""
+    from sbmvtrack.training.trainer import train
+
+    run_dir = Path(run_dir)
+    check = folder_cache(run_dir, training_identity(cfg), "training", lambda d: (d / FINAL_MODEL).is_file())
+    if check.reused:
+        summary_path = run_dir / "summary.json"
+        summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    else:
+        with torch_threads():
+            summary = train(cfg, run_dir, resume=True)
+    return Trained(run_dir / FINAL_MODEL, summary, check)
+
+
+@dataclass(frozen=True)
+class SplitRun:
+    fps: dict[str, float]  # sequence -> FPS of the sequences tracked now
+    identity: dict  # the results folder's identity
+    check: CacheCheck
+
+
+def run_split(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, workers: int = 1,
+              dataset: str = "synthetic", device: str = "cpu") -> SplitRun:
+    """The online tracker of ``cfg`` with ``checkpoint`` over every sequence of the split ``root`` into
+    ``out_dir`` (one torch thread per process); finished sequences of the same identity are kept."""
+    from sbmvtrack.checkpoint import load_inference_model
+    from sbmvtrack.data.datasets import build_dataset
+    from sbmvtrack.evaluation.results import is_finished
+    from sbmvtrack.evaluation.runner import RunSpec, prepare_output, run_benchmark
+
+    checkpoint, root, out_dir = Path(checkpoint).resolve(), Path(root).resolve(), Path(out_dir).resolve()
+    names = build_dataset(dataset, root).sequence_names()
+    spec = RunSpec(str(checkpoint), to_dict(cfg), dataset, str(root), str(out_dir), False, device, 1)
+    identity = results_identity(cfg, checkpoint, root, dataset)
+    check = folder_cache(out_dir, identity, "results", lambda d: all(is_finished(d, spec.stem(n)) for n in names))
+    if check.reused:  # every sequence finished under this identity: no model to load
+        return SplitRun({}, identity, check)
+    model, _ = load_inference_model(checkpoint, cfg, map_location=device)
+    prepare_output(spec, model)
+    return SplitRun(run_benchmark(spec, names, workers=workers), identity, check)
+
+
+def score(result_dirs: dict[str, Path], root: Path, dataset: str = "synthetic",
+          convention: str = "ostrack") -> tuple[list, list]:
+    """(one TrackerEvaluation per named results folder, the split's sequences) on the split ``root``."""
+    from sbmvtrack.data.datasets import build_dataset
+    from sbmvtrack.evaluation.scoring import UAV_TAG_DATASETS, evaluate_results_dir
+
+    sequences = list(build_dataset(dataset, root))
+    uav_tag = dataset in UAV_TAG_DATASETS
+    return [evaluate_results_dir(d, sequences, convention, uav_tag, name) for name, d in result_dirs.items()], sequences
