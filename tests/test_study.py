@@ -233,3 +233,34 @@ def test_bad_plan_names_the_file_and_key(tmp_path):
                     "variants:\n  baseline: {config: missing.yaml}\ntables: []\n")
     with pytest.raises(StudyError, match=r"variants.baseline.config: file not found"):
         read_plan(tmp_path)
+
+
+def test_every_plan_key_and_ablation_key_is_checked(tmp_path):
+    plan = _small_plan(tmp_path / "plan")
+    text = (plan / "study.yaml").read_text()
+    (plan / "study.yaml").write_text(text + "seed: 3\n")
+    with pytest.raises(StudyError, match=r"study.yaml: unknown key\(s\) seed \(allowed: recipe, full_model"):
+        read_plan(plan)
+    for key, value in (("recipe", "missing.yaml"), ("full_model", "missing.yaml")):
+        (plan / "study.yaml").write_text(text.replace(f"{key}: ", f"{key}: {value} #"))
+        with pytest.raises(StudyError, match=f"study.yaml: {key}: file not found"):
+            read_plan(plan)
+    (plan / "bad.yaml").write_text("train: {epochs: 0}\n")
+    (plan / "study.yaml").write_text(text.replace(f"recipe: {RECIPE}", "recipe: bad.yaml"))
+    with pytest.raises(StudyError, match=r"study.yaml: recipe: .*bad.yaml: key 'train.epochs' must be >= 1"):
+        read_plan(plan)
+    (plan / "study.yaml").write_text(text.replace("rows: [['0.12', ewsb]]}", "rows: [['0.12', ewsb]], note: x}"))
+    with pytest.raises(StudyError, match=r"tables.1: unknown key\(s\) note"):
+        read_plan(plan)
+    (plan / "study.yaml").write_text(text)
+    ablation = (plan / "baseline.yaml").read_text()
+    (plan / "baseline.yaml").write_text(ablation.replace(f"base: {FULL_MODEL}", f"base: {RECIPE}"))
+    with pytest.raises(StudyError, match=r"baseline.yaml: key 'base' is .*not the plan's full_model"):
+        read_plan(plan)
+    (plan / "baseline.yaml").write_text(ablation + "train: {epochs: 2}\n")
+    with pytest.raises(StudyError, match=r"baseline.yaml: key 'train' is not read by the study"):
+        read_plan(plan)
+    (plan / "baseline.yaml").write_text(ablation)
+    baseline = read_plan(plan).variants["baseline"]
+    assert baseline.name == "ablation_baseline" and baseline.loss == {"ewsb": {"mode": "off"}, "mvtm": {"mode": "off"}}
+    assert variant_config(read_plan(plan), baseline, tmp_path, seed=0).name == "ablation_baseline-baseline"

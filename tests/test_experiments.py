@@ -1,0 +1,99 @@
+"""The shared experiment pipeline's caches (sbmvtrack/experiments.py): reuse under an equal identity,
+rebuild naming what changed, and the thread count restored after training."""
+
+import json
+
+import pytest
+import torch
+
+from sbmvtrack.config import load_config
+from sbmvtrack.experiments import (
+    IDENTITY,
+    SyntheticData,
+    folder_cache,
+    identity_path_of,
+    json_cache,
+    json_text,
+    synthetic_data,
+    torch_threads,
+    training_identity,
+)
+from sbmvtrack.identity import identity_changes
+
+
+def test_identity_changes_name_the_leaf_keys():
+    old = {"version": "1", "config": {"train": {"seed": 1, "lr": 2}}, "gone": 1}
+    new = {"version": "1", "config": {"train": {"seed": 2, "lr": 2}}, "added": 0}
+    assert identity_changes(old, new) == ["config.train.seed", "added", "gone"]
+    assert identity_changes(old, new, keys=["version"]) == []
+
+
+def test_a_json_cache_is_reused_under_its_identity_and_rebuilt_naming_the_change(tmp_path, capsys):
+    path = tmp_path / "lambda.json"
+    calls = []
+
+    def build():
+        calls.append(1)
+        return {"value": len(calls), "undefined": float("nan")}
+
+    value, check = json_cache(path, {"seed": 0, "fraction": 0.1}, "lambda", build)
+    assert check.status == "new" and value == {"value": 1, "undefined": None}
+    value, check = json_cache(path, {"seed": 0, "fraction": 0.1}, "lambda", build)
+    assert check.reused and value["value"] == 1 and len(calls) == 1
+    value, check = json_cache(path, {"seed": 0, "fraction": 0.2}, "lambda", build)
+    assert check.status == "rebuilt: fraction changed" and value["value"] == 2
+    assert "[cache] lambda: rebuilt: fraction changed" in capsys.readouterr().err
+    identity_path_of(path).unlink()  # a file without its identity (a build cut short) is never reused
+    assert json_cache(path, {"seed": 0, "fraction": 0.2}, "lambda", build)[1].status == "rebuilt: no stored identity"
+
+
+def test_a_folder_cache_resumes_an_unfinished_build_and_empties_a_changed_one(tmp_path):
+    folder = tmp_path / "train"
+    done = lambda d: (d / "final").is_file()  # noqa: E731
+    assert folder_cache(folder, {"seed": 0}, "training", done).status == "new"
+    (folder / "ckpt").write_text("step 10")
+    assert folder_cache(folder, {"seed": 0}, "training", done).status == "resumed"
+    assert (folder / "ckpt").is_file()
+    (folder / "final").write_text("weights")
+    assert folder_cache(folder, {"seed": 0}, "training", done).reused
+    check = folder_cache(folder, {"seed": 1}, "training", done)
+    assert check.status == "rebuilt: seed changed"
+    assert sorted(p.name for p in folder.iterdir()) == [IDENTITY]
+
+
+def test_json_text_is_strict_json():
+    text = json_text({"a": float("inf"), "b": [1.0, float("nan")], "c": (1, 2)})
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(c)) == {"a": None, "b": [1.0, None], "c": [1, 2]}
+
+
+def test_the_training_identity_has_seeds_and_data_but_not_the_tracker(tmp_path):
+    cfg = load_config("configs/sbmvtrack_tiny.yaml", [f"data.datasets.0.root={tmp_path}"])
+    other_rate = load_config("configs/sbmvtrack_tiny.yaml", [f"data.datasets.0.root={tmp_path}",
+                                                             "tracker.size_update_rate=0.5"])
+    other_seed = load_config("configs/sbmvtrack_tiny.yaml", [f"data.datasets.0.root={tmp_path}", "train.seed=7"])
+    before = training_identity(cfg)
+    assert identity_changes(before, training_identity(other_rate)) == []
+    assert identity_changes(before, training_identity(other_seed)) == ["config.train.seed"]
+    (tmp_path / "synthetic.json").write_text("{}")  # the data set's manifest: new data
+    assert identity_changes(before, training_identity(cfg)) == ["data_manifests"]
+
+
+def test_the_thread_count_is_restored_after_training_also_on_an_error():
+    torch.set_num_threads(2)
+    with pytest.raises(RuntimeError, match="boom"), torch_threads(1):
+        assert torch.get_num_threads() == 1
+        raise RuntimeError("boom")
+    assert torch.get_num_threads() == 2
+
+
+def test_synthetic_data_is_reused_only_for_the_same_generation(tmp_path, capsys):
+    spec = SyntheticData(n_train=1, n_val=0, n_test=1, train_frames=4, test_frames=4)
+    out, check = synthetic_data(tmp_path / "data", spec, workers=1)
+    assert check.status == "new"
+    frame = next((out / "test").rglob("*.jpg"))
+    stamp = frame.stat().st_mtime_ns
+    assert synthetic_data(out, spec, workers=1)[1].reused and frame.stat().st_mtime_ns == stamp
+    longer = SyntheticData(n_train=1, n_val=0, n_test=1, train_frames=4, test_frames=5)
+    assert synthetic_data(out, longer, workers=1)[1].status == "rebuilt: test_frames changed"
+    assert len(list(next((out / "test" / "data_seq").rglob("synth_001")).glob("*.jpg"))) == 5
+    assert "[cache] data: rebuilt: test_frames changed" in capsys.readouterr().err
