@@ -38,6 +38,46 @@ def test_deterministic_for_a_seed(synth, tmp_path):
     assert all(ours[name] != theirs[name] for name in theirs if name.endswith(".jpg"))
 
 
+# sha256 per split of a small generation (every frame's bytes and every annotation file, by relative
+# path), with the pinned numpy and opencv-contrib builds of pyproject.toml. A change here means the
+# generator's output changed: every published synthetic number would change with it.
+PINNED = {
+    "train": "18a06002c6d835aa336e0f6a645a52e1a7857c67233e55f735a87eb77d9036aa",
+    "val": "c41cf8126d6c93a234d1c78fd153b5828945ae76e0f75d5754e74f7b27bea347",
+    "test": "d19e3173ba676dbc16be1a782e48a8745e92234628ccd3361608e6c25af9f9b7",
+}
+
+
+def split_hash(folder) -> str:
+    h = hashlib.sha256()
+    for p in sorted(folder.rglob("*")):
+        if p.is_file():
+            h.update(str(p.relative_to(folder)).encode() + b"\0" + p.read_bytes())
+    return h.hexdigest()
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    out = tmp_path_factory.mktemp("small")
+    generate_synthetic(out, n_train=2, n_test=2, seed=3, frames=8, train_frames=8, workers=1, n_val=2)
+    return out
+
+
+def test_each_split_is_the_pinned_generation(small):
+    assert {split: split_hash(small / split) for split in PINNED} == PINNED
+
+
+def test_train_validation_and_test_sequences_are_disjoint(small):
+    frames = {split: {hashlib.sha256(p.read_bytes()).hexdigest() for p in (small / split).rglob("*.jpg")}
+              for split in PINNED}
+    assert len(frames["train"]) == 2 * 8 and len(frames["val"]) == len(frames["test"]) == 2 * 8  # no repeats
+    for a, b in (("train", "val"), ("train", "test"), ("val", "test")):
+        assert not frames[a] & frames[b], f"{a} and {b} share frames"
+    boxes = {split: {p.read_text() for p in (small / split).rglob("*.txt") if p.parent.name == "UAV123"}
+             for split in ("val", "test")}
+    assert len(boxes["val"]) == len(boxes["test"]) == 2 and not boxes["val"] & boxes["test"]
+
+
 def test_uav123_layout_reader_reads_the_test_set(synth):
     ds = build_dataset("synthetic", synth / "test")
     assert ds.sequence_names() == [f"synth_{k:03d}" for k in range(1, 7)]
