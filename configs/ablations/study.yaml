@@ -2,6 +2,8 @@
 # Every variant trains `recipe` (the demo's fixed-step tiny recipe) with the `loss` section of one
 # ablation config of this folder merged on top (only that file's own `loss` keys: the recipe's model,
 # data and schedule stay), then `set` overrides; then it is tested on the held-out synthetic test split.
+# An ablation file's `base` must be `full_model` below and its `name` names the runs; any other key is
+# refused. Every key of this plan is checked; outputs are reused only while their identity is unchanged.
 recipe: ../sbmvtrack_tiny.yaml
 # The full model whose energy is estimated at each variant's measured (tiny) rates.
 full_model: ../sbmvtrack.yaml
