@@ -21,7 +21,6 @@ also publishes the measured summary into the README's demo section.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import multiprocessing
 import shutil
@@ -31,10 +30,20 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-import torch
-
-from .config import Config, load_config, save_config, to_dict, write_text_atomic
+from .config import Config, derive, load_config, save_config
 from .energy import FORMULA
+from .experiments import (
+    CacheCheck,
+    SyntheticData,
+    folder_cache,
+    json_text,
+    package_version,
+    run_split,
+    score,
+    synthetic_data,
+    train_model,
+    write_text_atomic,
+)
 
 TINY = "sbmvtrack_tiny"
 PAPER_INFERENCE = "sbmvtrack_tiny_paper_inference"  # the same weights, size_update_rate 1.0 (OSTrack, the paper)
@@ -42,44 +51,31 @@ STATIC = "static_baseline"
 SIZE_RATES = (1.0, 0.5, 0.25)  # candidates of tracker.size_update_rate, compared on validation
 BAR_TRACKER = "opencv_csrt"  # the tiny spiking tracker must beat this one's success AUC on each test split
 BENCHMARKS = ("photo", "synthetic")  # data/<benchmark>/{train,val,test}
-# Training runs one torch thread beside its one loader worker: the same on every machine with >= 2 cores, so
-# the weights are too (a reduction's order, hence its float result, can depend on the thread count).
-TRAIN_THREADS = 1
 README_START, README_END = "<!-- demo-summary:start -->", "<!-- demo-summary:end -->"
 
 
 @dataclass(frozen=True)
-class Split:
-    """The sizes of one benchmark's splits."""
-
-    n_train: int
-    n_val: int
-    n_test: int
-    train_frames: int
-    val_frames: int
-    test_frames: int
-
-
-@dataclass(frozen=True)
 class DemoSettings:
-    photo: Split
-    synthetic: Split
+    photo: SyntheticData
+    synthetic: SyntheticData
     opencv: tuple[str, ...]
     workers: int  # tracking processes
     overrides: tuple[str, ...]
 
-    def split(self, benchmark: str) -> Split:
+    def split(self, benchmark: str) -> SyntheticData:
         return getattr(self, benchmark)
 
 
 # The training budget is the demo config's schedule (epochs x pairs_per_epoch / batch optimizer steps), a
 # count, never a wall-clock time (benchmarks/bench_demo.py prints the phase times). The synthetic test split
 # is the one the demo always reported (8 x 250 frames, seed 0).
-FULL = DemoSettings(photo=Split(200, 16, 8, 50, 150, 250), synthetic=Split(200, 8, 8, 50, 250, 250),
+FULL = DemoSettings(photo=SyntheticData(200, 16, 8, 50, 250, val_frames=150, generator="photo"),
+                    synthetic=SyntheticData(200, 8, 8, 50, 250),
                     opencv=("csrt", "kcf", "mil"), workers=2, overrides=())
-SMOKE = DemoSettings(photo=Split(3, 2, 2, 12, 16, 16), synthetic=Split(3, 1, 2, 12, 16, 16), opencv=("kcf",),
-                     workers=1, overrides=("train.max_steps=2", "train.batch_size=4", "data.pairs_per_epoch=8",
-                                           "data.num_workers=0", "data.max_gap=8", "train.log_every=1"))
+SMOKE = DemoSettings(photo=SyntheticData(3, 2, 2, 12, 16, generator="photo"), synthetic=SyntheticData(3, 1, 2, 12, 16),
+                     opencv=("kcf",), workers=1,
+                     overrides=("train.max_steps=2", "train.batch_size=4", "data.pairs_per_epoch=8",
+                                "data.num_workers=0", "data.max_gap=8", "train.log_every=1"))
 
 
 def default_config_path() -> Path:
@@ -92,31 +88,10 @@ def _step(msg: str) -> float:
     return time.perf_counter()
 
 
-def _generate(benchmark: str, out: Path, s: Split) -> None:
-    if benchmark == "photo":
-        from .data.photo import generate_photo_benchmark as generate
-    else:
-        from .data.synthetic import generate_synthetic as generate
-    if s.val_frames != s.test_frames:  # the writer gives val and test one length: write val apart
-        generate(out, s.n_train, s.n_test, seed=0, frames=s.test_frames, train_frames=s.train_frames)
-        generate(out / "val-only", 0, 0, seed=0, frames=s.val_frames, n_val=s.n_val)
-        shutil.move(out / "val-only" / "val", out / "val")
-        shutil.rmtree(out / "val-only")
-    else:
-        generate(out, s.n_train, s.n_test, seed=0, frames=s.test_frames, train_frames=s.train_frames, n_val=s.n_val)
-    write_text_atomic(out / "demo-split.json", json.dumps(dataclasses.asdict(s)) + "\n")
-
-
-def make_data(out: Path, s: DemoSettings | Split, benchmark: str = "synthetic") -> Path:
-    """One benchmark under ``out``, reused when an earlier run generated the same one."""
-    split = s if isinstance(s, Split) else s.split(benchmark)
-    stamp = out / "demo-split.json"
-    if stamp.is_file() and json.loads(stamp.read_text()) == dataclasses.asdict(split):
-        return out
-    if out.exists():
-        shutil.rmtree(out)
-    _generate(benchmark, out, split)
-    return out
+def make_data(data_dir: Path, settings: DemoSettings) -> tuple[dict[str, Path], list[CacheCheck]]:
+    """Both benchmarks under ``data_dir/<benchmark>``, each reused when generated with the same settings."""
+    made = {b: synthetic_data(data_dir / b, settings.split(b)) for b in BENCHMARKS}
+    return {b: root for b, (root, _) in made.items()}, [check for _, check in made.values()]
 
 
 def training_config(cfg_path: Path, data: dict[str, Path], s: DemoSettings) -> Config:
@@ -133,49 +108,12 @@ def training_config(cfg_path: Path, data: dict[str, Path], s: DemoSettings) -> C
     return load_config(cfg_path, [*roots, "train.max_minutes=null", *s.overrides])
 
 
-def train_tiny(cfg: Config, run_dir: Path) -> tuple[Path, dict]:
-    from .training.trainer import train
-
-    final = run_dir / "model_final.pt"
-    if final.is_file():  # a finished earlier demo run: reuse its weights
-        summary = json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").is_file() else {}
-        return final, summary
-    before = torch.get_num_threads()
-    torch.set_num_threads(TRAIN_THREADS)
-    try:
-        return final, train(cfg, run_dir, resume=True)
-    finally:
-        torch.set_num_threads(before)
-
-
 def with_size_rate(cfg: Config, rate: float) -> Config:
-    return dataclasses.replace(cfg, tracker=dataclasses.replace(cfg.tracker, size_update_rate=rate))
+    return derive(cfg, {"tracker.size_update_rate": rate})
 
 
-def run_tracker(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, workers: int) -> dict[str, float]:
-    """The spiking tracker over one benchmark split into ``out_dir`` (resumable); sequence -> FPS."""
-    from .data.datasets import build_dataset
-    from .evaluation.runner import RunSpec, prepare_output, run_benchmark
-    from .training.checkpoint import load_inference_model
-
-    model, cfg = load_inference_model(checkpoint, cfg)
-    names = build_dataset("synthetic", root).sequence_names()
-    spec = RunSpec(str(checkpoint.resolve()), to_dict(cfg), "synthetic", str(root.resolve()),
-                   str(out_dir.resolve()), False, "cpu", 1)
-    prepare_output(spec, model)
-    return run_benchmark(spec, names, workers=workers)
-
-
-def score(result_dirs: dict[str, Path], root: Path) -> tuple[list, list]:
-    from .data.datasets import build_dataset
-    from .evaluation.report import evaluate_results_dir
-
-    sequences = list(build_dataset("synthetic", root))
-    return [evaluate_results_dir(d, sequences, "ostrack", False, name) for name, d in result_dirs.items()], sequences
-
-
-def choose_size_rate(cfg: Config, checkpoint: Path, val_roots: dict[str, Path], out: Path,
-                     workers: int) -> tuple[float, dict]:
+def choose_size_rate(cfg: Config, checkpoint: Path, val_roots: dict[str, Path], out: Path, workers: int,
+                     checks: list[CacheCheck]) -> tuple[float, dict]:
     """The candidate of SIZE_RATES with the best mean validation success AUC over the benchmarks (each
     benchmark counts once; ties go to the larger rate). Returns it and the sweep, rate -> split -> AUC."""
     sweep: dict[float, dict[str, float]] = {}
@@ -183,7 +121,7 @@ def choose_size_rate(cfg: Config, checkpoint: Path, val_roots: dict[str, Path], 
         sweep[rate] = {}
         for bench, root in val_roots.items():
             d = out / bench / f"size_rate_{rate:g}"
-            run_tracker(with_size_rate(cfg, rate), checkpoint, root, d, workers)
+            checks.append(run_split(with_size_rate(cfg, rate), checkpoint, root, d, workers).check)
             (ev,), _ = score({f"{rate:g}": d}, root)
             sweep[rate][f"{bench}_val"] = 100.0 * ev.summary.success_auc
         sweep[rate]["mean"] = sum(sweep[rate].values()) / len(val_roots)
@@ -191,18 +129,34 @@ def choose_size_rate(cfg: Config, checkpoint: Path, val_roots: dict[str, Path], 
     return best, sweep
 
 
+def _opencv_done(folder: Path, name: str) -> bool:
+    return (folder / f"{name}.txt").is_file() and (folder / f"{name}_time.txt").is_file()
+
+
 def run_opencv_trackers(trackers: tuple[str, ...], roots: dict[str, Path], out: Path,
-                        workers: int) -> dict[str, dict[str, float]]:
-    """Every OpenCV tracker on every split; split -> tracker -> FPS."""
+                        workers: int) -> tuple[dict[str, dict[str, float]], list[CacheCheck]]:
+    """Every OpenCV tracker on every split (split -> tracker -> FPS), each results folder kept only under
+    the same identity (tracker, split, data manifest, OpenCV and package versions)."""
+    import cv2
+
     from .data.datasets import build_dataset
     from .evaluation.baselines import opencv_name, run_opencv
+    from .experiments import data_manifest
 
-    fps = {}
+    fps: dict[str, dict[str, float]] = {}
+    checks = []
     for split, root in roots.items():
         sequences = list(build_dataset("synthetic", root))
-        fps[split] = {opencv_name(t): run_opencv(t, sequences, out / split / opencv_name(t), workers)
-                      for t in trackers}
-    return fps
+        fps[split] = {}
+        for t in trackers:
+            folder = out / split / opencv_name(t)
+            identity = {"version": package_version(), "tracker": t, "opencv": cv2.__version__,
+                        "data_manifest": data_manifest(root), "split": Path(root).name}
+            check = folder_cache(folder, identity, f"{opencv_name(t)} results",
+                                 lambda d, seqs=sequences: all(_opencv_done(d, s.name) for s in seqs))
+            checks.append(check)
+            fps[split][opencv_name(t)] = run_opencv(t, sequences, folder, workers)
+    return fps, checks
 
 
 def evaluate(result_dirs: dict[str, Path], test_root: Path, report: Path, label: str) -> dict:
@@ -342,13 +296,18 @@ def earlier_seconds(report: Path, checkpoint: Path) -> dict[str, float]:
     return earlier.get("seconds", {}) if earlier.get("checkpoint") == str(checkpoint) else {}
 
 
-def _test_split(cfg: Config, chosen: Config, checkpoint: Path, root: Path, results: Path, workers: int) -> None:
+def _test_split(cfg: Config, chosen: Config, checkpoint: Path, root: Path, results: Path,
+                workers: int) -> list[CacheCheck]:
     """The chosen and the paper-inference rows of the spiking tracker on one test split."""
-    run_tracker(chosen, checkpoint, root, results / TINY, workers)
+    checks = [run_split(chosen, checkpoint, root, results / TINY, workers).check]
+    paper = with_size_rate(cfg, 1.0)
     if chosen.tracker.size_update_rate == 1.0:  # the chosen setting is the paper's: one run serves both rows
-        shutil.copytree(results / TINY, results / PAPER_INFERENCE, dirs_exist_ok=True)
+        if (results / PAPER_INFERENCE).exists():
+            shutil.rmtree(results / PAPER_INFERENCE)
+        shutil.copytree(results / TINY, results / PAPER_INFERENCE)
     else:
-        run_tracker(with_size_rate(cfg, 1.0), checkpoint, root, results / PAPER_INFERENCE, workers)
+        checks.append(run_split(paper, checkpoint, root, results / PAPER_INFERENCE, workers).check)
+    return checks
 
 
 def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | None = None,
@@ -365,7 +324,7 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     reused = earlier_seconds(report, output / "train" / "model_final.pt")
     data_dir = data_dir or output / "data"
     t = _step(f"1/5 photo and synthetic benchmarks (train / val / test) -> {data_dir}")
-    data = {b: make_data(data_dir / b, settings, b) for b in BENCHMARKS}
+    data, checks = make_data(data_dir, settings)
     tests = {f"{b}_test": data[b] / "test" for b in BENCHMARKS}
     seconds["data"] = time.perf_counter() - t
     cfg = training_config(config, data, settings)
@@ -375,21 +334,24 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     opencv_job = opencv_pool.submit(run_opencv_trackers, settings.opencv, tests, output / "results", 1)
     t = _step(f"2/5 training {config} ({cfg.train.epochs} epochs x {cfg.data.pairs_per_epoch} pairs) -> "
               f"{output / 'train'}")
-    checkpoint, train_summary = train_tiny(cfg, output / "train")
+    trained = train_model(cfg, output / "train")
+    checkpoint = trained.checkpoint
+    checks.append(trained.check)
     seconds["train"] = time.perf_counter() - t
     t = _step(f"3/5 choosing tracker.size_update_rate among {SIZE_RATES} on the validation splits")
     rate, sweep = choose_size_rate(cfg, checkpoint, {b: data[b] / "val" for b in BENCHMARKS}, output / "val",
-                                   settings.workers)
+                                   settings.workers, checks)
     chosen = with_size_rate(cfg, rate)
     save_config(chosen, report / "chosen_config.yaml")
     seconds["val"] = time.perf_counter() - t
     t = _step("4/5 the test splits: spiking tracker (chosen and paper inference), OpenCV trackers, static box")
     for split, root in tests.items():
-        _test_split(cfg, chosen, checkpoint, root, output / "results" / split, settings.workers)
+        checks += _test_split(cfg, chosen, checkpoint, root, output / "results" / split, settings.workers)
     seconds["test"] = time.perf_counter() - t
     t = time.perf_counter()
-    fps = opencv_job.result()
+    fps, opencv_checks = opencv_job.result()
     opencv_pool.shutdown()
+    checks += opencv_checks
     seconds["opencv"] = time.perf_counter() - t  # what is left of it once training and testing are done
     _step(f"5/5 evaluation, energy report, size bias and annotated video -> {report}")
     metrics, energy_runs = {}, {}
@@ -401,20 +363,21 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
         names = [TINY, PAPER_INFERENCE, *(k for k in fps[split] if k.startswith("opencv_")), STATIC]
         metrics[split] = evaluate({name: results / name for name in names}, root, report / split, split)
         energy_runs[split] = energy(results / TINY, root, report / split)
-    write_text_atomic(report / "metrics.json", json.dumps(metrics, indent=1) + "\n")
+    write_text_atomic(report / "metrics.json", json_text(metrics))
     bias = size_bias(chosen, checkpoint, tests)
     annotated_video(report / "chosen_config.yaml", checkpoint, tests["photo_test"], report)
     seconds["total"] = time.perf_counter() - start
     if reused:
         seconds = {k: reused.get(k, v) for k, v in seconds.items()}
-    n_val = ", ".join(f"{settings.split(b).n_val} x {settings.split(b).val_frames} {b}" for b in BENCHMARKS)
+    n_val = ", ".join(f"{settings.split(b).n_val} x {settings.split(b).val_frames or settings.split(b).test_frames} "
+                      f"{b}" for b in BENCHMARKS)
     info = {"checkpoint": str(checkpoint), "times_reused": bool(reused), "seed": cfg.train.seed,
-            "size_rate": rate, "val_sweep": sweep, "size_bias": bias, "train": train_summary, "seconds": seconds,
-            "n_val": f"validation sequences {n_val}",
+            "size_rate": rate, "val_sweep": sweep, "size_bias": bias, "train": trained.summary, "seconds": seconds,
+            "n_val": f"validation sequences {n_val}", "reuse": {c.path: c.status for c in checks},
             "frames": {f"{b}_test": settings.split(b).test_frames for b in BENCHMARKS}, "batch": cfg.train.batch_size,
             "precision": "fp32" if cfg.train.amp == "off" else f"{cfg.train.amp} autocast",
             "e_mac_pj": cfg.energy.e_mac_pj, "e_ac_pj": cfg.energy.e_ac_pj}
-    write_text_atomic(report / "demo.json", json.dumps(info, indent=1, default=str) + "\n")
+    write_text_atomic(report / "demo.json", json_text(info))
     summary = summary_table(metrics, energy_runs, fps, info)
     write_text_atomic(report / "summary.md", summary + "\n")
     if readme is not None:
@@ -422,7 +385,7 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     print(summary)
     return {"success_auc": {s: m["trackers"][TINY]["success_auc"] for s, m in metrics.items()},
             "csrt_success_auc": {s: m["trackers"].get(BAR_TRACKER, {}).get("success_auc") for s, m in metrics.items()},
-            "size_rate": rate, "val_sweep": sweep, "seconds": seconds, "report": str(report)}
+            "size_rate": rate, "val_sweep": sweep, "seconds": seconds, "report": str(report), "checks": checks}
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

@@ -185,7 +185,8 @@ def results_identity(cfg: Config, checkpoint: Path, root: Path, dataset: str) ->
 
 @dataclass(frozen=True)
 class SyntheticData:
-    """The synthetic benchmark's generation: sequence counts and lengths, and the seed."""
+    """A generated benchmark: its generator ('synthetic', or 'photo' for the real-photo benchmark of
+    :mod:`sbmvtrack.data.photo`), sequence counts and lengths, and the seed."""
 
     n_train: int
     n_val: int
@@ -193,23 +194,44 @@ class SyntheticData:
     train_frames: int
     test_frames: int
     seed: int = 0
+    val_frames: int | None = None  # None: as long as the test sequences
+    generator: str = "synthetic"
+
+
+def _generate(out: Path, spec: SyntheticData, workers: int | None) -> None:
+    from sbmvtrack.data.synthetic import generate_synthetic
+
+    if spec.generator == "photo":
+        from sbmvtrack.data.photo import PHOTO as kind
+    else:
+        from sbmvtrack.data.synthetic.writer import SYNTHETIC as kind
+    val_frames = spec.val_frames or spec.test_frames
+    together = val_frames == spec.test_frames
+    generate_synthetic(out, spec.n_train, spec.n_test, seed=spec.seed, frames=spec.test_frames,
+                       train_frames=spec.train_frames, n_val=spec.n_val if together else 0, workers=workers,
+                       kind=kind)
+    if not together and spec.n_val:  # the writer gives val and test one length: val is written apart
+        apart = out / "val-apart"
+        generate_synthetic(apart, 0, 0, seed=spec.seed, frames=val_frames, n_val=spec.n_val, workers=workers,
+                           kind=kind)
+        shutil.move(apart / "val", out / "val")
+        shutil.rmtree(apart)
 
 
 def synthetic_data(out: Path, spec: SyntheticData, workers: int | None = None) -> tuple[Path, CacheCheck]:
-    """The synthetic benchmark under ``out``, reused when it was generated with the same ``spec``."""
-    from sbmvtrack.data.synthetic import MANIFEST, generate_synthetic
+    """The benchmark ``spec`` under ``out``, reused when it was generated with the same ``spec``."""
+    from sbmvtrack.data.synthetic import MANIFEST
 
     out = Path(out)
-    identity = {"version": package_version(), "generator": "sbmvtrack.data.synthetic", **dataclasses.asdict(spec)}
+    identity = {"version": package_version(), **dataclasses.asdict(spec)}
     id_path = out / IDENTITY
     why = _why_rebuilt(read_identity(id_path), identity, (out / MANIFEST).is_file())
     if why is None:
-        return out, announce(CacheCheck("data", str(out), "reused"))
+        return out, announce(CacheCheck(f"{spec.generator} data", str(out), "reused"))
     id_path.unlink(missing_ok=True)
-    generate_synthetic(out, spec.n_train, spec.n_test, seed=spec.seed, frames=spec.test_frames,
-                       train_frames=spec.train_frames, n_val=spec.n_val, workers=workers)
+    _generate(out, spec, workers)
     write_identity(id_path, identity)
-    return out, announce(CacheCheck("data", str(out), why))
+    return out, announce(CacheCheck(f"{spec.generator} data", str(out), why))
 
 
 @contextmanager

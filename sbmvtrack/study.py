@@ -59,7 +59,6 @@ from .config import (
 )
 from .experiments import (
     CacheCheck,
-    SyntheticData,
     json_cache,
     json_text,
     run_split,
@@ -479,9 +478,7 @@ def full_layer_table(plan: Plan) -> list[dict]:
 
 def study_data(output: Path, settings) -> tuple[Path, CacheCheck]:
     """The synthetic benchmark of the demo's ``settings`` under ``output/data``."""
-    spec = SyntheticData(settings.n_train, settings.n_val, settings.n_test, settings.train_frames,
-                         settings.test_frames)
-    return synthetic_data(output / "data", spec)
+    return synthetic_data(output / "data", settings.synthetic)
 
 
 def run_study(folder: Path, output: Path, seeds: int, jobs: int = 1, only: list[str] | None = None,

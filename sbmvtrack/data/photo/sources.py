@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import importlib.util
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import cv2
@@ -74,7 +74,7 @@ def photo_path(photo: Photo) -> Path:
     return path
 
 
-@lru_cache(maxsize=None)
+@cache
 def load_photo(photo: Photo) -> np.ndarray:
     """The photo as an HxWx3 uint8 BGR array (read-only; callers copy what they change)."""
     path = photo_path(photo)
