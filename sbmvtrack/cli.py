@@ -186,13 +186,22 @@ def _add_energy(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_track(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("track", help="track one target in a video file or a folder of frames")
-    p.add_argument("source")
+    p = sub.add_parser("track", help="track one target in a video, a folder of frames, a camera or a stream")
+    p.add_argument("source", help="video file, frame folder, camera index (0), device (/dev/video0), "
+                                  "rtsp:// or http(s):// URL, or GStreamer pipeline")
     p.add_argument("--init", required=True, help="x,y,w,h of the target in the first frame")
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--config", default=None, help="config (default: the one stored in the checkpoint)")
     p.add_argument("--out", default=None, help="annotated video (.mp4)")
-    p.add_argument("--results", default=None, help="boxes, one x,y,w,h line per frame")
+    p.add_argument("--results", default=None,
+                   help="one line per frame: x,y,w,h text, or JSON lines for a .jsonl name or '-' (stdout)")
+    p.add_argument("--max-frames", type=positive_int, default=None, help="stop after this many frames")
+    p.add_argument("--frame-policy", default="auto", choices=["auto", "latest", "all"],
+                   help="live sources: 'latest' (default) tracks the newest frame and drops the ones the "
+                        "tracker had no time for; 'all' reads every frame in turn (files always do)")
+    p.add_argument("--capture-backend", default="auto", choices=["auto", "v4l2", "ffmpeg", "gstreamer"],
+                   help="OpenCV capture backend of a live source (default: OpenCV's choice for cameras, "
+                        "FFMPEG for URLs, GSTREAMER for pipelines)")
     p.add_argument("--threads", type=positive_int, default=None,
                    help="torch CPU threads (default: the cores it may use)")
     p.add_argument("--fps", type=positive_float, default=None,

@@ -28,7 +28,7 @@ _COMMANDS = {"profile", "export", "demo", "study", "cli"}
 # node -> the nodes it may import. A node missing here fails the test: a new module gets its place.
 # Inside the foundation and inside the model level the order is left to the cycle check.
 ALLOWED: dict[str, set[str]] = {
-    "sbmvtrack": set(),  # the package's __init__: the version only
+    "sbmvtrack": {"tracking"},  # the package's __init__: the public API, loaded lazily from tracking
     # foundation: imported by everything, imports none of the packages
     **{name: _FOUNDATION - {name} for name in _FOUNDATION},
     # model level: the network, and what reads it without training it; models imports none of the others

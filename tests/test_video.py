@@ -9,6 +9,7 @@ from sbmvtrack.cli import main
 from sbmvtrack.config import load_config
 from sbmvtrack.energy import estimate_energy
 from sbmvtrack.evaluation.results import read_boxes
+from sbmvtrack.tracking.api import Tracker
 from sbmvtrack.tracking.online import OnlineTracker
 from sbmvtrack.tracking.video import annotate, open_source, track_source
 from sbmvtrack.training.checkpoint import save_inference_model
@@ -109,7 +110,8 @@ def test_per_frame_energy_comes_from_that_frames_rates(setup):
     _, _, frames, _, cfg, model = setup
     table = layer_table(model)
     args = (cfg.energy.e_mac_pj, cfg.energy.e_ac_pj, cfg.model.neuron_levels, cfg.model.timesteps)
-    result = track_source(OnlineTracker(model, cfg.tracker, cfg.model), open_source(frames), INIT, table, args)
+    tracker = Tracker(OnlineTracker(model, cfg.tracker, cfg.model))
+    result = track_source(tracker, open_source(frames), INIT, table, args)
     assert result.energy_mj[0] == 0.0 and np.isnan(result.scores[0])  # the init frame has no forward pass
     replay = OnlineTracker(model, cfg.tracker, cfg.model)
     source = [cv2.cvtColor(_frame(i), cv2.COLOR_BGR2RGB) for i in range(N)]
@@ -127,7 +129,9 @@ def test_per_frame_energy_comes_from_that_frames_rates(setup):
 
 def test_annotation_draws_the_box_and_label():
     frame = np.zeros((H, W, 3), np.uint8)
+    frame[110, 150] = (255, 0, 0)  # BGR blue: the frame is drawn on as it is, no colour swap
     image = annotate(frame, np.array([60.0, 70.0, 30.0, 20.0]), "#3  score 0.91  1.234 mJ")
+    assert tuple(image[110, 150]) == (255, 0, 0) and not frame[80, 60].any()  # a copy: the input is untouched
     assert tuple(image[80, 60]) == (0, 255, 0)  # left edge of the box, BGR green
     assert tuple(image[80, 75]) == (0, 0, 0)  # inside the box stays untouched
     assert image[:12, :40].max() > 200  # white (anti-aliased) label text at the top-left

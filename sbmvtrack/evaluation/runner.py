@@ -75,7 +75,7 @@ from sbmvtrack.evaluation.results import (
 from sbmvtrack.fileio import remove_stale_temp_files
 from sbmvtrack.lifetime import init_pool_worker
 from sbmvtrack.runtime import available_cores, cores_shared_with, init_worker, resolve_auto_device
-from sbmvtrack.tracking.online import OnlineTracker
+from sbmvtrack.tracking.api import Tracker
 
 RUN_FORMAT = "sbmvtrack-test"
 # Keys of run_info.json that must agree for a resumed run to reuse a folder.
@@ -113,9 +113,10 @@ class RunSpec:
 
 
 
-def track_sequence(tracker: OnlineTracker, seq: Sequence, on_frame: FrameHook | None = None,
+def track_sequence(tracker: Tracker, seq: Sequence, on_frame: FrameHook | None = None,
                    load: Callable[[str], np.ndarray] = read_image_rgb) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Run one sequence; returns boxes (N, 4), per-frame seconds (N,) and the rates record."""
+    """Run one sequence (``tracker`` reads RGB frames, as ``load`` gives them); returns boxes (N, 4),
+    per-frame seconds (N,) and the rates record."""
     init_box = seq.boxes[0]
     if not (np.isfinite(init_box).all() and init_box[2] > 0 and init_box[3] > 0):
         raise RunnerError(f"sequence '{seq.name}': the first frame's GT box {init_box.tolist()} is not a "
@@ -130,7 +131,7 @@ def track_sequence(tracker: OnlineTracker, seq: Sequence, on_frame: FrameHook | 
             tracker.init(frame, init_box)
             boxes[0] = init_box
         else:
-            boxes[i], _ = tracker.track(frame)
+            boxes[i] = tracker.update(frame).box
         times[i] = time.perf_counter() - start
         if i > 0 and tracker.last_rate_vector is not None:
             frame_rates = tracker.last_rate_vector
@@ -153,17 +154,14 @@ def write_sequence(out_dir: str | Path, name: str, boxes: np.ndarray, times: np.
     write_boxes(box_path, boxes, int_boxes)
 
 
-def _load(spec: RunSpec) -> tuple[OnlineTracker, Config]:
-    from sbmvtrack.checkpoint import load_inference_model
-
+def _load(spec: RunSpec) -> tuple[Tracker, Config]:
     if spec.threads:
         torch.set_num_threads(min(spec.threads, available_cores()))
     cfg = from_dict(Config, spec.config, f"{spec.out_dir}/{RUN_INFO} (config)")
-    model, cfg = load_inference_model(spec.checkpoint, cfg, map_location=spec.device)
-    from sbmvtrack.tracking.backends import build_backend
-
-    backend = build_backend(model, spec.backend, spec.precision)
-    return OnlineTracker(backend, cfg.tracker, cfg.model, device=spec.device), cfg
+    # the benchmark's frames are read as RGB (read_image_rgb); the tracker is the Python API's
+    tracker = Tracker.from_checkpoint(spec.checkpoint, spec.backend, color="rgb", device=spec.device,
+                                      precision=spec.precision, config=cfg, record_rates=True)
+    return tracker, tracker.config
 
 
 def run_sequences(spec: RunSpec, names: list[str], on_frame: FrameHook | None = None,
@@ -183,10 +181,10 @@ def run_sequences(spec: RunSpec, names: list[str], on_frame: FrameHook | None = 
 
 # What a pool worker loaded for its run: (spec, tracker, dataset), so that its every sequence reuses
 # one model (a process-local cache; each worker process has its own).
-_LOADED: tuple[RunSpec, OnlineTracker, object] | None = None
+_LOADED: tuple[RunSpec, Tracker, object] | None = None
 
 
-def _worker_state(spec: RunSpec) -> tuple[OnlineTracker, object]:
+def _worker_state(spec: RunSpec) -> tuple[Tracker, object]:
     global _LOADED
     if _LOADED is None or _LOADED[0] != spec:
         from sbmvtrack.data.datasets import build_dataset

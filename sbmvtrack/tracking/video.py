@@ -1,56 +1,80 @@
-"""`sbmvtrack track SOURCE --init x,y,w,h --checkpoint CKPT`: one target in a user's video or frame folder.
+"""`sbmvtrack track SOURCE --init x,y,w,h --checkpoint CKPT`: one target in a video, a frame folder, a
+camera or a stream.
 
 - **SOURCE** is a video file (anything ``cv2.VideoCapture`` decodes) or a folder of images
-  (.jpg/.jpeg/.png/.bmp), sorted numerically ('2.jpg' before '10.jpg'). Frames are streamed, never
-  all held in memory.
+  (.jpg/.jpeg/.png/.bmp), sorted numerically ('2.jpg' before '10.jpg'); or a live source: a camera
+  index (``0``), a device path (``/dev/video0``), an ``rtsp://`` / ``http(s)://`` (and rtmp, udp,
+  tcp, srt) URL, or a GStreamer pipeline string (see :mod:`sbmvtrack.tracking.sources`). Frames are
+  streamed, never all held in memory. Files keep every frame. Live sources default to the *latest*
+  frame policy (``--frame-policy latest``: a reader thread keeps only the newest frame, the others are
+  dropped and counted, so latency stays bounded when the tracker is slower than the camera);
+  ``--frame-policy all`` reads them in turn instead. ``--capture-backend`` picks OpenCV's capture
+  backend (default: OpenCV's choice; FFMPEG for URLs, GSTREAMER for pipelines).
 - **--init** is the target's box in the first frame, in pixels (0-based top-left corner, w, h > 0);
-  it must lie inside the frame. The tracker is :class:`sbmvtrack.tracking.online.OnlineTracker`.
-- **--results** gets one ``x,y,w,h`` line per frame (the first is the init box). Lines are appended
-  to ``<results>.partial`` as frames are tracked and the file is renamed onto ``<results>`` when the
-  source is done, so a stopped or failed run keeps every box tracked so far in the ``.partial`` file
-  (and never leaves a short file under the final name). Without it the boxes go to stdout, a line
-  per frame as it is tracked.
+  it must lie inside the frame. On a live source it applies to the first frame read after the model
+  is loaded. The tracker is :class:`sbmvtrack.tracking.api.Tracker`, the class of the Python API.
+- **--results** gets one line per frame (the first is the init box): ``x,y,w,h`` text, or with a
+  ``.jsonl`` / ``.ndjson`` name (or ``-`` for stdout) one JSON object per frame::
+
+      {"frame": 12, "time": 1766071234.125, "box": [x, y, w, h], "score": 0.83, "ok": true,
+       "latency_ms": 41.2, "dropped": 3}
+
+  ``frame`` is the source's frame number (gaps are dropped frames), ``time`` the capture timestamp
+  (Unix seconds, when the frame was read), ``latency_ms`` capture to box, ``dropped`` the frames
+  dropped so far; ``score`` is null on the init frame and on an unreadable folder frame, ``ok`` is
+  ``score >= Tracker.threshold``. Lines are flushed one by one into ``<results>.partial``, which is
+  renamed onto ``<results>`` when the run ends (the source ends, ``--max-frames`` is reached, or a
+  first Ctrl-C / SIGTERM stops it), so a crashed or killed run keeps every line written so far in the
+  ``.partial`` file and never leaves a short file under the final name. Without ``--results`` the
+  boxes go to stdout as ``x,y,w,h`` lines.
 - **--out** gets an annotated video (mp4v; MJPG for .avi): the box, the windowed peak score and the
   frame's estimated energy, from that frame's firing rates through
   :func:`sbmvtrack.energy.estimate_energy`. The first frame only builds the templates (a crop, no
   forward pass), so it shows the init box and no energy. The video is written to a temp file and
-  renamed when complete.
+  renamed when complete (also after a Ctrl-C / SIGTERM stop, so it is playable).
+- **Stopping.** The first SIGINT or SIGTERM ends the run after the current frame; results and video are
+  finished as at the end of the source, and the exit status is 0. A second one interrupts at once (exit
+  130, the ``.partial`` file is kept). At the end the FPS, the latency p50 / p95 / max and the number of
+  dropped frames are printed.
 
 Bad input fails before the model is loaded, with exit code 2 and a message naming the source,
-the file, or the box: a missing or undecodable source, an empty folder, an unreadable first frame,
-a malformed or out-of-frame init box, an output path that cannot be written, a device that is not
-there. A frame whose size differs from the first stops the run naming the frame. In a frame folder a
-later frame that is truncated or cannot be decoded is skipped with a warning naming it (its box
-repeats the previous one, so the results keep one line per file), and a gap in the frame numbers
-(``1.jpg 2.jpg 4.jpg``) is reported before tracking starts.
+the file, or the box: a missing or undecodable source, a camera or URL that cannot be opened (with
+the capture backend), an empty folder, an unreadable first frame, a malformed or out-of-frame init
+box, an output path that cannot be written, a device that is not there. A frame whose size differs
+from the first stops the run naming the frame. In a frame folder a later frame that is truncated or
+cannot be decoded is skipped with a warning naming it (its box repeats the previous one, so the results
+keep one line per file), and a gap in the frame numbers (``1.jpg 2.jpg 4.jpg``) is reported before
+tracking starts.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
+import math
 import os
+import signal
 import sys
 import tempfile
+import threading
 import time
-import warnings
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from sbmvtrack.config import load_config
-from sbmvtrack.data.datasets.textfiles import format_boxes, frame_number, list_images
-from sbmvtrack.data.images import decode_bgr
+from sbmvtrack.data.datasets.textfiles import format_boxes
 from sbmvtrack.fileio import default_file_mode
 from sbmvtrack.runtime import apply_policy
+from sbmvtrack.tracking.sources import DEFAULT_FPS, FileSource, Frame, LiveSource, TrackSourceError, open_source
 
-DEFAULT_FPS = 30.0
-
-
-class TrackSourceError(ValueError):
-    """The source, a frame or the init box is unusable; the message names which and why."""
+__all__ = ["DEFAULT_FPS", "TrackSourceError", "annotate", "cmd_track", "open_source", "track_source"]
+JSONL_SUFFIXES = (".jsonl", ".ndjson")
+STDOUT = "-"
 
 
 def parse_box(text: str) -> np.ndarray:
@@ -77,96 +101,13 @@ def check_init_box(box: np.ndarray, width: int, height: int) -> None:
 
 
 # ----------------------------------------------------------------------------------------------
-# Sources
-# ----------------------------------------------------------------------------------------------
-
-
-@dataclass
-class FrameSource:
-    """RGB uint8 frames of a video file or an image folder, read one at a time."""
-
-    path: Path
-    fps: float
-    frames: list[str] = field(default_factory=list)  # image files (folder sources only)
-
-    def __iter__(self) -> Iterator[np.ndarray | None]:
-        """RGB frames; None for a folder frame that is truncated or cannot be decoded (with a warning)."""
-        return self._folder() if self.path.is_dir() else self._video()
-
-    def _folder(self) -> Iterator[np.ndarray | None]:
-        for i, name in enumerate(self.frames):
-            image, why = decode_bgr(name)
-            if image is None:
-                if i == 0:
-                    raise TrackSourceError(f"cannot read frame image ({why}): {name}; the first frame is needed "
-                                           "to start")
-                warnings.warn(f"skipping frame {name} ({why}); its box repeats the previous one", stacklevel=2)
-                yield None
-                continue
-            yield cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-
-    def _video(self) -> Iterator[np.ndarray]:
-        cap = cv2.VideoCapture(str(self.path))
-        try:
-            if not cap.isOpened():
-                raise TrackSourceError(f"cannot open video: {self.path}")
-            announced, read = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 0
-            while True:
-                ok, image = cap.read()
-                if not ok:
-                    break
-                read += 1
-                yield cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-            if announced > read + 1:  # containers may count one frame more than they hold
-                warnings.warn(f"{self.path}: decoded {read} frames of the {announced} the file announces (a "
-                              "truncated or damaged video?)", stacklevel=2)
-        finally:
-            cap.release()
-
-
-def _warn_numbering_gaps(folder: Path, frames: list[str]) -> None:
-    """A frame missing from a numbered folder shifts nothing (boxes follow the files), but say so."""
-    numbers = [frame_number(f) for f in frames]
-    if None in numbers or len(set(numbers)) != len(numbers):
-        return  # not one number per frame: nothing to compare
-    missing = sorted(set(range(min(numbers), max(numbers) + 1)) - set(numbers))
-    if missing:
-        shown = ", ".join(str(n) for n in missing[:5]) + (", ..." if len(missing) > 5 else "")
-        warnings.warn(f"{folder}: {len(missing)} frame number(s) missing between {min(numbers)} and "
-                      f"{max(numbers)} ({shown}); tracking the {len(frames)} frames present, one box each",
-                      stacklevel=3)
-
-
-def open_source(source: str | os.PathLike) -> FrameSource:
-    """Check that ``source`` exists and holds at least one decodable frame."""
-    path = Path(source)
-    if not path.exists():
-        raise TrackSourceError(f"source not found: {path}")
-    if path.is_dir():
-        frames = list_images(path)
-        if not frames:
-            raise TrackSourceError(f"{path}: no .jpg/.jpeg/.png/.bmp frames in this folder")
-        _warn_numbering_gaps(path, frames)
-        return FrameSource(path, DEFAULT_FPS, frames)
-    cap = cv2.VideoCapture(str(path))
-    try:
-        ok = cap.isOpened() and cap.read()[0]
-        fps = float(cap.get(cv2.CAP_PROP_FPS)) if ok else 0.0
-    finally:
-        cap.release()
-    if not ok:
-        raise TrackSourceError(f"cannot read a frame from {path}: not a video file OpenCV can decode")
-    return FrameSource(path, fps if np.isfinite(fps) and fps > 0 else DEFAULT_FPS)
-
-
-# ----------------------------------------------------------------------------------------------
 # Annotated video
 # ----------------------------------------------------------------------------------------------
 
 
-def annotate(frame_rgb: np.ndarray, box: np.ndarray, label: str) -> np.ndarray:
+def annotate(frame_bgr: np.ndarray, box: np.ndarray, label: str) -> np.ndarray:
     """BGR copy of the frame with the box and a label strip at the top-left."""
-    image = cv2.cvtColor(frame_rgb, cv2.COLOR_RGB2BGR)
+    image = frame_bgr.copy()
     scale = max(0.4, image.shape[0] / 720.0)
     (tw, th), base = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
     cv2.rectangle(image, (0, 0), (tw + 8, th + base + 8), (0, 0, 0), -1)
@@ -198,7 +139,7 @@ class VideoSink:
         self.writer.write(image_bgr)
 
     def commit(self) -> None:
-        self.writer.release()
+        self.writer.release()  # writes the container's index: the file is playable from here on
         os.replace(self.tmp, self.path)
 
     def discard(self) -> None:
@@ -208,12 +149,42 @@ class VideoSink:
             os.unlink(self.tmp)
 
 
+# ----------------------------------------------------------------------------------------------
+# Results
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FrameRecord:
+    """What ``--results`` records of one frame (see the module docstring)."""
+
+    frame: int
+    time: float
+    box: np.ndarray
+    score: float
+    ok: bool
+    latency_ms: float
+    dropped: int
+
+    def json_line(self) -> str:
+        def finite(v: float) -> float | None:
+            return float(v) if math.isfinite(v) else None
+
+        return json.dumps({"frame": self.frame, "time": round(self.time, 6),
+                           "box": [round(float(v), 4) for v in self.box], "score": finite(self.score),
+                           "ok": self.ok, "latency_ms": finite(round(self.latency_ms, 3)),
+                           "dropped": self.dropped}) + "\n"
+
+
 class BoxStream:
-    """Boxes written as they are tracked: to stdout, or appended to ``<path>.partial`` (flushed every
-    frame) and renamed onto ``path`` by ``commit()``."""
+    """Records written as they are tracked: to stdout, or appended to ``<path>.partial`` (flushed every
+    frame) and renamed onto ``path`` by ``commit()``. JSON lines for a .jsonl / .ndjson path or for
+    ``-`` (stdout), ``x,y,w,h`` text otherwise."""
 
     def __init__(self, path: str | os.PathLike | None) -> None:
-        self.path = Path(path) if path else None
+        to_stdout = path is None or os.fspath(path) == STDOUT
+        self.jsonl = path is not None and (to_stdout or Path(path).suffix.lower() in JSONL_SUFFIXES)
+        self.path = None if to_stdout else Path(path)
         self.partial = self.path.with_name(self.path.name + ".partial") if self.path else None
         self.count = 0
         self.file = None
@@ -221,8 +192,9 @@ class BoxStream:
             self.partial.parent.mkdir(parents=True, exist_ok=True)
             self.file = open(self.partial, "w", encoding="utf-8")  # closed by commit() or close()
 
-    def write(self, box: np.ndarray) -> None:
-        line = format_boxes(np.asarray(box, dtype=np.float64).reshape(1, 4))
+    def write(self, record: FrameRecord) -> None:
+        line = record.json_line() if self.jsonl else format_boxes(
+            np.asarray(record.box, dtype=np.float64).reshape(1, 4))
         if self.file is None:
             sys.stdout.write(line)
             sys.stdout.flush()
@@ -267,100 +239,185 @@ class TrackResult:
     boxes: np.ndarray  # (N, 4) x, y, w, h
     scores: np.ndarray  # (N,) windowed peak; NaN on the init frame
     energy_mj: np.ndarray  # (N,) estimated energy of the frame's forward pass; 0 on the init frame
-    seconds: float  # time spent in init + track (decoding and drawing excluded)
+    seconds: float  # time spent in init + update (decoding, waiting and drawing excluded)
+    latency_ms: np.ndarray  # (N,) capture to box; NaN for an unreadable folder frame
+    wall_s: float = 0.0  # first frame read to last frame done
+    dropped: int = 0  # frames a live source dropped (latest-frame policy)
+    stopped_by: str | None = None  # "SIGINT" / "SIGTERM" when a signal ended the run
 
 
-def track_source(tracker, source: FrameSource, init_box: np.ndarray, table, energy_args: tuple,
-                 sink: VideoSink | None = None, stream: BoxStream | None = None) -> TrackResult:
-    """Run ``tracker`` over every frame of ``source``; draws each frame into ``sink`` and writes each box
-    to ``stream`` when given. A frame the source could not decode (None) keeps the previous box."""
+@dataclass
+class _Run:
+    """The loop's per-frame lists and state."""
+
+    boxes: list
+    scores: list
+    energies: list
+    latencies: list
+    spent: float = 0.0
+    size: tuple[int, int] | None = None
+    shown: np.ndarray | None = None
+
+
+def _check_size(run: _Run, frame: Frame, source, init_box: np.ndarray) -> None:
+    size = frame.image.shape[1], frame.image.shape[0]
+    if run.size is None:
+        run.size = size
+        check_init_box(init_box, *size)
+    elif size != run.size:
+        raise TrackSourceError(f"{source.where(frame.index)}: frame is {size[0]}x{size[1]}, the first frame is "
+                               f"{run.size[0]}x{run.size[1]}")
+
+
+def _step(tracker, run: _Run, frame: Frame, first: bool, init_box: np.ndarray, energy) -> tuple:
+    """Track one decodable frame: (box, score, ok, latency ms, mJ)."""
+    start = time.perf_counter()
+    if first:
+        tracker.init(frame.image, init_box)
+        box, score, ok = np.asarray(init_box, dtype=np.float64), float("nan"), True
+    else:
+        result = tracker.update(frame.image)
+        box, score, ok = np.asarray(result.box), result.score, result.ok
+    done = time.perf_counter()
+    run.spent += done - start
+    # Backends other than eager record no firing rates, so no energy (NaN).
+    mj = 0.0 if first else (energy(tracker.last_rates) if tracker.last_rates else np.nan)
+    return box, score, ok, (done - frame.read_time) * 1e3, mj
+
+
+def _label(i: int, frame: Frame, score: float, mj: float) -> str:
+    if i == 0:
+        return f"#{frame.index} init"
+    if frame.image is None:
+        return f"#{frame.index}  unreadable frame, box held"
+    return f"#{frame.index}  score {score:.2f}  {mj:.3f} mJ"
+
+
+def track_source(tracker, source: FileSource | LiveSource, init_box: np.ndarray, table, energy_args: tuple,
+                 sink: VideoSink | None = None, stream: BoxStream | None = None,
+                 stop: threading.Event | None = None, max_frames: int | None = None) -> TrackResult:
+    """Run ``tracker`` (a :class:`sbmvtrack.tracking.api.Tracker`) over ``source`` until it ends, ``stop``
+    is set or ``max_frames`` frames are done; draws each frame into ``sink`` and writes each frame's record
+    to ``stream`` when given. A frame the source could not decode (image None) keeps the previous box."""
     from sbmvtrack.energy import estimate_energy
 
-    boxes, scores, energies, spent, size, shown = [], [], [], 0.0, None, None
-    for i, frame in enumerate(source):
-        if frame is None:  # skipped with a warning by the source
-            box, score, mj = boxes[-1], float("nan"), 0.0
+    def energy(rates: dict) -> float:
+        return estimate_energy(table, rates, *energy_args).energy_mj
+
+    run, began = _Run([], [], [], []), None
+    for i, frame in enumerate(source.read(stop)):
+        began = frame.read_time if began is None else began
+        if frame.image is None:  # skipped with a warning by the source
+            box, score, ok, latency, mj = run.boxes[-1], float("nan"), False, float("nan"), 0.0
         else:
-            if size is None:
-                size = frame.shape[1], frame.shape[0]
-                check_init_box(init_box, *size)
-            elif (frame.shape[1], frame.shape[0]) != size:
-                where = source.frames[i] if source.frames else f"{source.path} frame {i}"
-                raise TrackSourceError(f"{where}: frame is {frame.shape[1]}x{frame.shape[0]}, the first frame is "
-                                       f"{size[0]}x{size[1]}")
-            start = time.perf_counter()
-            if i == 0:
-                tracker.init(frame, init_box)
-                box, score, mj = np.asarray(init_box, dtype=np.float64), float("nan"), 0.0
-            else:
-                box, score = tracker.track(frame)
-                # Backends other than eager record no firing rates, so no energy (NaN).
-                mj = (estimate_energy(table, tracker.last_rates, *energy_args).energy_mj if tracker.last_rates
-                      else np.nan)
-            spent += time.perf_counter() - start
-            shown = frame
-        boxes.append(box)
-        scores.append(score)
-        energies.append(mj)
+            _check_size(run, frame, source, init_box)
+            box, score, ok, latency, mj = _step(tracker, run, frame, i == 0, init_box, energy)
+            run.shown = frame.image
+        for values, v in ((run.boxes, box), (run.scores, score), (run.energies, mj), (run.latencies, latency)):
+            values.append(v)
         if stream is not None:
-            stream.write(box)
+            stream.write(FrameRecord(frame.index, frame.wall_time, box, score, ok, latency, source.dropped))
         if sink is not None:
-            label = (f"#{i} init" if i == 0 else f"#{i}  unreadable frame, box held" if frame is None
-                     else f"#{i}  score {score:.2f}  {mj:.3f} mJ")
-            sink.write(annotate(shown, box, label))
-    if not boxes:
-        raise TrackSourceError(f"{source.path}: no frames could be read")
-    return TrackResult(np.asarray(boxes), np.asarray(scores), np.asarray(energies), spent)
+            sink.write(annotate(run.shown, box, _label(i, frame, score, mj)))
+        if max_frames is not None and i + 1 >= max_frames:
+            break
+    if not run.boxes:
+        raise TrackSourceError(f"{source.name}: no frames could be read")
+    wall = time.perf_counter() - began
+    return TrackResult(np.asarray(run.boxes), np.asarray(run.scores), np.asarray(run.energies), run.spent,
+                       np.asarray(run.latencies, dtype=np.float64), wall, source.dropped,
+                       getattr(stop, "signal_name", None))
 
 
-def _first_frame_size(source: FrameSource) -> tuple[int, int]:
-    frames = iter(source)
+class StopFlag(threading.Event):
+    """Set by the first SIGINT / SIGTERM; ``signal_name`` says which."""
+
+    signal_name: str | None = None
+
+
+@contextlib.contextmanager
+def stop_on_signals(signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)) -> Iterator[StopFlag]:
+    """The first of ``signals`` sets the flag (the run ends after the current frame) and puts the previous
+    handlers back, so that a second one acts at once. Outside the main thread no handler can be set."""
+    stop = StopFlag()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    previous = {s: signal.getsignal(s) for s in signals}
+
+    def handler(signum: int, _frame) -> None:
+        stop.signal_name = signal.Signals(signum).name
+        stop.set()
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+    for s in signals:
+        signal.signal(s, handler)
     try:
-        frame = next(frames)  # a folder's unreadable first frame raises; it is never None
-    except StopIteration as err:
-        raise TrackSourceError(f"{source.path}: no frames could be read") from err
+        yield stop
     finally:
-        frames.close()  # releases the video capture now
-    return frame.shape[1], frame.shape[0]
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
-def _resolve_device(name: str) -> str:
-    import torch  # only now: the thread policy is set before torch loads (sbmvtrack.runtime)
+def _check_outputs(args: argparse.Namespace) -> None:
+    from sbmvtrack.preflight import PreflightError, check_output_file
 
-    return ("cuda" if torch.cuda.is_available() else "cpu") if name == "auto" else name
-
-
-def cmd_track(args: argparse.Namespace) -> int:
-    from sbmvtrack.accounting import layer_table
-    from sbmvtrack.checkpoint import load_inference_model
-    from sbmvtrack.preflight import PreflightError, check_device, check_output_file
-    from sbmvtrack.tracking.backends import build_backend
-    from sbmvtrack.tracking.online import OnlineTracker
-
-    device = _resolve_device(check_device(getattr(args, "device", "cpu")))
-    outputs = [(p, o) for p, o in ((args.results, "--results"), (args.out, "--out")) if p]
+    results = None if args.results in (None, STDOUT) else args.results
+    outputs = [(p, o) for p, o in ((results, "--results"), (args.out, "--out")) if p]
     for path, option in outputs:
         check_output_file(path, option)
     if len({Path(p).resolve() for p, _ in outputs}) < len(outputs):
         raise PreflightError(f"--results and --out name the same file: {args.results}")
-    init_box = parse_box(args.init)
-    source = open_source(args.source)
-    size = _first_frame_size(source)
-    check_init_box(init_box, *size)  # fail before the (slow) model load
+
+
+def _build_tracker(args: argparse.Namespace, device: str):
+    from sbmvtrack.tracking.api import Tracker
+
     if getattr(args, "thread_policy", None) is None:  # not called through the CLI entry
         apply_policy(args.threads)
     cfg = load_config(args.config) if args.config else None
-    model, cfg = load_inference_model(args.checkpoint, cfg, map_location=device)
-    backend = build_backend(model, getattr(args, "backend", "eager"), getattr(args, "precision", "fp32"))
+    tracker = Tracker.from_checkpoint(args.checkpoint, getattr(args, "backend", "eager"), device=device,
+                                      precision=getattr(args, "precision", "fp32"), config=cfg, record_rates=True)
+    backend = tracker.online.model
     if backend.name != "eager":
         print(f"backend {backend.name} ({backend.precision}) built in {backend.setup_s:.1f} s (compile / export; "
               "not in the FPS below)", file=sys.stderr)
-    tracker = OnlineTracker(backend, cfg.tracker, cfg.model, device=device, record_rates=True)
+    return tracker
+
+
+def cmd_track(args: argparse.Namespace) -> int:
+    from sbmvtrack.preflight import check_device
+    from sbmvtrack.tracking.api import resolve_device
+
+    device = resolve_device(check_device(getattr(args, "device", "cpu")))
+    _check_outputs(args)
+    init_box = parse_box(args.init)
+    source = open_source(args.source, getattr(args, "frame_policy", "auto"), getattr(args, "capture_backend", "auto"))
+    try:
+        size = source.first_size()
+        check_init_box(init_box, *size)  # fail before the (slow) model load
+        tracker = _build_tracker(args, device)
+        result = _track_to_outputs(args, tracker, source, init_box, size)
+    finally:
+        if isinstance(source, LiveSource):
+            source.close()
+    _summary(args, source, result, size)
+    return 0
+
+
+def _track_to_outputs(args: argparse.Namespace, tracker, source, init_box: np.ndarray,
+                      size: tuple[int, int]) -> TrackResult:
+    from sbmvtrack.accounting import layer_table
+
+    cfg = tracker.config
     energy_args = (cfg.energy.e_mac_pj, cfg.energy.e_ac_pj, cfg.model.neuron_levels, cfg.model.timesteps)
     sink = VideoSink(args.out, args.fps or source.fps, size) if args.out else None
     stream = BoxStream(args.results)
     try:
-        result = track_source(tracker, source, init_box, layer_table(model), energy_args, sink, stream)
+        with stop_on_signals() as stop:
+            result = track_source(tracker, source, init_box, layer_table(tracker.network), energy_args, sink,
+                                  stream, stop, getattr(args, "max_frames", None))
         stream.commit()
         if sink is not None:
             sink.commit()
@@ -373,15 +430,29 @@ def cmd_track(args: argparse.Namespace) -> int:
     finally:
         if sink is not None:
             sink.discard()
-    _summary(args, result, size)
-    return 0
+    return result
 
 
-def _summary(args: argparse.Namespace, result: TrackResult, size: tuple[int, int]) -> None:
+def latency_summary(latency_ms: np.ndarray) -> str:
+    """'latency p50 A ms, p95 B ms, max C ms' over the tracked frames (the init frame excluded)."""
+    tracked = latency_ms[1:][np.isfinite(latency_ms[1:])]
+    if not len(tracked):
+        return "no tracked frame to time"
+    p50, p95 = np.percentile(tracked, [50, 95])
+    return f"latency p50 {p50:.1f} ms, p95 {p95:.1f} ms, max {tracked.max():.1f} ms (capture to box)"
+
+
+def _summary(args: argparse.Namespace, source, result: TrackResult, size: tuple[int, int]) -> None:
     n = len(result.boxes)
     # frames skipped as unreadable have no pass; backends other than eager record no rates (NaN)
     tracked = result.energy_mj[1:][np.isfinite(result.scores[1:])]
     energy = f", mean {tracked.mean():.3f} mJ/frame (estimated)" if len(tracked) and np.isfinite(tracked).all() else ""
-    wrote = [p for p in (args.results, args.out) if p]
-    print(f"tracked {n} frames ({size[0]}x{size[1]}) of {args.source} at {n / max(result.seconds, 1e-9):.1f} FPS"
-          f"{energy}" + (f"; wrote {', '.join(wrote)}" if wrote else ""), file=sys.stderr)
+    wrote = [p for p in (args.results, args.out) if p and p != STDOUT]
+    stopped = f"stopped by {result.stopped_by}; " if result.stopped_by else ""
+    print(f"{stopped}tracked {n} frames ({size[0]}x{size[1]}) of {source.name} at "
+          f"{n / max(result.seconds, 1e-9):.1f} FPS{energy}" + (f"; wrote {', '.join(wrote)}" if wrote else ""),
+          file=sys.stderr)
+    dropped = (f"{result.dropped} frames dropped (latest-frame policy)" if getattr(source, "policy", "") == "latest"
+               else "every frame read in turn, none dropped")
+    print(f"{n / max(result.wall_s, 1e-9):.1f} FPS wall clock; {latency_summary(result.latency_ms)}; {dropped}",
+          file=sys.stderr)
