@@ -194,8 +194,9 @@ def _backend_label(kind: str, api: int) -> str:
     registry = cv2.videoio_registry
     if api != cv2.CAP_ANY:
         name = registry.getBackendName(api)
-        return f"capture backend {name}" + ("" if registry.hasBackend(api) else " (not in this OpenCV build)")
-    listed = registry.getCameraBackends() if kind in ("camera", "device") else registry.getStreamBackends()
+        return f"capture backend {name}" + ("" if registry.hasBackend(api) else ", which this OpenCV build lacks")
+    # an index opens through the camera backends, a device path (a name) through the stream ones
+    listed = registry.getCameraBackends() if kind == "camera" else registry.getStreamBackends()
     tried = [registry.getBackendName(b) for b in listed if registry.hasBackend(b)]
     return f"capture backends tried: {', '.join(tried) or 'none available'}"
 

@@ -241,6 +241,7 @@ class TrackResult:
     energy_mj: np.ndarray  # (N,) estimated energy of the frame's forward pass; 0 on the init frame
     seconds: float  # time spent in init + update (decoding, waiting and drawing excluded)
     latency_ms: np.ndarray  # (N,) capture to box; NaN for an unreadable folder frame
+    wait_ms: np.ndarray  # (N,) capture to the start of tracking: how stale the frame was when taken
     wall_s: float = 0.0  # first frame read to last frame done
     dropped: int = 0  # frames a live source dropped (latest-frame policy)
     stopped_by: str | None = None  # "SIGINT" / "SIGTERM" when a signal ended the run
@@ -254,6 +255,7 @@ class _Run:
     scores: list
     energies: list
     latencies: list
+    waits: list
     spent: float = 0.0
     size: tuple[int, int] | None = None
     shown: np.ndarray | None = None
@@ -270,8 +272,9 @@ def _check_size(run: _Run, frame: Frame, source, init_box: np.ndarray) -> None:
 
 
 def _step(tracker, run: _Run, frame: Frame, first: bool, init_box: np.ndarray, energy) -> tuple:
-    """Track one decodable frame: (box, score, ok, latency ms, mJ)."""
+    """Track one decodable frame: (box, score, ok, latency ms, mJ); the frame's wait goes to ``run``."""
     start = time.perf_counter()
+    run.waits.append((start - frame.read_time) * 1e3)
     if first:
         tracker.init(frame.image, init_box)
         box, score, ok = np.asarray(init_box, dtype=np.float64), float("nan"), True
@@ -304,11 +307,12 @@ def track_source(tracker, source: FileSource | LiveSource, init_box: np.ndarray,
     def energy(rates: dict) -> float:
         return estimate_energy(table, rates, *energy_args).energy_mj
 
-    run, began = _Run([], [], [], []), None
+    run, began = _Run([], [], [], [], []), None
     for i, frame in enumerate(source.read(stop)):
         began = frame.read_time if began is None else began
         if frame.image is None:  # skipped with a warning by the source
             box, score, ok, latency, mj = run.boxes[-1], float("nan"), False, float("nan"), 0.0
+            run.waits.append(float("nan"))
         else:
             _check_size(run, frame, source, init_box)
             box, score, ok, latency, mj = _step(tracker, run, frame, i == 0, init_box, energy)
@@ -325,7 +329,8 @@ def track_source(tracker, source: FileSource | LiveSource, init_box: np.ndarray,
         raise TrackSourceError(f"{source.name}: no frames could be read")
     wall = time.perf_counter() - began
     return TrackResult(np.asarray(run.boxes), np.asarray(run.scores), np.asarray(run.energies), run.spent,
-                       np.asarray(run.latencies, dtype=np.float64), wall, source.dropped,
+                       np.asarray(run.latencies, dtype=np.float64), np.asarray(run.waits, dtype=np.float64), wall,
+                       source.dropped,
                        getattr(stop, "signal_name", None))
 
 
