@@ -122,6 +122,9 @@ def test_a_file_source_keeps_every_frame(world, tmp_path, capsys):
     assert all(a["time"] <= b["time"] for a, b in zip(records, records[1:], strict=False))
     err = capsys.readouterr().err
     assert "latency p50" in err and "p95" in err and "none dropped" in err
+    assert main(["track", str(video), "--init", "34,42,20,20", "--checkpoint", str(ckpt), "--results", "-"]) == 0
+    streamed = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [r["box"] for r in streamed] == [r["box"] for r in records]  # '-': the same JSON lines on stdout
 
 
 class _MJPEG(http.server.BaseHTTPRequestHandler):
