@@ -92,6 +92,8 @@ def test_grayscale_and_bgra_frames_are_accepted(clip):
     assert bgra == tracker.update(_frame(1))  # alpha is dropped, the colours are read as BGR
     with pytest.raises(ValueError, match="color must be one of bgr, rgb"):
         Tracker(tracker.online, color="hsv")
+    with pytest.raises(RuntimeError, match=r"update\(\) called before Tracker.init"):
+        Tracker.from_checkpoint(ckpt).update(_frame(0))
 
 
 def _drive(tracker, frames, box):

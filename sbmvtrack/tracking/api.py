@@ -25,6 +25,7 @@ this process may run on).
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -37,6 +38,7 @@ from sbmvtrack.tracking.online import OnlineTracker
 
 OK_THRESHOLD = 0.3
 COLORS = ("bgr", "rgb")
+BoxLike = Sequence[float] | np.ndarray
 # BGR -> RGB by channel count; a pure channel swap, so the crop the tracker sees does not change.
 _TO_RGB = {3: cv2.COLOR_BGR2RGB, 4: cv2.COLOR_BGRA2RGB}
 
@@ -95,12 +97,14 @@ class Tracker:
             return cv2.cvtColor(frame, _TO_RGB[frame.shape[2]])
         return frame  # RGB, or grayscale: OnlineTracker checks and replicates it
 
-    def init(self, frame: np.ndarray, box) -> None:
-        """Start on the target at ``box`` (x, y, w, h in pixels) in ``frame``."""
+    def init(self, frame: np.ndarray, box: BoxLike) -> None:
+        """Start on the target at ``box`` (x, y, w, h in pixels) in ``frame``; calling it again restarts."""
         self.online.init(self._rgb(frame), np.asarray(box, dtype=np.float64))
 
     def update(self, frame: np.ndarray) -> TrackerResult:
         """Locate the target in the next frame."""
+        if self.online.state is None:
+            raise RuntimeError("Tracker.update() called before Tracker.init(frame, box)")
         box, score = self.online.track(self._rgb(frame))
         return TrackerResult(tuple(float(v) for v in box), score, bool(score >= self.threshold))
 
@@ -130,7 +134,8 @@ class OpenCVTracker:
     """OpenCV's tracker interface over :class:`Tracker`: a drop-in for ``cv2.TrackerCSRT_create()``.
 
     ``init(frame, box)`` returns None and ``update(frame)`` returns ``(ok, (x, y, w, h))`` with a
-    Python bool and int pixels, as OpenCV's trackers do (the float box is in ``last_result``).
+    Python bool and int pixels, as OpenCV's trackers do (the float box is in ``last_result``). The box is
+    the tracker's estimate even when ``ok`` is False.
     """
 
     def __init__(self, tracker: Tracker) -> None:
@@ -142,7 +147,7 @@ class OpenCVTracker:
         """``Tracker.from_checkpoint(path, **kwargs)`` behind OpenCV's signatures (BGR frames by default)."""
         return cls(Tracker.from_checkpoint(path, **kwargs))
 
-    def init(self, image: np.ndarray, boundingBox) -> None:
+    def init(self, image: np.ndarray, boundingBox: BoxLike) -> None:
         self.tracker.init(image, boundingBox)
         self.last_result = None
 

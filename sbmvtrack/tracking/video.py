@@ -21,8 +21,9 @@ camera or a stream.
 
   ``frame`` is the source's frame number (gaps are dropped frames), ``time`` the capture timestamp
   (Unix seconds, when the frame was read), ``latency_ms`` capture to box, ``dropped`` the frames
-  dropped so far; ``score`` is null on the init frame and on an unreadable folder frame, ``ok`` is
-  ``score >= Tracker.threshold``. Lines are flushed one by one into ``<results>.partial``, which is
+  dropped so far; ``ok`` is ``score >= Tracker.threshold``; on the init frame ``score`` is null and
+  ``ok`` true, on an unreadable folder frame (box held) ``score`` and ``latency_ms`` are null and ``ok``
+  false. Lines are flushed one by one into ``<results>.partial``, which is
   renamed onto ``<results>`` when the run ends (the source ends, ``--max-frames`` is reached, or a
   first Ctrl-C / SIGTERM stops it), so a crashed or killed run keeps every line written so far in the
   ``.partial`` file and never leaves a short file under the final name. Without ``--results`` the
@@ -62,6 +63,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -71,6 +73,9 @@ from sbmvtrack.data.datasets.textfiles import format_boxes
 from sbmvtrack.fileio import default_file_mode
 from sbmvtrack.runtime import apply_policy
 from sbmvtrack.tracking.sources import DEFAULT_FPS, FileSource, Frame, LiveSource, TrackSourceError, open_source
+
+if TYPE_CHECKING:  # the API module loads torch; this one is imported before the thread policy is set
+    from sbmvtrack.tracking.api import Tracker
 
 __all__ = ["DEFAULT_FPS", "TrackSourceError", "annotate", "cmd_track", "open_source", "track_source"]
 JSONL_SUFFIXES = (".jsonl", ".ndjson")
@@ -261,7 +266,7 @@ class _Run:
     shown: np.ndarray | None = None
 
 
-def _check_size(run: _Run, frame: Frame, source, init_box: np.ndarray) -> None:
+def _check_size(run: _Run, frame: Frame, source: FileSource | LiveSource, init_box: np.ndarray) -> None:
     size = frame.image.shape[1], frame.image.shape[0]
     if run.size is None:
         run.size = size
@@ -271,7 +276,7 @@ def _check_size(run: _Run, frame: Frame, source, init_box: np.ndarray) -> None:
                                f"{run.size[0]}x{run.size[1]}")
 
 
-def _step(tracker, run: _Run, frame: Frame, first: bool, init_box: np.ndarray, energy) -> tuple:
+def _step(tracker: Tracker, run: _Run, frame: Frame, first: bool, init_box: np.ndarray, energy) -> tuple:
     """Track one decodable frame: (box, score, ok, latency ms, mJ); the frame's wait goes to ``run``."""
     start = time.perf_counter()
     run.waits.append((start - frame.read_time) * 1e3)
@@ -296,7 +301,7 @@ def _label(i: int, frame: Frame, score: float, mj: float) -> str:
     return f"#{frame.index}  score {score:.2f}  {mj:.3f} mJ"
 
 
-def track_source(tracker, source: FileSource | LiveSource, init_box: np.ndarray, table, energy_args: tuple,
+def track_source(tracker: Tracker, source: FileSource | LiveSource, init_box: np.ndarray, table, energy_args: tuple,
                  sink: VideoSink | None = None, stream: BoxStream | None = None,
                  stop: threading.Event | None = None, max_frames: int | None = None) -> TrackResult:
     """Run ``tracker`` (a :class:`sbmvtrack.tracking.api.Tracker`) over ``source`` until it ends, ``stop``
@@ -376,7 +381,7 @@ def _check_outputs(args: argparse.Namespace) -> None:
         raise PreflightError(f"--results and --out name the same file: {args.results}")
 
 
-def _build_tracker(args: argparse.Namespace, device: str):
+def _build_tracker(args: argparse.Namespace, device: str) -> Tracker:
     from sbmvtrack.tracking.api import Tracker
 
     if getattr(args, "thread_policy", None) is None:  # not called through the CLI entry
@@ -411,7 +416,7 @@ def cmd_track(args: argparse.Namespace) -> int:
     return 0
 
 
-def _track_to_outputs(args: argparse.Namespace, tracker, source, init_box: np.ndarray,
+def _track_to_outputs(args: argparse.Namespace, tracker: Tracker, source: FileSource | LiveSource, init_box: np.ndarray,
                       size: tuple[int, int]) -> TrackResult:
     from sbmvtrack.accounting import layer_table
 
@@ -447,7 +452,8 @@ def latency_summary(latency_ms: np.ndarray) -> str:
     return f"latency p50 {p50:.1f} ms, p95 {p95:.1f} ms, max {tracked.max():.1f} ms (capture to box)"
 
 
-def _summary(args: argparse.Namespace, source, result: TrackResult, size: tuple[int, int]) -> None:
+def _summary(args: argparse.Namespace, source: FileSource | LiveSource, result: TrackResult,
+             size: tuple[int, int]) -> None:
     n = len(result.boxes)
     # frames skipped as unreadable have no pass; backends other than eager record no rates (NaN)
     tracked = result.energy_mj[1:][np.isfinite(result.scores[1:])]
