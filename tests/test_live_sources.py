@@ -97,6 +97,19 @@ def test_a_queue_of_every_frame_is_what_the_latest_policy_avoids(world):
     assert len(result.boxes) == 8 and result.dropped == 0 and camera.released
 
 
+def test_a_reader_started_before_the_model_load_hands_over_a_fresh_first_frame():
+    camera = FakeCamera(CAMERA_PERIOD_S, count=100_000)
+    source = LiveSource(Capture(camera, "fake camera", "fake", 500.0), "latest")
+    source.start()
+    time.sleep(0.2)  # the model loads; the camera goes on
+    frames = source.read()
+    first = next(frames)
+    assert first.index > 20 and time.perf_counter() - first.read_time < 0.1
+    assert source.dropped == 0  # what was replaced before the first frame is no frame the tracker missed
+    frames.close()
+    assert camera.released
+
+
 def _write_video(path, frames: int) -> None:
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, (W, H))
     assert writer.isOpened()

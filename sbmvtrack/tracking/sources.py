@@ -230,7 +230,10 @@ def open_capture(text: str, backend: str = "auto") -> Capture:
 
 
 class LatestFrame:
-    """A reader thread that keeps only the newest frame of ``capture``; older unread frames are dropped."""
+    """A reader thread that keeps only the newest frame of ``capture``; older unread frames are dropped.
+
+    ``dropped`` counts from the first frame taken: what the thread replaced before tracking started (while
+    the model loaded) is no frame the tracker missed."""
 
     def __init__(self, capture) -> None:
         self.capture = capture
@@ -239,6 +242,7 @@ class LatestFrame:
         self._cond = threading.Condition()
         self._frame: Frame | None = None
         self._ended = False
+        self._taken = False
         self._quit = threading.Event()
         self._thread = threading.Thread(target=self._run, name="sbmvtrack-capture", daemon=True)
         self._thread.start()
@@ -271,6 +275,8 @@ class LatestFrame:
                     return None
                 self._cond.wait(_STOP_POLL_S)
             frame, self._frame = self._frame, None
+            if frame is not None and not self._taken:
+                self._taken, self.dropped = True, 0
         if frame is None and self.error is not None:
             raise self.error
         return frame
@@ -310,11 +316,17 @@ class LiveSource:
             raise TrackSourceError(f"{self.name} opened ({self.cap.backend}) but gave no frame")
         return image.shape[1], image.shape[0]
 
+    def start(self) -> None:
+        """Start the latest-frame reader now (e.g. before a slow model load), so that the first frame
+        tracked is fresh rather than one that waited in the camera's or the network's buffer."""
+        if self.policy == "latest" and self._reader is None:
+            self._reader = LatestFrame(self.cap.capture)
+
     def read(self, stop: threading.Event | None = None) -> Iterator[Frame]:
         """Frames until the source ends or ``stop`` is set; releases the capture at the end."""
         try:
             if self.policy == "latest":
-                self._reader = LatestFrame(self.cap.capture)
+                self.start()
                 while (frame := self._reader.get(stop)) is not None:
                     yield frame
             else:

@@ -407,6 +407,8 @@ def cmd_track(args: argparse.Namespace) -> int:
     try:
         size = source.first_size()
         check_init_box(init_box, *size)  # fail before the (slow) model load
+        if isinstance(source, LiveSource):
+            source.start()  # the reader drains the camera while the model loads
         tracker = _build_tracker(args, device)
         result = _track_to_outputs(args, tracker, source, init_box, size)
     finally:
