@@ -16,14 +16,25 @@ Policies (each measured in a fresh process, so the OpenMP runtime reads its wait
   torch's default thread count (all cores), the main process keeping them beside loader workers;
 - ``threads_1``: the default policy with ``--threads 1``.
 
-Tracking: ``OnlineTracker.track`` (rate recording on, as ``sbmvtrack track`` runs it) with the tiny
-config at random init over seeded synthetic 480x360 frames. Training: the real trainer
+Tracking: what ``sbmvtrack track`` runs: ``build_backend(model, "eager")`` (which, under the default
+policy, measures 1 thread against all cores when it is built and keeps the faster), then
+``OnlineTracker.track`` with rate recording on, the tiny config at random init, seeded synthetic
+480x360 frames.
+
+Task ``threads`` (the thread-count default): each child runs with the load *either* running for its
+whole life (its build-time measurement included) *or* paused for its whole life, for the policies
+``default``, ``threads_1`` and ``threads_all`` (``--threads`` = the cores), in rounds that interleave
+the policies and phases. It reports ``default / threads_1`` beside the load and ``default / the
+faster of threads_1 and threads_all`` without it, with the thread count each default child chose.
+
+Training: the real trainer
 (:func:`sbmvtrack.training.trainer.train`, batch 16, the tiny config's DataLoader workers) on a
 small synthetic training set; the first step (which starts the workers) is not timed.
 ``kept`` = loaded speed / quiet speed. The quiet phases share the machine with whatever else runs on
 it: read the ratios and the load averages, not the absolute numbers.
 
     python benchmarks/bench_contention.py [--track-seconds 24] [--train-pairs 4] [--load-threads 2]
+    python benchmarks/bench_contention.py --tasks threads --track-seconds 8 [--rounds 2]
 """
 
 from __future__ import annotations
@@ -60,6 +71,7 @@ def policies(cores: int, extra: bool = False) -> dict[str, dict]:
         "default": {"env": {}, "threads": None, "policy": True, "main_threads": None},
         "old": {"env": {"OMP_WAIT_POLICY": "ACTIVE"}, "threads": cores, "policy": False, "main_threads": cores},
         "threads_1": {"env": {}, "threads": 1, "policy": True, "main_threads": None},
+        "threads_all": {"env": {}, "threads": cores, "policy": True, "main_threads": None},
     }
     if extra:  # passive wait, but the main process keeps every core beside its loader workers
         out["passive_main_all_cores"] = {"env": {}, "threads": None, "policy": True, "main_threads": cores}
@@ -91,6 +103,7 @@ def child_track(seconds: float, progress: Path) -> dict:
 
     from sbmvtrack.config import load_config
     from sbmvtrack.models import build_model
+    from sbmvtrack.tracking.backends import build_backend
     from sbmvtrack.tracking.online import OnlineTracker
     from sbmvtrack.tracking.speed import synthetic_clip
 
@@ -98,7 +111,8 @@ def child_track(seconds: float, progress: Path) -> dict:
     cfg = load_config(CONFIG)
     model = build_model(cfg.model).eval()
     clip, box = synthetic_clip(size=FRAME_SIZE)
-    tracker = OnlineTracker(model, cfg.tracker, cfg.model, record_rates=True)
+    backend = build_backend(model, "eager")  # as `sbmvtrack track` builds it: the threads are settled here
+    tracker = OnlineTracker(backend, cfg.tracker, cfg.model, record_rates=True)
     tracker.init(clip[0], box)
     for i in range(3):  # warm-up
         tracker.track(clip[1 + i % (len(clip) - 1)])
@@ -110,7 +124,7 @@ def child_track(seconds: float, progress: Path) -> dict:
             log.write(f"{t0} {time.monotonic()}\n")
             log.flush()
             i += 1
-    return {"torch_threads": torch.get_num_threads()}
+    return {"torch_threads": torch.get_num_threads(), "threads_choice": backend.threads_choice}
 
 
 def child_train(data: Path, steps: int, run_dir: Path, main_threads: int | None, out: dict, out_path: Path) -> None:
@@ -261,8 +275,9 @@ def train_result(seen: list[tuple[float, str]], load: Load, stopped: bool) -> di
     return out
 
 
-def measure(task: str, spec: dict, args: argparse.Namespace, tmp: Path, tag: str) -> dict:
-    """One measuring child beside the background load, which is switched on and off as it runs."""
+def measure(task: str, spec: dict, args: argparse.Namespace, tmp: Path, tag: str, fixed: bool | None = None) -> dict:
+    """One measuring child beside the background load, which is switched on and off as it runs
+    (``fixed`` True / False: running / paused for the child's whole life instead)."""
     from sbmvtrack.training.logger import LOG_NAME
 
     me = [sys.executable, str(Path(__file__).resolve())]
@@ -275,6 +290,8 @@ def measure(task: str, spec: dict, args: argparse.Namespace, tmp: Path, tag: str
     cmd += [] if spec["policy"] else ["--no-policy"]
     load = Load([*me, "--child", "load", "--load-threads", str(args.load_threads),
                  "--load-seconds", str(args.load_seconds)])
+    if fixed:
+        load.set(True)
     loadavg = os.getloadavg()[0]
     child = None
     try:
@@ -282,7 +299,9 @@ def measure(task: str, spec: dict, args: argparse.Namespace, tmp: Path, tag: str
         with open(errors, "w", encoding="utf-8") as err_file:  # a file: a full pipe would block the child
             child = subprocess.Popen(cmd, env=clean_env(spec["env"]), stdout=subprocess.DEVNULL, stderr=err_file,
                                      start_new_session=True)
-        if task == "track":
+        if fixed is not None:
+            seen, stopped = drive(child, load, progress, 10**9, 10**9, 0, args.track_seconds + 120)
+        elif task == "track":
             seen, stopped = drive(child, load, progress, 3, 1.5, 0, args.track_seconds + 120)
         else:  # alternate every step after the first
             seen, stopped = drive(child, load, run_dir / LOG_NAME, 1, 0.0, 1, args.train_deadline)
@@ -309,6 +328,46 @@ def kept(task: str, r: dict) -> float | None:
     return r["quiet_step_s"] / r["loaded_step_s"] if r["loaded_step_s"] and r["quiet_step_s"] else None
 
 
+def threads_task(args: argparse.Namespace, cores: int, tmp: Path) -> dict:
+    """The thread-count default: fixed-phase children, policies and phases interleaved over rounds."""
+    specs = {k: v for k, v in policies(cores).items() if k in ("default", "threads_1", "threads_all")}
+    runs: dict[str, dict[str, list[dict]]] = {ph: {p: [] for p in specs} for ph in ("loaded", "quiet")}
+    for r in range(args.rounds):
+        for phase in ("loaded", "quiet"):
+            order = list(specs.items()) if r % 2 == 0 else list(specs.items())[::-1]  # no policy always first
+            for policy, spec in order:
+                print(f"[bench_contention] threads round {r} {phase} {policy}", file=sys.stderr, flush=True)
+                res = measure("track", spec, args, tmp, f"threads_{r}_{phase}_{policy}", fixed=phase == "loaded")
+                key = "loaded_fps" if phase == "loaded" else "quiet_fps"
+                runs[phase][policy].append({"fps": res[key], "frames": res[f"{phase}_frames"],
+                                            "threads_choice": res.get("threads_choice"),
+                                            "torch_threads": res.get("torch_threads"),
+                                            "loadavg_1min_at_start": res["loadavg_1min_at_start"]})
+    fps = {ph: {p: statistics.median(x["fps"] for x in v) for p, v in by.items()} for ph, by in runs.items()}
+
+    def per_round(phase: str, others: tuple[str, ...]) -> list[float]:
+        """default / the best of ``others`` within each round (the children of a round ran back to back)."""
+        return [runs[phase]["default"][r]["fps"] / max(runs[phase][o][r]["fps"] for o in others)
+                for r in range(args.rounds)]
+
+    loaded_rounds, quiet_rounds = per_round("loaded", ("threads_1",)), per_round("quiet", ("threads_1", "threads_all"))
+    return {
+        "phases": "loaded: the load runs for the child's whole life (build included); quiet: paused throughout",
+        "rounds": args.rounds, "track_seconds_per_child": args.track_seconds,
+        "median_fps": fps,
+        "loaded_default_over_threads_1": fps["loaded"]["default"] / fps["loaded"]["threads_1"],
+        "quiet_default_over_faster": fps["quiet"]["default"] / max(fps["quiet"]["threads_1"],
+                                                                   fps["quiet"]["threads_all"]),
+        "per_round": {"loaded_default_over_threads_1": loaded_rounds, "quiet_default_over_faster": quiet_rounds},
+        "median_of_rounds": {"loaded_default_over_threads_1": statistics.median(loaded_rounds),
+                             "quiet_default_over_faster": statistics.median(quiet_rounds)},
+        "default_chose": [x["threads_choice"]["threads"] if x["threads_choice"] else None
+                          for ph in ("loaded", "quiet") for x in runs[ph]["default"]],
+        "targets": {"loaded_default_over_threads_1": ">= 0.80", "quiet_default_over_faster": ">= 0.95"},
+        "runs": runs,
+    }
+
+
 def run_parent(args: argparse.Namespace) -> dict:
     from sbmvtrack.data.synthetic import generate_synthetic
     from sbmvtrack.runtime import available_cores, openmp_runtime
@@ -322,11 +381,15 @@ def run_parent(args: argparse.Namespace) -> dict:
               "loadavg_at_start": [round(x, 2) for x in os.getloadavg()]}
     with tempfile.TemporaryDirectory(prefix="bench_contention_") as name:
         tmp = Path(name)
-        generate_synthetic(tmp / "synthetic", n_train=6, n_test=0, seed=0, train_frames=40, workers=1)
+        if "train" in args.tasks:
+            generate_synthetic(tmp / "synthetic", n_train=6, n_test=0, seed=0, train_frames=40, workers=1)
         for task in args.tasks:
+            if task == "threads":
+                result[task] = threads_task(args, cores, tmp)
+                continue
             result[task] = {}
             for policy, spec in policies(cores, args.extra_policy).items():
-                if args.policies and policy not in args.policies:
+                if (args.policies and policy not in args.policies) or (not args.policies and policy == "threads_all"):
                     continue
                 print(f"[bench_contention] {task} {policy}", file=sys.stderr, flush=True)
                 r = measure(task, spec, args, tmp, f"{task}_{policy}")
@@ -343,7 +406,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--train-deadline", type=float, default=150.0, help="a training run is stopped after this")
     p.add_argument("--load-threads", type=int, default=2, help="threads of the background matmul loop")
     p.add_argument("--load-seconds", type=float, default=300.0, help="lifetime bound of the background load")
-    p.add_argument("--tasks", nargs="+", default=["track", "train"], choices=["track", "train"])
+    p.add_argument("--tasks", nargs="+", default=["track", "train"], choices=["track", "train", "threads"])
+    p.add_argument("--rounds", type=int, default=2, help="task threads: rounds over (phase x policy)")
     p.add_argument("--policies", nargs="+", default=None, help="only these policies (default: all)")
     p.add_argument("--extra-policy", action="store_true",
                    help="also 'passive_main_all_cores': passive wait, the main process keeping every core "

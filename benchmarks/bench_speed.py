@@ -1,22 +1,27 @@
-"""CPU speed of each inference backend, side by side: model-only and end-to-end FPS, batch 1. Prints JSON.
+"""CPU speed of every inference mode this host runs, the ViT-tiny anchor and the measured peaks, side by
+side in one run: model-only and end-to-end FPS, batch 1. Prints JSON.
 
-For every config: the unfused eager fp32 graph (the training graph, the baseline) and each backend of
-``sbmvtrack.tracking.backends`` (eager, compile, onnxruntime, all on the fused network; with
-``--bf16``, also eager and compile in bf16 where the CPU accepts it), timed round-robin in one process
-so that load drift hits all alike (``sbmvtrack.tracking.speed.compare_backends``):
+For every config (default SBMVTrack-S and SBMVTrack), in one round-robin loop
+(``sbmvtrack.tracking.speed.compare_backends``, so that load drift hits all alike):
 
-- model-only: one forward pass on the fixed probe input; FPS from the mean, median and p95 latency
-  (``model_fps`` = 1000 / median, as ``sbmvtrack profile`` reports it);
-- end-to-end: ``OnlineTracker.track`` per 1280x720 frame (crop + forward + decode + template update),
-  rates off; ``tracking_fps`` = 1000 / mean ms (throughput over a clip);
-- the compile / export time of each backend apart (``setup_s``), the fp32 matmul peak of the machine,
-  each backend's speed-up over the baseline, and a per-op profile of the fused eager network (what
-  bounds the speed).
+- the unfused eager fp32 graph (the training graph, the baseline);
+- every exact fp32 backend of ``sbmvtrack.tracking.backends`` (eager, compile, onnxruntime; fused);
+- bf16 (eager, compile) where the host accepts it; where it refuses, the refusal and its measured times;
+- the ViT-tiny one-stream ANN anchor of ``bench_anchor.py`` in fp32 and bf16, on the same crops and
+  frames through the same tracker.
+
+Figures: model-only, one forward on the fixed probe input (``model_fps`` = 1000 / median ms); end to
+end, ``OnlineTracker.track`` per 1280x720 frame (crop + forward + decode + template update), rates
+off (``tracking_fps`` = 1000 / mean ms); compile / export seconds apart (``setup_s``); achieved
+GFLOP/s (2 x dense MACs / median model ms) against the measured fp32 matmul peak; the fastest exact
+backend (what ``--backend auto`` measures); a per-op profile of the fused eager network (what bounds
+the exact path) with the bound that skipping the zero spikes could buy at most. Host: CPU model,
+flags, torch CPU capability, threads, load average, all in the JSON.
 
 Weights are seeded random init: the spiking layers run as dense tensors, so the time does not depend
 on the weights or on the firing rates.
 
-    python benchmarks/bench_speed.py --threads 2 [--runs 20] [--configs sbmvtrack_s sbmvtrack] [--bf16]
+    python benchmarks/bench_speed.py --threads 2 [--runs 20] [--configs sbmvtrack_s sbmvtrack]
 """
 
 from __future__ import annotations
@@ -24,26 +29,36 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
+import time
 from pathlib import Path
 
 from sbmvtrack.runtime import apply_policy, set_wait_policy
 
-set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
+if __name__ == "__main__":
+    set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
 
 import torch
 
-from sbmvtrack.config import load_config
-from sbmvtrack.models import build_model
-from sbmvtrack.timing import hardware_stamp, probe_inputs
-from sbmvtrack.tracking.backends import BackendError, bf16_hardware, build_backend, cpu_flags
-from sbmvtrack.tracking.speed import compare_backends
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_anchor import build_anchors  # noqa: E402 - the benchmarks folder is not a package
+from bench_anchor import macs as anchor_macs  # noqa: E402
+
+from sbmvtrack.accounting import layer_table  # noqa: E402
+from sbmvtrack.config import load_config  # noqa: E402
+from sbmvtrack.models import build_model  # noqa: E402
+from sbmvtrack.timing import hardware_stamp, matmul_peak_gflops, probe_inputs  # noqa: E402
+from sbmvtrack.tracking.backends import BackendError, bf16_hardware, build_backend, cpu_flags  # noqa: E402
+from sbmvtrack.tracking.speed import BASELINE, compare_backends  # noqa: E402
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 CONFIGS = ("sbmvtrack_s", "sbmvtrack")
-BACKENDS = ["eager", "compile", "onnxruntime"]
+EXACT = ["eager", "compile", "onnxruntime"]
+SPARSITY = 0.8  # the share of zero spikes the question assumes (about 80 %)
+FLAG_PREFIXES = ("avx512", "amx", "avx2", "fma", "avx_vnni", "f16c")
 
 
-def op_profile(model: torch.nn.Module, inputs, runs: int = 3, top: int = 8) -> list[dict]:
+def op_profile(model: torch.nn.Module, inputs, runs: int = 3, top: int = 10) -> list[dict]:
     """Self CPU time per aten op per forward, largest first (torch.profiler)."""
     with torch.inference_mode():
         model(*inputs)
@@ -56,46 +71,120 @@ def op_profile(model: torch.nn.Module, inputs, runs: int = 3, top: int = 8) -> l
              "share": e.self_cpu_time_total / total} for e in rows[:top]]
 
 
-def bench_config(name: str, runs: int, bf16: bool) -> dict:
+def peak_gflops(dtype: torch.dtype, n: int = 1024, runs: int = 10) -> float:
+    """Best-of-``runs`` GFLOP/s of an n x n matmul in ``dtype`` (int8: torch._int_mm, int32 accumulation)."""
+    if dtype == torch.int8:
+        a = torch.randint(-128, 128, (n, n), dtype=torch.int8)
+        b = torch.randint(-128, 128, (n, n), dtype=torch.int8)
+
+        def mm():
+            return torch._int_mm(a, b)
+    else:
+        a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
+
+        def mm():
+            return a @ b
+    for _ in range(2):
+        mm()
+    best = float("inf")
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        mm()
+        best = min(best, time.perf_counter() - t0)
+    return 2 * n**3 / best / 1e9
+
+
+def sparsity_bound(model: torch.nn.Module, profile: list[dict]) -> dict:
+    """What skipping zero spikes could buy at most: the spike-fed layers' share of the MACs times the
+    convolution / GEMM share of the time, the zero share of the spikes removed for free (Amdahl)."""
+    table = layer_table(model)
+    total = sum(r.macs for r in table) or 1
+    spike_fed = sum(r.macs for r in table if r.fed_by is not None) / total
+    dense_ops = ("conv", "addmm", "mm", "bmm", "mkldnn")
+    dense_share = sum(r["share"] for r in profile if any(k in r["op"] for k in dense_ops))
+    saved = dense_share * spike_fed * SPARSITY
+    return {"spike_fed_mac_share": spike_fed, "dense_op_time_share_top_ops": dense_share, "zero_share": SPARSITY,
+            "max_speedup_if_zeros_were_free": 1 / (1 - saved),
+            "note": "an upper bound: unstructured 80 % sparsity at batch 1 does not run faster than dense in "
+                    "the CPU kernels measured here (oneDNN, ONNX Runtime); it needs a structured-sparse kernel"}
+
+
+def bench_config(name: str, runs: int) -> dict:
     cfg = load_config(CONFIG_DIR / f"{name}.yaml")
     torch.manual_seed(0)
     model = build_model(cfg.model).eval()
-    result = {"input": {"template": cfg.model.template_size, "search": cfg.model.search_size},
-              "fp32": compare_backends(cfg, model, BACKENDS, runs, runs)}
-    inputs = probe_inputs(cfg)
-    result["op_profile"] = {"eager-unfused fp32": op_profile(build_backend(model, "eager", fuse=False), inputs),
-                            "eager fp32": op_profile(build_backend(model, "eager"), inputs)}
-    if bf16:
+    macs = sum(r.macs for r in layer_table(model))
+    extra: dict[str, torch.nn.Module] = {}
+    bf16: dict[str, object] = {}
+    for backend in ("eager", "compile"):
         try:
-            result["bf16"] = compare_backends(cfg, model, ["eager", "compile"], runs, runs, precision="bf16")
-            result["op_profile"]["eager bf16"] = op_profile(build_backend(model, "eager", "bf16"), inputs)
+            extra[f"{backend}-bf16"] = build_backend(model, backend, "bf16")
+            bf16[backend] = extra[f"{backend}-bf16"].precision_check
         except BackendError as err:
-            result["bf16"] = {"refused": str(err)}
-    return result
+            bf16[backend] = {"refused": str(err)}
+            break  # the same check refuses compile for the same reason; not timed twice
+    anchors = build_anchors()
+    if (cfg.model.template_size, cfg.model.search_size) == (128, 256):  # the anchor's crops
+        extra.update(anchors)
+    report = compare_backends(cfg, model, EXACT, runs, runs, extra=extra)
+    for label, row in report["backends"].items():
+        m = anchor_macs(anchors["vit-tiny anchor fp32"]) if label.startswith("vit-tiny") else macs
+        if "model_latency" in row:
+            row["achieved_gflops"] = 2 * m / (row["model_latency"]["median_ms"] / 1e3) / 1e9
+            row["fraction_of_fp32_matmul_peak"] = row["achieved_gflops"] / report["matmul_peak_gflops_fp32"]
+    exact = {k: report["backends"][k] for k in EXACT}
+    inputs = probe_inputs(cfg)
+    fused_profile = op_profile(build_backend(model, "eager", measure_threads=False), inputs)
+    return {
+        "input": {"template": cfg.model.template_size, "search": cfg.model.search_size},
+        "macs": macs,
+        "dense_fp32_fps_at_matmul_peak": report["matmul_peak_gflops_fp32"] * 1e9 / (2 * macs),
+        "fastest_exact_model": max(exact, key=lambda k: exact[k].get("model_fps", 0.0)),
+        "fastest_exact_end_to_end": max(exact, key=lambda k: exact[k].get("tracking_fps", 0.0)),
+        "bf16": bf16,
+        "speed": report,
+        "op_profile": {f"{BASELINE} fp32": op_profile(build_backend(model, "eager", fuse=False), inputs),
+                       "eager fused fp32": fused_profile},
+        "sparsity_bound": sparsity_bound(model, fused_profile),
+    }
+
+
+def host() -> dict:
+    flags = cpu_flags()
+    import onnxruntime
+
+    return {"hardware": hardware_stamp(torch.device("cpu")),
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "cpu_flags": sorted(f for f in flags if f.startswith(FLAG_PREFIXES)),
+            "bf16_hardware": bf16_hardware(),
+            "int8_hardware": [n for f, n in (("amx_int8", "AMX-INT8"), ("avx512_vnni", "AVX512-VNNI"),
+                                             ("avx_vnni", "AVX-VNNI")) if f in flags],
+            "cpu_count": os.cpu_count(), "onnxruntime": onnxruntime.__version__}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20, help="timed calls per figure (after 3 warm-up calls)")
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch CPU threads (default: measured, 1 against all cores, by the first backend)")
     parser.add_argument("--configs", nargs="*", default=list(CONFIGS))
-    parser.add_argument("--bf16", action="store_true", help="also bf16 (eager, compile) where the CPU accepts it")
     args = parser.parse_args()
     apply_policy(args.threads)
     load_before = os.getloadavg()[0]
-    results = {name: bench_config(name, args.runs, args.bf16) for name in args.configs}
-    flags = cpu_flags()
+    results = {name: bench_config(name, args.runs) for name in args.configs}
+    peaks = {"fp32_matmul_gflops": matmul_peak_gflops(), "bf16_matmul_gflops": peak_gflops(torch.bfloat16),
+             "int8_matmul_gops": peak_gflops(torch.int8),
+             "note": "best of 10 square matmuls (fp32 2048, bf16 / int8 1024) on the run's threads; bf16 and int8 "
+                     "without their matrix instructions run on emulating kernels"}
     print(json.dumps({
         "benchmark": "speed_backends",
         "weights": "seeded random init (speed does not depend on the weight values: spiking layers run dense)",
         "batch": 1,
         "model_fps_definition": "1000 / median model-only forward ms (fps_mean / fps_p95: from mean / p95 ms)",
         "tracking_fps_definition": "1000 / mean OnlineTracker.track ms (crop + forward + decode), 1280x720 frames",
-        "hardware": hardware_stamp(torch.device("cpu")),
-        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-        "cpu_flags": sorted(f for f in flags if f.startswith(("avx512", "amx", "avx2", "fma"))),
-        "bf16_hardware": bf16_hardware(),
-        "cpu_count": os.cpu_count(),
+        **host(),
+        "threads": torch.get_num_threads(),
+        "peaks": peaks,
         "load_average_1min": {"before": load_before, "after": os.getloadavg()[0]},  # other work on the machine
         "results": results,
     }, indent=1))

@@ -94,6 +94,10 @@ def _print_human(report: dict) -> None:
               f"median {lat['median_ms']:.2f} ms, mean {lat['mean_ms']:.2f} ms, p95 {lat['p95_ms']:.2f} ms "
               f"({report['model_fps']:.1f} FPS)")
     print(f"threads: {report['hardware']['thread_policy_text']}")
+    if report.get("threads_choice"):
+        from .tracking.speed import format_threads_choice
+
+        print(f"threads in force: {format_threads_choice(report['threads_choice'])}")
     if "tracking_latency" in report:
         lat = report["tracking_latency"]
         print(f"end-to-end tracking (crop + forward + decode, batch 1): mean {lat['mean_ms']:.2f} ms, "
@@ -136,6 +140,8 @@ def cmd_profile(args) -> int:
             if key in first:
                 report[key] = first[key]
         report["speed"] = speed
+        report["threads_choice"] = speed["threads_choice"]
+        report["hardware"]["threads"] = speed["threads"]  # after a measured choice, the count it runs at
     if args.json:
         print(json.dumps(report, default=_json_default))
     else:

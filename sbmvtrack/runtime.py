@@ -16,7 +16,11 @@ The policy, each part only where the user has not set it (their environment alwa
   ``os.environ`` so that worker processes inherit them; in this process they take effect only when
   torch was not imported yet (the OpenMP runtime reads them once, when it loads).
 - threads: intra-op threads = the cores in this process's affinity mask (``os.sched_getaffinity``),
-  divided by ``LOCAL_WORLD_SIZE`` under torchrun, capped by ``--threads``; OpenCV the same. A user's
+  divided by ``LOCAL_WORLD_SIZE`` under torchrun, capped by ``--threads``; OpenCV the same. When
+  neither ``--threads`` nor a user variable fixes the count, a tracking backend measures 1 thread
+  against that many when it is built and keeps the faster (:func:`threads_left_to_measure`,
+  :func:`choose_threads`; sbmvtrack.tracking.backends): a batch-1 forward of a small network often
+  runs faster on 1 thread than on 2, and beside another busy process far faster. A user's
   ``OMP_NUM_THREADS`` / ``MKL_NUM_THREADS`` is kept (torch reads it itself), except torchrun's own
   default ``OMP_NUM_THREADS=1`` (torchrun sets it for its workers when the launcher's environment has
   none; a rank cannot tell it from a user's 1, so under torchrun pass ``--threads 1`` to force one).
@@ -136,16 +140,54 @@ class ThreadPolicy:
     wait: dict[str, str]  # the wait variables in the environment, user's or ours
     wait_from: str  # "sbmvtrack" (set at the CLI entry), "user", or "none"
     wait_applies: str  # where the wait variables act: "this process and its workers" or "workers only"
+    threads_measured: bool = False  # no --threads / user variable: a tracking backend measures the count
 
     def describe(self) -> str:
         wait = ", ".join(f"{k}={v}" for k, v in self.wait.items()) or "runtime default"
-        return (f"{self.threads} torch threads, {self.cores} cores ({self.threads_from}); {self.openmp} wait: "
-                f"{wait} (set by {self.wait_from}; acts in {self.wait_applies})")
+        measured = "; a tracking backend measures 1 thread against these" if self.threads_measured else ""
+        return (f"{self.threads} torch threads, {self.cores} cores ({self.threads_from}{measured}); {self.openmp} "
+                f"wait: {wait} (set by {self.wait_from}; acts in {self.wait_applies})")
 
     def to_dict(self) -> dict:
         return {"cores": self.cores, "threads": self.threads, "threads_from": self.threads_from,
                 "openmp": self.openmp, "wait": dict(self.wait), "wait_from": self.wait_from,
-                "wait_applies": self.wait_applies}
+                "wait_applies": self.wait_applies, "threads_measured": self.threads_measured}
+
+
+# The policy the CLI entry applied in this process (None: a library caller, whose thread count is its own).
+_applied: ThreadPolicy | None = None
+# The thread count a backend measured and set (see threads_left_to_measure), once it has.
+_threads_choice: dict | None = None
+
+
+def applied_policy() -> ThreadPolicy | None:
+    """The policy the CLI entry applied in this process (None where it did not run)."""
+    return _applied
+
+
+def threads_left_to_measure() -> bool:
+    """Whether this process's thread count is still open to a backend's measurement: the CLI entry
+    set it from the affinity mask (no ``--threads``, no user variable) and no backend measured yet."""
+    return _applied is not None and _applied.threads_measured and _threads_choice is None
+
+
+def record_threads_choice(choice: dict) -> None:
+    """Keep a backend's measured choice (later backends of this process run at it, not measure again)."""
+    global _threads_choice
+    _threads_choice = dict(choice)
+
+
+def threads_choice() -> dict | None:
+    """The measured thread choice of this process (``threads``, ``ms`` per candidate, ...) or None."""
+    return None if _threads_choice is None else dict(_threads_choice)
+
+
+def choose_threads(ms_per_frame: Mapping[int, float]) -> int:
+    """The thread count with the lowest measured ms per frame; a tie goes to fewer threads (they leave
+    the other cores to other work)."""
+    if not ms_per_frame:
+        raise ValueError("choose_threads: no timings")
+    return min(ms_per_frame, key=lambda n: (ms_per_frame[n], n))
 
 
 def _wait_in_env(environ: Mapping[str, str], runtime: str) -> dict[str, str]:
@@ -160,6 +202,7 @@ def apply_policy(threads: int | None = None, environ: MutableMapping[str, str] |
     the wait policy reaches this process's OpenMP runtime, and not in a library: it sets process-wide
     state (environment variables, torch's thread count).
     """
+    global _applied, _threads_choice
     environ = os.environ if environ is None else environ
     torch_loaded = "torch" in sys.modules
     added = set_wait_policy(environ)
@@ -174,7 +217,10 @@ def apply_policy(threads: int | None = None, environ: MutableMapping[str, str] |
     wait_from = "sbmvtrack" if added else ("user" if wait else "none")
     applies = "worker processes only (torch was loaded before the CLI entry)" if torch_loaded and added else \
         "this process and its workers"
-    return ThreadPolicy(cores, torch.get_num_threads(), why, runtime, wait, wait_from, applies)
+    measured = count is not None and (threads is None or threads <= 0) and count > 1
+    _applied = ThreadPolicy(cores, torch.get_num_threads(), why, runtime, wait, wait_from, applies, measured)
+    _threads_choice = None
+    return _applied
 
 
 def current_policy(environ: Mapping[str, str] | None = None) -> ThreadPolicy:

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from sbmvtrack import runtime
 from sbmvtrack.cli import main
 from sbmvtrack.config import load_config
 from sbmvtrack.tracking import backends as backends_mod
@@ -123,7 +124,10 @@ def test_compile_backend_tracks_like_eager(calibrated, clip_and_reference):
 def test_bf16_refused_without_bf16_hardware(calibrated, monkeypatch):
     cfg, model = calibrated
     monkeypatch.setattr(backends_mod, "cpu_flags", lambda: {"avx2", "avx512f"})
-    with pytest.raises(BackendError, match="neither AMX-BF16 nor AVX512-BF16"):
+    monkeypatch.setattr(backends_mod, "_best_ms", lambda fp32, bf16, runs=7: (10.0, 8.0))
+    # refused on the missing instructions even where bf16 timed faster, and the timing is in the reason
+    with pytest.raises(BackendError, match=r"neither AMX-BF16 nor AVX512-BF16.*measured 8\.0 ms per forward against "
+                                           r"10\.0 ms in fp32 \(1\.25x"):
         build_backend(model, "eager", "bf16")
 
 
@@ -139,26 +143,200 @@ def test_bad_backend_combinations_are_refused(calibrated):
     cfg, model = calibrated
     with pytest.raises(BackendError, match="unknown backend"):
         build_backend(model, "tensorrt")
-    with pytest.raises(BackendError, match="onnxruntime backend runs the fp32 export only"):
+    with pytest.raises(BackendError, match="backend 'onnxruntime' runs the exact fp32 network only"):
         build_backend(model, "onnxruntime", "bf16")
 
 
-def test_profile_compares_backends(capsys):
+def test_profile_compares_backends_and_reports_the_measured_threads(capsys):
     pytest.importorskip("onnxruntime", reason="the onnx extra is part of `make` installs")
-    assert main(["profile", "configs/sbmvtrack_tiny.yaml", "--json", "--runs", "2", "--tracking-frames", "2",
-                 "--backend", "eager", "onnxruntime"]) == 0
+    try:
+        assert main(["profile", "configs/sbmvtrack_tiny.yaml", "--json", "--runs", "2", "--tracking-frames", "2",
+                     "--backend", "eager", "onnxruntime"]) == 0
+    finally:
+        _reset_thread_state()
     report = json.loads(capsys.readouterr().out)
     speed = report["speed"]
     assert set(speed["backends"]) == {"eager-unfused", "eager", "onnxruntime"}
-    assert speed["matmul_peak_gflops_fp32"] > 0
     for row in speed["backends"].values():
-        for key in ("model_fps", "tracking_fps", "speedup_model", "speedup_tracking"):
-            assert row[key] > 0, key
         for key in ("model_latency", "tracking_latency"):
             assert {"fps_mean", "fps_median", "fps_p95"} <= set(row[key])
-    assert speed["backends"]["eager-unfused"]["speedup_model"] == pytest.approx(1.0)
+        assert row["threads"] == speed["threads"]  # one count for every backend of the comparison
     assert report["model_fps"] == speed["backends"]["eager"]["model_fps"]  # the first backend named
     assert report["tracking_fps"] == speed["backends"]["eager"]["tracking_fps"]
+    choice = report["threads_choice"]
+    assert choice["threads"] == speed["threads"] == report["hardware"]["threads"]
+    if report["hardware"]["thread_policy"]["threads_measured"]:  # more than one core, no --threads
+        ms = {int(n): v for n, v in choice["ms_per_frame"].items()}
+        assert set(ms) == {1, report["hardware"]["thread_policy"]["threads"]}
+        assert choice["threads"] == min(ms, key=ms.get)
+
+
+# -- threads: measured at build where the policy leaves them open --------------------------------------
+
+
+def _reset_thread_state():
+    runtime._applied = None
+    runtime._threads_choice = None
+
+
+@pytest.fixture
+def policy_of_4_cores(monkeypatch):
+    """The CLI entry's policy on a 4-core mask, no --threads: the count is left to a backend's measurement."""
+    before = torch.get_num_threads()
+    monkeypatch.setattr(runtime, "available_cores", lambda: 4)
+    policy = runtime.apply_policy(None, environ={})
+    assert policy.threads_measured and runtime.threads_left_to_measure()
+    yield policy
+    _reset_thread_state()
+    torch.set_num_threads(before)
+
+
+def test_choose_threads_takes_the_measured_faster():
+    assert runtime.choose_threads({1: 10.0, 2: 7.0}) == 2
+    assert runtime.choose_threads({1: 5.0, 2: 9.0}) == 1
+    assert runtime.choose_threads({2: 6.0, 1: 6.0}) == 1  # a tie leaves the other cores free
+    with pytest.raises(ValueError):
+        runtime.choose_threads({})
+
+
+@pytest.mark.parametrize(("timings", "expected"), [({1: 9.0, 4: 4.0}, 4), ({1: 3.0, 4: 8.0}, 1)])
+def test_backend_build_sets_the_measured_faster_thread_count(calibrated, policy_of_4_cores, monkeypatch,
+                                                             timings, expected):
+    cfg, model = calibrated
+    asked = []
+
+    def fake(calls, rounds=5, budget_s=3.0):
+        asked.append(sorted(calls))
+        return timings
+
+    monkeypatch.setattr(backends_mod, "measure_thread_counts", fake)
+    backend = build_backend(model, "eager")
+    assert asked == [[1, 4]]  # 1 thread against all the policy's cores
+    assert torch.get_num_threads() == expected == backend.threads_choice["threads"]
+    assert backend.threads_choice["ms_per_frame"] == {str(n): v for n, v in timings.items()}
+    assert runtime.threads_choice()["threads"] == expected
+    # The process's count is settled: a second backend runs at it without measuring again.
+    second = build_backend(model, "eager", fuse=False)
+    assert asked == [[1, 4]] and second.threads_choice["threads"] == expected
+    assert "measured once per process" in second.threads_choice["from"]
+
+
+def test_threads_given_by_the_user_are_not_measured(calibrated, monkeypatch):
+    cfg, model = calibrated
+    before = torch.get_num_threads()
+    monkeypatch.setattr(backends_mod, "measure_thread_counts", lambda *a, **k: pytest.fail("measured"))
+    try:
+        policy = runtime.apply_policy(1, environ={})
+        assert not policy.threads_measured
+        backend = build_backend(model, "eager")
+        assert backend.threads_choice == {"threads": 1, "from": "--threads 1"}
+        _reset_thread_state()  # a library caller (no CLI entry): its own count, never measured
+        backend = build_backend(model, "eager")
+        assert backend.threads_choice["from"] == "as set in this process"
+    finally:
+        _reset_thread_state()
+        torch.set_num_threads(before)
+
+
+def test_onnxruntime_threads_measured_on_its_own_sessions(calibrated, policy_of_4_cores, monkeypatch):
+    pytest.importorskip("onnxruntime", reason="the onnx extra is part of `make` installs")
+    cfg, model = calibrated
+
+    def fake(calls, rounds=5, budget_s=3.0):
+        for fn in calls.values():
+            fn()  # each count's session runs
+        return {1: 2.0, 4: 5.0}
+
+    monkeypatch.setattr(backends_mod, "measure_thread_counts", fake)
+    backend = build_backend(model, "onnxruntime")
+    assert backend.threads_choice["threads"] == 1
+    assert backend.session.get_session_options().intra_op_num_threads == 1
+    _assert_maps_equal_eager(backend, model, cfg)
+
+
+# -- auto: the fastest exact backend measured on this host, cached per host and config ------------------
+
+
+@pytest.fixture
+def auto_host(monkeypatch, tmp_path):
+    """auto among eager and onnxruntime (compile's build is the slow one; its choice logic is the same),
+    a fixed host name, the cache in tmp_path, and injected timings."""
+    pytest.importorskip("onnxruntime", reason="the onnx extra is part of `make` installs")
+    monkeypatch.setattr(backends_mod, "_exact_candidates", lambda: ["eager", "onnxruntime"])
+    monkeypatch.setattr(backends_mod, "cpu_model", lambda: "Test CPU A")
+    timings = {}
+    calls = []
+
+    def fake(built, inputs, rounds=5):
+        calls.append(sorted(built))
+        return dict(timings)
+
+    monkeypatch.setattr(backends_mod, "time_backends", fake)
+    return tmp_path / "cache" / "choice.json", timings, calls, monkeypatch
+
+
+def test_auto_picks_the_measured_fastest_and_reuses_the_cached_choice(calibrated, auto_host):
+    cfg, model = calibrated
+    cache, timings, calls, monkeypatch = auto_host
+    timings.update({"eager": 4.0, "onnxruntime": 1.5})
+    first = build_backend(model, "auto", cache=cache, measure_threads=False)
+    assert first.name == "onnxruntime" and calls == [["eager", "onnxruntime"]]
+    assert first.auto["reused"] is False and first.auto["ms_per_frame"] == {"eager": 4.0, "onnxruntime": 1.5}
+    stored = json.loads(cache.read_text())
+    assert list(stored) == [first.auto["key"]] and stored[first.auto["key"]]["backend"] == "onnxruntime"
+    assert not list(cache.parent.glob(".*"))  # written to a temp file and renamed: none left behind
+    _assert_maps_equal_eager(first, model, cfg)
+
+    timings.update({"eager": 1.0, "onnxruntime": 9.0})  # would change the choice, if it were measured
+    again = build_backend(model, "auto", cache=cache, measure_threads=False)
+    assert again.name == "onnxruntime" and again.auto["reused"] is True and len(calls) == 1
+
+    monkeypatch.setattr(backends_mod, "cpu_model", lambda: "Test CPU B")  # another host: its own entry
+    other = build_backend(model, "auto", cache=cache, measure_threads=False)
+    assert other.name == "eager" and other.auto["reused"] is False and len(calls) == 2
+    assert len(json.loads(cache.read_text())) == 2
+
+
+def test_auto_key_follows_host_libraries_config_and_threads(monkeypatch):
+    tiny, small = (load_config(f"configs/{n}.yaml").model for n in ("sbmvtrack_tiny", "sbmvtrack_s"))
+    base = backends_mod.auto_key_fields(tiny, 2)
+    assert base == backends_mod.auto_key_fields(load_config("configs/sbmvtrack_tiny.yaml").model, 2)
+    assert backends_mod.auto_key(base) == backends_mod.auto_key(dict(base))
+    changed = [backends_mod.auto_key_fields(small, 2), backends_mod.auto_key_fields(tiny, 1)]
+    monkeypatch.setattr(backends_mod, "cpu_flags", lambda: {"avx2", "fma", "amx_int8"})
+    changed.append(backends_mod.auto_key_fields(tiny, 2))
+    monkeypatch.setattr(backends_mod.torch, "__version__", "0.0.0")
+    changed.append(backends_mod.auto_key_fields(tiny, 2))
+    keys = {backends_mod.auto_key(f) for f in [base, *changed]}
+    assert len(keys) == 5
+
+
+def test_auto_rewrites_a_malformed_cache(calibrated, auto_host):
+    cfg, model = calibrated
+    cache, timings, calls, _ = auto_host
+    cache.parent.mkdir(parents=True)
+    cache.write_text("{not json")
+    timings.update({"eager": 1.0, "onnxruntime": 2.0})
+    backend = build_backend(model, "auto", cache=cache, measure_threads=False)
+    assert backend.name == "eager" and not backend.auto["reused"]
+    assert json.loads(cache.read_text())[backend.auto["key"]]["backend"] == "eager"
+
+
+def test_auto_is_exact_only(calibrated):
+    cfg, model = calibrated
+    with pytest.raises(BackendError, match="runs the exact fp32 network only"):
+        build_backend(model, "auto", "bf16")
+
+
+def test_onnx_graph_does_not_import_the_backends():
+    # backends imports onnx_graph (its onnxruntime backend); the shared pieces live in inference_net.
+    import ast
+    from pathlib import Path
+
+    tree = ast.parse(Path(backends_mod.__file__).with_name("onnx_graph.py").read_text())
+    imported = {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert not any(m.endswith("backends") for m in imported), imported
 
 
 def test_track_command_with_onnxruntime(calibrated, tmp_path, capsys):

@@ -99,6 +99,7 @@ def test_cli_keeps_the_users_spin_count_and_thread_count(profiles):
     assert libgomp_spin_count(stderr) == "1234"
     assert report["hardware"]["threads"] == 1
     assert report["hardware"]["thread_policy"]["threads_from"] == "OMP_NUM_THREADS=1 (user)"
+    assert report["hardware"]["thread_policy"]["threads_measured"] is False  # the user's count is kept
 
 
 def test_wait_settings_never_override_the_user():
@@ -127,11 +128,14 @@ def test_detected_openmp_runtime_is_the_one_torch_loaded():
 def test_threads_never_exceed_a_one_core_affinity_mask(profiles):
     hw = profiles["one_core_threads_4"][0]["hardware"]
     assert hw["threads"] == 1 and hw["thread_policy"]["cores"] == 1, hw
+    assert hw["thread_policy"]["threads_measured"] is False
 
 
 def test_cli_threads_default_to_the_cores_of_the_mask(profiles):
     hw = profiles["unset"][0]["hardware"]
     assert hw["threads"] == len(os.sched_getaffinity(0)) and hw["thread_policy"]["threads_from"] == "affinity mask"
+    # No --threads and no user variable: a tracking backend measures 1 thread against these (test_backends).
+    assert hw["thread_policy"]["threads_measured"] is (hw["threads"] > 1)
 
 
 def test_intra_op_threads_rules():

@@ -23,6 +23,7 @@ import torch
 from torch import nn
 
 from sbmvtrack.fileio import atomic_open
+from sbmvtrack.tracking.inference_net import MAP_KEYS, InferenceNet, example_inputs
 
 INPUT_NAMES = ("z1", "z2", "x")
 OUTPUT_NAMES = ("score_map", "size_map", "offset_map")
@@ -35,8 +36,6 @@ def export_onnx(model: nn.Module, path: str | Path, opset: int = OPSET, with_spi
     ``with_spikes`` adds every neuron's integer activation as an output named ``spike:<module path>``
     (for parity checks; the tracker does not need them).
     """
-    from .backends import InferenceNet, example_inputs  # backends imports this module for its onnx backend
-
     if not getattr(model, "fused_for_inference", False):
         raise ValueError("export_onnx: pass the fused network (sbmvtrack.models.fuse.fuse_for_inference)")
     if getattr(model, "precision", "fp32") != "fp32":
@@ -57,12 +56,32 @@ def export_onnx(model: nn.Module, path: str | Path, opset: int = OPSET, with_spi
     return path
 
 
+def open_session(path: str | Path, threads: int | None = None):
+    """An ONNX Runtime CPU session on ``threads`` intra-op threads (default: as many as torch uses)."""
+    import onnxruntime as ort  # the caller checks that it is installed
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads or torch.get_num_threads()
+    options.inter_op_num_threads = 1
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    # ORT's pool spins between runs by default; like a spinning OpenMP team it then fights any other
+    # busy process for the cores (sbmvtrack.runtime sets passive OpenMP wait for the same reason).
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
+def run_session(session, z1: torch.Tensor, z2: torch.Tensor, x: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The output maps of one session run (fp32 torch tensors, by output name)."""
+    names = [o.name for o in session.get_outputs()]
+    feeds = {i.name: t.detach().cpu().float().contiguous().numpy()
+             for i, t in zip(session.get_inputs(), (z1, z2, x), strict=True)}
+    return {n: torch.from_numpy(v) for n, v in zip(names, session.run(names, feeds), strict=True)}
+
+
 def check_onnx(model: nn.Module, path: str | Path, threads: int | None = None) -> dict[str, float]:
     """Max |ONNX Runtime - PyTorch| of each output map on seeded inputs."""
-    from .backends import EagerBackend, OnnxRuntimeBackend, example_inputs
-
     inputs = example_inputs(model.cfg, seed=1)
     with torch.inference_mode():
-        ref = EagerBackend(model)(*inputs)
-    got = OnnxRuntimeBackend(model, path, threads)(*inputs)
+        ref = dict(zip(MAP_KEYS, InferenceNet(model).eval()(*inputs), strict=True))
+    got = run_session(open_session(path, threads), *inputs)
     return {k: float((got[k] - ref[k]).abs().max()) for k in OUTPUT_NAMES}

@@ -79,45 +79,65 @@ def backend_label(name: str, precision: str) -> str:
     return name if precision == "fp32" else f"{name}-{precision}"
 
 
+def time_side_by_side(entries: dict[str, tuple[Config, nn.Module]], runs: int, frames: int,
+                      device: str = "cpu") -> dict[str, dict]:
+    """Model-only and end-to-end latency of networks called like an SBMVTrack network, interleaved.
+
+    ``entries``: label -> (config, network or backend); each runs on its config's probe input
+    (model-only) and in an :class:`OnlineTracker` over the same synthetic clip (end to end), one
+    call of every entry per round so that load drift hits all alike. Rows: ``model_latency``,
+    ``model_fps`` (1000 / median), ``tracking_latency``, ``tracking_fps`` (1000 / mean).
+    """
+    rows: dict[str, dict] = {label: {} for label in entries}
+    if runs > 0:
+        inputs = {label: tuple(t.to(device) for t in probe_inputs(cfg)) for label, (cfg, _) in entries.items()}
+        calls = {label: (lambda m=m, i=inputs[label]: m(*i)) for label, (_, m) in entries.items()}
+        with torch.inference_mode():
+            for label, times in interleaved(calls, runs, WARMUP).items():
+                stats = latency_stats(times)
+                rows[label].update({"model_latency": stats, "model_fps": stats["fps_median"]})
+    if frames > 0:
+        clip, box = synthetic_clip()
+        steps = {}
+        for label, (cfg, m) in entries.items():
+            tracker = OnlineTracker(m, cfg.tracker, cfg.model, device=device, record_rates=False)
+            tracker.init(clip[0], box)
+            steps[label] = _clip_stepper(tracker, clip)
+        for label, times in interleaved(steps, frames, WARMUP).items():
+            stats = latency_stats(times)
+            rows[label].update({"tracking_latency": stats, "tracking_fps": stats["fps_mean"]})
+    return rows
+
+
 def compare_backends(cfg: Config, model: nn.Module, backends: list[str], runs: int, frames: int,
-                     precision: str = "fp32", device: str = "cpu") -> dict:
+                     precision: str = "fp32", device: str = "cpu", extra: dict[str, nn.Module] | None = None) -> dict:
     """Model-only and end-to-end latency of each backend beside the unfused eager baseline, interleaved.
 
     Returns ``{"baseline", "matmul_peak_gflops_fp32", "backends": {label: {...}}}``; each entry has
     ``model_latency``, ``model_fps`` (1000 / median), ``tracking_latency``, ``tracking_fps`` (1000 / mean,
     as :func:`tracking_latency`), the setup (compile / export) seconds and the speed-ups over the baseline.
+    ``extra``: more networks timed in the same loop (label -> a built backend, or any module called like
+    the network, such as the ANN anchor of benchmarks/bench_anchor.py).
     """
     from sbmvtrack.tracking.backends import build_backend
 
-    built = {BASELINE: build_backend(model, "eager", fuse=False)}
-    for name in backends:
-        built[backend_label(name, precision)] = build_backend(model, name, precision)
-    z1, z2, x = (t.to(device) for t in probe_inputs(cfg))
-    rows: dict[str, dict] = {}
-    if runs > 0:
-        with torch.inference_mode():
-            model_times = interleaved({k: (lambda b=b: b(z1, z2, x)) for k, b in built.items()}, runs, WARMUP)
-        for label, times in model_times.items():
-            stats = latency_stats(times)
-            rows[label] = {**built[label].describe(), "model_latency": stats, "model_fps": stats["fps_median"]}
-    if frames > 0:
-        clip, box = synthetic_clip()
-        steps = {}
-        for label, backend in built.items():
-            tracker = OnlineTracker(backend, cfg.tracker, cfg.model, device=device, record_rates=False)
-            tracker.init(clip[0], box)
-            steps[label] = _clip_stepper(tracker, clip)
-        for label, times in interleaved(steps, frames, WARMUP).items():
-            stats = latency_stats(times)
-            rows.setdefault(label, built[label].describe())
-            rows[label].update({"tracking_latency": stats, "tracking_fps": stats["fps_mean"]})
+    # The named backends first: where the thread count is left to measurement, the first one measures
+    # it on the network it runs, and the rest (the baseline too) run at that count.
+    named = {backend_label(name, precision): build_backend(model, name, precision) for name in backends}
+    built = {BASELINE: build_backend(model, "eager", fuse=False), **named, **(extra or {})}
+    rows = time_side_by_side({label: (cfg, b) for label, b in built.items()}, runs, frames, device)
+    for label, b in built.items():
+        described = b.describe() if hasattr(b, "describe") else {"setup_s": 0.0}
+        rows[label] = {**described, **rows[label]}
     base = rows.get(BASELINE, {})
     for row in rows.values():
         for key in ("model_fps", "tracking_fps"):
             if key in row and key in base:
                 row[f"speedup_{key.split('_')[0]}"] = row[key] / base[key]
+    first = next(iter(named.values()))
     return {"baseline": BASELINE, "matmul_peak_gflops_fp32": matmul_peak_gflops(), "backends": rows,
-            "frame_size": list(FRAME_SIZE), "threads": torch.get_num_threads()}
+            "frame_size": list(FRAME_SIZE), "threads": torch.get_num_threads(),
+            "threads_choice": first.threads_choice}
 
 
 def _clip_stepper(tracker: OnlineTracker, clip: list[np.ndarray]):
@@ -130,9 +150,19 @@ def _clip_stepper(tracker: OnlineTracker, clip: list[np.ndarray]):
     return step
 
 
+def format_threads_choice(choice: dict) -> str:
+    """'2 (measured ...: 1 thread 12.3 ms, 2 threads 8.1 ms per frame)' or '1 (--threads 1)'."""
+    ms = choice.get("ms_per_frame")
+    timings = "; " + ", ".join(f"{n} thread{'s' if n != '1' else ''} {v:.1f} ms" for n, v in ms.items()) \
+        + " per forward" if ms else ""
+    return f"{choice['threads']} ({choice['from']}{timings})"
+
+
 def format_comparison(report: dict) -> str:
     """The comparison as a text table (FPS from the mean / median / p95 latency)."""
-    lines = [f"fp32 matmul peak {report['matmul_peak_gflops_fp32']:.0f} GFLOP/s, {report['threads']} threads; "
+    choice = report.get("threads_choice") or {}
+    lines = [f"threads: {format_threads_choice(choice)}" if choice else f"threads: {report['threads']}",
+             f"fp32 matmul peak {report['matmul_peak_gflops_fp32']:.0f} GFLOP/s, {report['threads']} threads; "
              f"speed-ups over {report['baseline']} (the training graph, eager fp32)",
              f"{'backend':22s} {'setup s':>8s} {'model FPS mean/median/p95':>28s} {'x':>6s} "
              f"{'end-to-end FPS mean/median/p95':>32s} {'x':>6s}"]
@@ -140,6 +170,11 @@ def format_comparison(report: dict) -> str:
         return "-" if not lat else f"{lat['fps_mean']:.1f} / {lat['fps_median']:.1f} / {lat['fps_p95']:.1f}"
 
     for label, row in report["backends"].items():
+        if "auto" in row:
+            auto = row["auto"]
+            how = f"reused from {auto['cache']}" if auto["reused"] else f"measured now, cached in {auto['cache']}"
+            ms = ", ".join(f"{k} {v:.1f}" for k, v in (auto.get("ms_per_frame") or {}).items())
+            lines.append(f"auto: {auto['backend']} ({how}; ms per forward: {ms})")
         lines.append(f"{label:22s} {row['setup_s']:8.1f} {fps(row.get('model_latency')):>28s} "
                      f"{row.get('speedup_model', float('nan')):6.2f} {fps(row.get('tracking_latency')):>32s} "
                      f"{row.get('speedup_tracking', float('nan')):6.2f}")
