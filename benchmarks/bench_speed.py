@@ -94,6 +94,20 @@ def peak_gflops(dtype: torch.dtype, n: int = 1024, runs: int = 10) -> float:
     return 2 * n**3 / best / 1e9
 
 
+def timed_apart(model: torch.nn.Module, inputs, calls: int = 2) -> dict:
+    """Model-only ms of a few calls after one warm-up (for a mode too slow for the round-robin loop)."""
+    with torch.inference_mode():
+        model(*inputs)
+        times = []
+        for _ in range(calls):
+            t0 = time.perf_counter()
+            model(*inputs)
+            times.append((time.perf_counter() - t0) * 1e3)
+    return {"model_ms": times, "model_fps": 1e3 / min(times),
+            "note": f"timed apart ({calls} calls after a warm-up), not in the round-robin loop: this CPU has no "
+                    "bf16 matrix instructions"}
+
+
 def sparsity_bound(model: torch.nn.Module, profile: list[dict]) -> dict:
     """What skipping zero spikes could buy at most: the spike-fed layers' share of the MACs times the
     convolution / GEMM share of the time, the zero share of the spikes removed for free (Amdahl)."""
@@ -124,9 +138,15 @@ def bench_config(name: str, runs: int) -> dict:
             bf16[backend] = {"refused": str(err)}
             break  # the same check refuses compile for the same reason; not timed twice
     anchors = build_anchors()
+    anchor_apart = {}
     if (cfg.model.template_size, cfg.model.search_size) == (128, 256):  # the anchor's crops
-        extra.update(anchors)
+        extra["vit-tiny anchor fp32"] = anchors["vit-tiny anchor fp32"]
+        if bf16_hardware():
+            extra["vit-tiny anchor bf16"] = anchors["vit-tiny anchor bf16"]
+        else:  # emulated bf16 is an order of magnitude slower: a few calls apart, not the whole loop
+            anchor_apart["vit-tiny anchor bf16"] = timed_apart(anchors["vit-tiny anchor bf16"], probe_inputs(cfg))
     report = compare_backends(cfg, model, EXACT, runs, runs, extra=extra)
+    report["timed_apart"] = anchor_apart
     for label, row in report["backends"].items():
         m = anchor_macs(anchors["vit-tiny anchor fp32"]) if label.startswith("vit-tiny") else macs
         if "model_latency" in row:

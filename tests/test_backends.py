@@ -124,7 +124,7 @@ def test_compile_backend_tracks_like_eager(calibrated, clip_and_reference):
 def test_bf16_refused_without_bf16_hardware(calibrated, monkeypatch):
     cfg, model = calibrated
     monkeypatch.setattr(backends_mod, "cpu_flags", lambda: {"avx2", "avx512f"})
-    monkeypatch.setattr(backends_mod, "_best_ms", lambda fp32, bf16, runs=7: (10.0, 8.0))
+    monkeypatch.setattr(backends_mod, "_best_ms", lambda fp32, bf16, runs=7, warmup=True: (10.0, 8.0))
     # refused on the missing instructions even where bf16 timed faster, and the timing is in the reason
     with pytest.raises(BackendError, match=r"neither AMX-BF16 nor AVX512-BF16.*measured 8\.0 ms per forward against "
                                            r"10\.0 ms in fp32 \(1\.25x"):
@@ -134,7 +134,7 @@ def test_bf16_refused_without_bf16_hardware(calibrated, monkeypatch):
 def test_bf16_refused_when_measured_slower(calibrated, monkeypatch):
     cfg, model = calibrated
     monkeypatch.setattr(backends_mod, "cpu_flags", lambda: {"amx_bf16", "avx512_bf16"})
-    monkeypatch.setattr(backends_mod, "_best_ms", lambda fp32, bf16, runs=7: (10.0, 12.0))
+    monkeypatch.setattr(backends_mod, "_best_ms", lambda fp32, bf16, runs=7, warmup=True: (10.0, 12.0))
     with pytest.raises(BackendError, match=r"measured 12\.0 ms per forward against 10\.0 ms in fp32"):
         build_backend(model, "eager", "bf16")
 

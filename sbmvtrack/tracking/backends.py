@@ -162,11 +162,12 @@ class OnnxRuntimeBackend(Backend):
         return with_boxes(*(outs[k] for k in MAP_KEYS))
 
 
-def _best_ms(first, second, runs: int = 7) -> tuple[float, float]:
+def _best_ms(first, second, runs: int = 7, warmup: bool = True) -> tuple[float, float]:
     """Best-of-``runs`` ms of two calls timed alternately: on a shared machine the best run of each is
     the least disturbed one, and alternating exposes both to the same load."""
-    first()
-    second()
+    if warmup:
+        first()
+        second()
     best = [float("inf"), float("inf")]
     for _ in range(runs):
         for i, fn in enumerate((first, second)):
@@ -178,13 +179,16 @@ def _best_ms(first, second, runs: int = 7) -> tuple[float, float]:
 
 def check_bf16(model: nn.Module, fp32_model: nn.Module, runs: int = 7) -> dict:
     """Time the bf16 network against fp32 (alternately, best of ``runs``); refuse bf16 unless the CPU
-    reports a bf16 matrix unit and bf16 is measured faster. Either refusal gives the measured times."""
+    reports a bf16 matrix unit and bf16 is measured faster. Either refusal gives the measured times;
+    without the instructions one forward each (emulated bf16 is many times slower: no need for more)."""
     hardware = bf16_hardware()
     inputs = example_inputs(model.cfg)
     with torch.inference_mode():
-        fp32_ms, bf16_ms = _best_ms(lambda: fp32_model(*inputs), lambda: model(*inputs), runs)
+        fp32_ms, bf16_ms = _best_ms(lambda: fp32_model(*inputs), lambda: model(*inputs),
+                                    runs if hardware else 1, warmup=bool(hardware))
     measured = (f"measured {bf16_ms:.1f} ms per forward against {fp32_ms:.1f} ms in fp32 "
-                f"({fp32_ms / bf16_ms:.2f}x, {torch.get_num_threads()} threads, {cpu_model()})")
+                f"({fp32_ms / bf16_ms:.2f}x, {'best of ' + str(runs) if hardware else 'one forward each'}, "
+                f"{torch.get_num_threads()} threads, {cpu_model()})")
     if not hardware:
         raise BackendError("precision bf16 refused: this CPU reports neither AMX-BF16 nor AVX512-BF16 "
                            f"(/proc/cpuinfo flags amx_bf16, avx512_bf16), so bf16 runs emulated; {measured}")
