@@ -106,7 +106,8 @@ def _add_profile(sub: argparse._SubParsersAction) -> None:
                    help="time end-to-end tracking (crop + forward + decode) over this many frames "
                         "(default: as many as --runs; 0: off)")
     p.add_argument("--threads", type=positive_int, default=None,
-                   help="torch CPU threads (default: the cores it may use)")
+                   help="torch CPU threads (default: measured when the first backend is built, 1 against the "
+                        "cores it may use, the faster kept)")
     p.add_argument("--device", default="cpu")
     add_backend_arguments(p, several=True)
 
