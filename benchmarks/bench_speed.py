@@ -191,6 +191,11 @@ def main() -> None:
     args = parser.parse_args()
     apply_policy(args.threads)
     load_before = os.getloadavg()[0]
+    # One thread count for every row: without --threads, measured now on the first config's fused fp32
+    # network (as `sbmvtrack track` would), before any bf16 build could measure it on emulated bf16.
+    first = load_config(CONFIG_DIR / f"{args.configs[0]}.yaml")
+    torch.manual_seed(0)
+    threads_choice = build_backend(build_model(first.model).eval(), "eager").threads_choice
     results = {name: bench_config(name, args.runs) for name in args.configs}
     peaks = {"fp32_matmul_gflops": matmul_peak_gflops(), "bf16_matmul_gflops": peak_gflops(torch.bfloat16),
              "int8_matmul_gops": peak_gflops(torch.int8),
@@ -204,6 +209,7 @@ def main() -> None:
         "tracking_fps_definition": "1000 / mean OnlineTracker.track ms (crop + forward + decode), 1280x720 frames",
         **host(),
         "threads": torch.get_num_threads(),
+        "threads_choice": threads_choice,
         "peaks": peaks,
         "load_average_1min": {"before": load_before, "after": os.getloadavg()[0]},  # other work on the machine
         "results": results,

@@ -230,6 +230,9 @@ def test_threads_given_by_the_user_are_not_measured(calibrated, monkeypatch):
         assert not policy.threads_measured
         backend = build_backend(model, "eager")
         assert backend.threads_choice == {"threads": 1, "from": "--threads 1"}
+        runtime.apply_policy(None, environ={})
+        torch.set_num_threads(1)  # set by the caller after the CLI entry (as a runner's --threads): kept
+        assert build_backend(model, "eager").threads_choice["threads"] == 1
         _reset_thread_state()  # a library caller (no CLI entry): its own count, never measured
         backend = build_backend(model, "eager")
         assert backend.threads_choice["from"] == "as set in this process"

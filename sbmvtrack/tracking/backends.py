@@ -243,9 +243,10 @@ def _given_threads() -> dict:
 
 def _settle_threads(calls_at: Callable[[int], Callable[[], object]], on: str, measure: bool | None) -> dict:
     """Measure 1 thread against all allowed ones and set the faster, where the count is left open."""
-    if measure is None:
-        measure = runtime.threads_left_to_measure()
     policy = runtime.applied_policy()
+    if measure is None:
+        # A caller that set its own count after the CLI entry (a runner's --threads, a worker) keeps it.
+        measure = runtime.threads_left_to_measure() and policy is not None and torch.get_num_threads() == policy.threads
     cores = policy.threads if policy is not None else torch.get_num_threads()
     if not measure or cores <= 1:
         return _given_threads()
