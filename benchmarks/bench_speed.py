@@ -197,10 +197,11 @@ def main() -> None:
     torch.manual_seed(0)
     threads_choice = build_backend(build_model(first.model).eval(), "eager").threads_choice
     results = {name: bench_config(name, args.runs) for name in args.configs}
-    peaks = {"fp32_matmul_gflops": matmul_peak_gflops(), "bf16_matmul_gflops": peak_gflops(torch.bfloat16),
-             "int8_matmul_gops": peak_gflops(torch.int8),
-             "note": "best of 10 square matmuls (fp32 2048, bf16 / int8 1024) on the run's threads; bf16 and int8 "
-                     "without their matrix instructions run on emulating kernels"}
+    # 512 and 3 runs for bf16 / int8: without their instructions one 1024 matmul takes seconds
+    peaks = {"fp32_matmul_gflops": matmul_peak_gflops(), "bf16_matmul_gflops": peak_gflops(torch.bfloat16, 512, 3),
+             "int8_matmul_gops": peak_gflops(torch.int8, 512, 3),
+             "note": "best of square matmuls (fp32 2048 x 10, bf16 / int8 512 x 3; int8: torch._int_mm) on the "
+                     "run's threads; bf16 and int8 without their matrix instructions run on emulating kernels"}
     print(json.dumps({
         "benchmark": "speed_backends",
         "weights": "seeded random init (speed does not depend on the weight values: spiking layers run dense)",

@@ -325,6 +325,16 @@ def test_auto_rewrites_a_malformed_cache(calibrated, auto_host):
     assert json.loads(cache.read_text())[backend.auto["key"]]["backend"] == "eager"
 
 
+def test_auto_tracks_when_the_cache_cannot_be_written(calibrated, auto_host, tmp_path):
+    cfg, model = calibrated
+    _, timings, calls, _ = auto_host
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    timings.update({"eager": 2.0, "onnxruntime": 1.0})
+    backend = build_backend(model, "auto", cache=blocker / "choice.json", measure_threads=False)
+    assert backend.name == "onnxruntime" and "cache_error" in backend.auto
+
+
 def test_auto_is_exact_only(calibrated):
     cfg, model = calibrated
     with pytest.raises(BackendError, match="runs the exact fp32 network only"):

@@ -345,10 +345,13 @@ def _build_auto(model: nn.Module, onnx_path, measure_threads: bool | None, cache
         chosen = min(ms, key=ms.__getitem__)
         entry = {"backend": chosen, "ms_per_frame": {n: round(v, 3) for n, v in ms.items()}, "fields": fields,
                  "measured_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
-        write_auto_choice(path, key, entry)
         backend = built[chosen]
         backend.auto = {"backend": chosen, "reused": False, "ms_per_frame": entry["ms_per_frame"],
                         "measured_at": entry["measured_at"], "cache": str(path), "key": key}
+        try:
+            write_auto_choice(path, key, entry)
+        except OSError as err:  # a read-only home still tracks; the next build measures again
+            backend.auto["cache_error"] = str(err)
     backend.threads_choice = threads
     backend.setup_s = time.perf_counter() - start
     return backend
