@@ -9,6 +9,7 @@ from sbmvtrack.cli import main
 from sbmvtrack.config import load_config
 from sbmvtrack.energy import estimate_energy
 from sbmvtrack.evaluation.results import read_boxes
+from sbmvtrack.runtime import available_cores
 from sbmvtrack.tracking.online import OnlineTracker
 from sbmvtrack.tracking.video import annotate, open_source, track_source
 from sbmvtrack.training.checkpoint import save_inference_model
@@ -71,8 +72,11 @@ def _init_arg():
 def test_track_frame_folder(setup, tmp_path, capsys):
     _, ckpt, frames, _, cfg, model = setup
     out, res = tmp_path / "annotated.mp4", tmp_path / "boxes.txt"
+    # --threads: the reference below runs at the count the CLI ran at (the default one is measured and
+    # may differ; 1x1 convs then take another kernel, whose ulp-level change can flip a spike and the
+    # tracker's feedback carries it on).
     assert main(["track", str(frames), "--init", _init_arg(), "--checkpoint", str(ckpt), "--out", str(out),
-                 "--results", str(res)]) == 0
+                 "--results", str(res), "--threads", str(available_cores())]) == 0
     boxes = read_boxes(res)
     assert boxes.shape == (N, 4) and np.allclose(boxes[0], INIT)
     rgb = [cv2.cvtColor(_frame(i), cv2.COLOR_BGR2RGB) for i in range(N)]  # numeric order
