@@ -1,50 +1,138 @@
+"""`sbmvtrack demo`: the report is what the pipeline promises (the sweep on validation, the chosen rate the
+best there, the baselines given what the tracker gets), every cache is reused only under its identity,
+and training is a function of the seed on the demo's own loader path."""
+
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 
-from sbmvtrack.demo import README_END, README_START, SMOKE, default_config_path, publish_readme, run_demo
+from sbmvtrack.config import with_overrides
+from sbmvtrack.data.datasets import build_dataset
+from sbmvtrack.demo import (
+    README_END,
+    README_START,
+    SIZE_RATES,
+    SMOKE,
+    STATIC,
+    TINY,
+    default_config_path,
+    make_data,
+    publish_readme,
+    run_demo,
+    training_config,
+)
+from sbmvtrack.evaluation.baselines import track_opencv
+from sbmvtrack.evaluation.results import read_boxes
+from sbmvtrack.experiments import score, train_model
+
+SPLITS = ("photo_test", "synthetic_test")
 
 
-def test_demo_smoke_run_writes_the_whole_report(tmp_path):
-    readme = tmp_path / "README.md"
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    root = tmp_path_factory.mktemp("demo")
+    readme = root / "README.md"
     readme.write_text(f"# title\n\n{README_START}\nold\n{README_END}\n\nrest\n")
-    # one validation sequence: the size-rate sweep still runs all three rates and picks one
-    settings = dataclasses.replace(SMOKE, n_val=1)
-    result = run_demo(tmp_path / "demo", settings, default_config_path(), readme)
-    report = tmp_path / "demo" / "report"
-    for name in ("metrics.json", "success.png", "precision.png", "energy.json", "energy.txt", "summary.md"):
-        assert (report / name).is_file(), name
-    assert list(report.glob("*_tracked.mp4")), "annotated video missing"
-    metrics = json.loads((report / "metrics.json").read_text())
-    assert set(metrics["trackers"]) == {"sbmvtrack_tiny", "sbmvtrack_tiny_paper_inference", "opencv_kcf",
-                                        "static_baseline"}
-    for entry in metrics["trackers"].values():
-        assert {"success_auc", "precision", "norm_precision"} <= set(entry)
-    demo = json.loads((report / "demo.json").read_text())
-    assert demo["size_rate"] in (1.0, 0.5, 0.25) and set(demo["val_sweep"]) == {"1.0", "0.5", "0.25"}
-    assert demo["size_rate"] == result["size_rate"]
-    assert set(demo["size_bias"]) == {"training_pairs", "gt_crops_test"}
-    assert metrics["convention"] == "ostrack"
-    energy = json.loads((report / "energy.json").read_text())
-    run = energy["datasets"]["synthetic"]["runs"]["sbmvtrack_tiny"]
-    assert 0 < run["energy_mj"] < run["dense_ann_mj"]
+    result = run_demo(root / "out", SMOKE, default_config_path(), readme)
+    return root, result
+
+
+def _json(path):
+    return json.loads(path.read_text())
+
+
+def test_the_report_has_one_block_per_test_split(demo):
+    root, result = demo
+    report = root / "out" / "report"
+    metrics = _json(report / "metrics.json")
+    assert set(metrics) == set(SPLITS)
+    for block in metrics.values():
+        assert set(block["trackers"]) == {TINY, "sbmvtrack_tiny_paper_inference", "opencv_kcf", STATIC}
+        for entry in block["trackers"].values():
+            assert {"success_auc", "precision", "norm_precision"} <= set(entry)
+        assert block["convention"] == "ostrack"
+    for split in SPLITS:
+        for name in ("success.png", "energy.json"):
+            assert (report / split / name).is_file(), (split, name)
+        run = _json(report / split / "energy.json")["datasets"]["synthetic"]["runs"][TINY]
+        assert 0 < run["energy_mj"] < run["dense_ann_mj"]
+    assert list(report.glob("photo_*_tracked.mp4")), "annotated video of a photo test sequence missing"
+    assert {"log_w", "log_h", "log_aspect"} <= set(_json(report / "demo.json")["size_bias"]["gt_crops_photo_test"])
     summary = (report / "summary.md").read_text()
-    assert "static baseline" in summary and "OpenCV KCF" in summary and "Validation sweep" in summary
-    assert result["success_auc"] == pytest.approx(metrics["trackers"]["sbmvtrack_tiny"]["success_auc"])
-    text = readme.read_text()
+    assert "One training seed" in summary and "Validation sweep" in summary and "OpenCV KCF" in summary
+    assert result["success_auc"]["photo_test"] == pytest.approx(metrics["photo_test"]["trackers"][TINY]["success_auc"])
+    text = (root / "README.md").read_text()
     assert "old" not in text and "Validation sweep" in text and text.endswith("rest\n")
-    assert (tmp_path / "docs" / "demo" / "success.png").is_file()
 
 
-def test_publish_readme_needs_the_markers(tmp_path):
-    readme = tmp_path / "README.md"
-    readme.write_text("no markers here\n")
-    plot = tmp_path / "p.png"
-    plot.write_bytes(b"png")
-    with pytest.raises(ValueError, match="demo-summary"):
-        publish_readme(readme, "table", plot)
-    assert readme.read_text() == "no markers here\n"
+def test_the_sweep_ran_on_validation_and_chose_its_best(demo):
+    """Rescoring the sweep's result folders against the *validation* ground truth gives the recorded sweep
+    (so they are validation runs), their first boxes are the validation init boxes, and the chosen rate is
+    the best mean there (ties to the larger rate)."""
+    root, _ = demo
+    out = root / "out"
+    info = _json(out / "report" / "demo.json")
+    sweep = {float(r): v for r, v in info["val_sweep"].items()}
+    assert set(sweep) == set(SIZE_RATES)
+    for bench in ("photo", "synthetic"):
+        val = out / "data" / bench / "val"
+        test_first = {s.name: s.boxes[0] for s in build_dataset("synthetic", out / "data" / bench / "test")}
+        for rate in SIZE_RATES:
+            folder = out / "val" / bench / f"size_rate_{rate:g}"
+            (ev,), sequences = score({"r": folder}, val)
+            assert 100 * ev.summary.success_auc == pytest.approx(sweep[rate][f"{bench}_val"])
+            for seq in sequences:
+                first = read_boxes(folder / f"{seq.name}.txt")[0]
+                np.testing.assert_allclose(first, seq.boxes[0], atol=1e-3)
+                if seq.name in test_first:  # validation and test sequences share names, not boxes
+                    assert not np.allclose(first, test_first[seq.name])
+    best = max(SIZE_RATES, key=lambda r: (round(sweep[r]["mean"], 6), r))
+    assert info["size_rate"] == best
+    assert sweep[best]["mean"] == pytest.approx(np.mean([sweep[best]["photo_val"], sweep[best]["synthetic_val"]]))
+
+
+def test_the_baselines_get_what_the_tracker_gets(demo):
+    """The demo's OpenCV rows equal a direct run on the full-resolution test frames from the ground-truth
+    init box, and the static baseline repeats that box: no baseline is handicapped."""
+    root, _ = demo
+    out = root / "out"
+    for split in SPLITS:
+        sequences = list(build_dataset("synthetic", out / "data" / split.split("_")[0] / "test"))
+        for seq in sequences:
+            direct, _ = track_opencv("kcf", seq.frames, seq.boxes[0])
+            demo_boxes = read_boxes(out / "results" / split / "opencv_kcf" / f"{seq.name}.txt")
+            np.testing.assert_allclose(demo_boxes, direct, atol=1e-3)
+            static = read_boxes(out / "results" / split / STATIC / f"{seq.name}.txt")
+            np.testing.assert_allclose(static, np.repeat(seq.boxes[:1], len(seq), axis=0), atol=1e-3)
+            tiny = read_boxes(out / "results" / split / TINY / f"{seq.name}.txt")
+            np.testing.assert_allclose(tiny[0], seq.boxes[0], atol=1e-3)
+
+
+def test_a_rerun_reuses_every_cache_and_a_tracker_change_reruns_only_the_results(demo):
+    root, _ = demo
+    out = root / "out"
+    again = run_demo(out, SMOKE, default_config_path())
+    assert {c.status for c in again["checks"]} == {"reused"}, [c.line() for c in again["checks"]]
+    assert all(s == "reused" for s in _json(out / "report" / "demo.json")["reuse"].values())
+    changed = dataclasses.replace(SMOKE, overrides=(*SMOKE.overrides, "tracker.update_threshold=0.65"))
+    third = {c.what + " " + c.path: c.status for c in run_demo(out, changed, default_config_path())["checks"]}
+    assert all(s == "reused" for k, s in third.items() if "data" in k.split()[0] or k.startswith("training"))
+    rebuilt = [k for k, s in third.items() if s.startswith("rebuilt")]
+    assert rebuilt and all(k.startswith("results") for k in rebuilt), third
+    assert any("tracker.update_threshold" in s for s in third.values())
+
+
+def test_the_data_cache_follows_its_settings(tmp_path):
+    data, checks = make_data(tmp_path, SMOKE)
+    assert [c.status for c in checks] == ["new", "new"]
+    _, checks = make_data(tmp_path, SMOKE)
+    assert [c.status for c in checks] == ["reused", "reused"]
+    fewer = dataclasses.replace(SMOKE, photo=dataclasses.replace(SMOKE.photo, n_test=1))
+    _, checks = make_data(tmp_path, fewer)
+    assert checks[0].status.startswith("rebuilt") and "n_test" in checks[0].status and checks[1].reused
+    assert build_dataset("synthetic", data["photo"] / "test").sequence_names() == ["photo_001"]
 
 
 def _weights_hash(path):
@@ -61,16 +149,30 @@ def _weights_hash(path):
 
 
 def test_demo_training_is_a_function_of_the_seed(tmp_path):
-    """A fixed step count, not a clock: the same seed gives bit-identical weights (BN buffers included)."""
-    from sbmvtrack.demo import make_data, train_tiny, training_config
-
-    data = make_data(tmp_path / "data", SMOKE)
+    """A fixed step count, not a clock, on the demo's loader path (one worker process): the same seed gives
+    bit-identical weights (BN buffers included), another seed others; a changed recipe retrains."""
+    data, _ = make_data(tmp_path / "data", SMOKE)
+    base = training_config(default_config_path(), data, SMOKE)
     hashes = []
     for run, seed in (("a", 42), ("b", 42), ("c", 7)):
-        cfg = training_config(default_config_path(), data, SMOKE)
-        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=seed))
-        final, summary = train_tiny(cfg, tmp_path / run)
-        assert summary["steps"] == 2
-        hashes.append(_weights_hash(final))
+        cfg = with_overrides(base, ["data.num_workers=1", f"train.seed={seed}"])
+        trained = train_model(cfg, tmp_path / run)
+        assert trained.summary["steps"] == 2 and trained.check.status == "new"
+        hashes.append(_weights_hash(trained.checkpoint))
     assert hashes[0] == hashes[1]
     assert hashes[0] != hashes[2]
+    same = train_model(with_overrides(base, ["data.num_workers=1", "train.seed=42"]), tmp_path / "a")
+    assert same.check.reused and _weights_hash(same.checkpoint) == hashes[0]
+    other = train_model(with_overrides(base, ["data.num_workers=1", "train.seed=42", "train.lr_head=1e-3"]),
+                        tmp_path / "a")
+    assert other.check.status.startswith("rebuilt") and "lr_head" in other.check.status
+
+
+def test_publish_readme_needs_the_markers(tmp_path):
+    readme = tmp_path / "README.md"
+    readme.write_text("no markers here\n")
+    plot = tmp_path / "p.png"
+    plot.write_bytes(b"png")
+    with pytest.raises(ValueError, match="demo-summary"):
+        publish_readme(readme, "table", plot)
+    assert readme.read_text() == "no markers here\n"

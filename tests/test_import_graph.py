@@ -153,8 +153,6 @@ def _known_in(module: str, modules: dict[str, Path]) -> str:
     return module
 
 
-# Module cycles broken on another branch: removed from here when that branch is merged.
-KNOWN_MODULE_CYCLES = [{"sbmvtrack.tracking.backends", "sbmvtrack.tracking.onnx_graph"}]
 
 
 def _reachable(graph: dict[str, set[str]], start: str) -> set[str]:
@@ -220,7 +218,7 @@ def test_no_import_cycle_between_packages():
 
 def test_no_import_cycle_between_modules():
     edges = module_edges(MODULES)
-    found = [(group, cycle) for group, cycle in cycle_groups(edges) if group not in KNOWN_MODULE_CYCLES]
+    found = list(cycle_groups(edges))
     report = "\n".join(_describe_group(group, cycle, edges) for group, cycle in found)
     assert not found, "import cycles between modules:\n" + report
 
