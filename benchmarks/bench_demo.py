@@ -38,7 +38,7 @@ def cpu_flags() -> set[str]:
         return set()
 
 
-def training_step_seconds(data: Path, rounds: int, steps: int) -> dict[str, float]:
+def training_step_seconds(data: dict[str, Path], rounds: int, steps: int) -> dict[str, float]:
     cfg = training_config(default_config_path(), data, FULL)
     from sbmvtrack.data import build_train_dataset
 
@@ -91,7 +91,7 @@ def main() -> None:
             result["phase_seconds"] = demo["seconds"]
             result["train_steps"] = demo["train"].get("steps")
             result["train_pairs_per_s"] = demo["train"].get("pairs_per_s")
-        data = make_data(out / "data", FULL)
+        data, _ = make_data(out / "data", FULL)
         result["training_step"] = training_step_seconds(data, args.rounds, args.steps)
     print(json.dumps(result, indent=1))
 

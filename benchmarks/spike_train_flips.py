@@ -84,7 +84,7 @@ def measure(checkpoint: str, root: str, stride: int) -> dict:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", default="runs/demo/train/model_final.pt")
-    p.add_argument("--root", default="runs/demo/data/test", help="a synthetic split folder (UAV123 layout)")
+    p.add_argument("--root", default="runs/demo/data/synthetic/test", help="a synthetic split folder (UAV123 layout)")
     p.add_argument("--stride", type=int, default=10)
     args = p.parse_args()
     if not Path(args.checkpoint).is_file():
