@@ -35,6 +35,7 @@ COMMANDS = {
     "profile": "sbmvtrack.profile:cmd_profile",
     "data verify": "sbmvtrack.data.verify:cmd_verify",
     "data synth": "sbmvtrack.data.synthetic:cmd_synth",
+    "data photo": "sbmvtrack.data.photo:cmd_photo",
     "train": "sbmvtrack.training.command:cmd_train",
     "test": "sbmvtrack.evaluation.runner:cmd_test",
     "eval": "sbmvtrack.evaluation.report:cmd_eval",
@@ -122,12 +123,14 @@ def _add_data(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--json", action="store_true")
     v.add_argument("--quick", action="store_true",
                    help="check only the first and last frame of each video (default: every frame's file)")
-    s = dsub.add_parser("synth", help="generate the synthetic UAV benchmark")
-    s.add_argument("out")
-    s.add_argument("--train", type=count, default=None, help="training sequences (GOT-10k layout)")
-    s.add_argument("--test", type=count, default=None, help="test sequences (UAV123 layout)")
-    s.add_argument("--seed", type=count, default=0)
-    s.add_argument("--frames", type=_number(int, 2, True), default=None, help="frames per test sequence")
+    for name, what in (("synth", "the synthetic UAV benchmark"),
+                       ("photo", "the photo benchmark (real photographs; needs the 'photos' extra)")):
+        s = dsub.add_parser(name, help=f"generate {what}")
+        s.add_argument("out")
+        s.add_argument("--train", type=count, default=None, help="training sequences (GOT-10k layout)")
+        s.add_argument("--test", type=count, default=None, help="test sequences (UAV123 layout)")
+        s.add_argument("--seed", type=count, default=0)
+        s.add_argument("--frames", type=_number(int, 2, True), default=None, help="frames per test sequence")
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:

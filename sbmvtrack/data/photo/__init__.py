@@ -13,9 +13,10 @@ UAV123 ``val/`` and ``test/``, sequences ``photo_001``...) and manifest, read as
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
-from sbmvtrack.data.synthetic.writer import Generator, generate_synthetic
+from sbmvtrack.data.synthetic.writer import Generator, generate_synthetic, write_benchmark_command
 
 from .sequence import render_photo_sequence
 from .sources import PHOTOS, SPLIT_SOURCES, PhotoSourceError, load_photo, split_photos
@@ -30,5 +31,10 @@ def generate_photo_benchmark(out: Path, n_train: int, n_test: int, seed: int = 0
                               workers=workers, n_val=n_val, kind=PHOTO)
 
 
-__all__ = ["PHOTO", "PHOTOS", "SPLIT_SOURCES", "PhotoSourceError", "generate_photo_benchmark", "load_photo",
+def cmd_photo(args: argparse.Namespace) -> int:
+    """`sbmvtrack data photo OUT [--train N] [--test M] [--seed S] [--frames F]`."""
+    return write_benchmark_command(args, PHOTO)
+
+
+__all__ = ["cmd_photo", "PHOTO", "PHOTOS", "SPLIT_SOURCES", "PhotoSourceError", "generate_photo_benchmark", "load_photo",
            "render_photo_sequence", "split_photos"]

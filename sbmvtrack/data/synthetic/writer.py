@@ -183,13 +183,18 @@ def generate_synthetic(out: Path, n_train: int = DEFAULT_TRAIN, n_test: int = DE
 
 def cmd_synth(args: argparse.Namespace) -> int:
     """`sbmvtrack data synth OUT [--train N] [--test M] [--seed S] [--frames F]`."""
+    return write_benchmark_command(args, SYNTHETIC)
+
+
+def write_benchmark_command(args: argparse.Namespace, kind: Generator) -> int:
+    """The `data synth` / `data photo` commands: ``kind``'s benchmark under ``args.out``."""
     n_train = DEFAULT_TRAIN if args.train is None else args.train
     n_test = DEFAULT_TEST if args.test is None else args.test
     from sbmvtrack.preflight import check_output_dir
 
     check_output_dir(args.out, "OUT")
     try:
-        manifest = generate_synthetic(Path(args.out), n_train, n_test, args.seed, args.frames)
+        manifest = generate_synthetic(Path(args.out), n_train, n_test, args.seed, args.frames, kind=kind)
     except (FileExistsError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
