@@ -36,5 +36,5 @@ def cmd_photo(args: argparse.Namespace) -> int:
     return write_benchmark_command(args, PHOTO)
 
 
-__all__ = ["cmd_photo", "PHOTO", "PHOTOS", "SPLIT_SOURCES", "PhotoSourceError", "generate_photo_benchmark", "load_photo",
-           "render_photo_sequence", "split_photos"]
+__all__ = ["PHOTO", "PHOTOS", "SPLIT_SOURCES", "PhotoSourceError", "cmd_photo", "generate_photo_benchmark",
+           "load_photo", "render_photo_sequence", "split_photos"]
