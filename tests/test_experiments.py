@@ -96,4 +96,4 @@ def test_synthetic_data_is_reused_only_for_the_same_generation(tmp_path, capsys)
     longer = SyntheticData(n_train=1, n_val=0, n_test=1, train_frames=4, test_frames=5)
     assert synthetic_data(out, longer, workers=1)[1].status == "rebuilt: test_frames changed"
     assert len(list(next((out / "test" / "data_seq").rglob("synth_001")).glob("*.jpg"))) == 5
-    assert "[cache] data: rebuilt: test_frames changed" in capsys.readouterr().err
+    assert "[cache] synthetic data: rebuilt: test_frames changed" in capsys.readouterr().err
