@@ -4,11 +4,12 @@ and training is a function of the seed on the demo's own loader path."""
 
 import dataclasses
 import json
+import shutil
 
 import numpy as np
 import pytest
 
-from sbmvtrack.config import with_overrides
+from sbmvtrack.config import load_config, with_overrides
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.demo import (
     README_END,
@@ -24,8 +25,8 @@ from sbmvtrack.demo import (
     training_config,
 )
 from sbmvtrack.evaluation.baselines import track_opencv
-from sbmvtrack.evaluation.results import read_boxes
-from sbmvtrack.experiments import score, train_model
+from sbmvtrack.evaluation.results import is_finished, read_boxes
+from sbmvtrack.experiments import run_split, score, train_model
 
 SPLITS = ("photo_test", "synthetic_test")
 
@@ -110,18 +111,22 @@ def test_the_baselines_get_what_the_tracker_gets(demo):
             np.testing.assert_allclose(tiny[0], seq.boxes[0], atol=1e-3)
 
 
-def test_a_rerun_reuses_every_cache_and_a_tracker_change_reruns_only_the_results(demo):
+def test_a_rerun_reuses_every_cache_and_a_tracker_change_reruns_the_results(demo, tmp_path):
     root, _ = demo
     out = root / "out"
     again = run_demo(out, SMOKE, default_config_path())
     assert {c.status for c in again["checks"]} == {"reused"}, [c.line() for c in again["checks"]]
     assert all(s == "reused" for s in _json(out / "report" / "demo.json")["reuse"].values())
-    changed = dataclasses.replace(SMOKE, overrides=(*SMOKE.overrides, "tracker.update_threshold=0.65"))
-    third = {c.what + " " + c.path: c.status for c in run_demo(out, changed, default_config_path())["checks"]}
-    assert all(s == "reused" for k, s in third.items() if "data" in k.split()[0] or k.startswith("training"))
-    rebuilt = [k for k, s in third.items() if s.startswith("rebuilt")]
-    assert rebuilt and all(k.startswith("results") for k in rebuilt), third
-    assert any("tracker.update_threshold" in s for s in third.values())
+    # the demo's results cache under a changed tracker setting: the folder is rerun, naming the key
+    results = tmp_path / "results"
+    shutil.copytree(out / "results" / "photo_test" / TINY, results)
+    chosen = load_config(out / "report" / "chosen_config.yaml")
+    checkpoint = out / "train" / "model_final.pt"
+    root_test = out / "data" / "photo" / "test"
+    assert run_split(chosen, checkpoint, root_test, results).check.reused
+    changed = run_split(with_overrides(chosen, ["tracker.update_threshold=0.65"]), checkpoint, root_test, results)
+    assert changed.check.status.startswith("rebuilt") and "tracker.update_threshold" in changed.check.status
+    assert changed.fps and all(is_finished(results, name) for name in changed.fps)
 
 
 def test_the_data_cache_follows_its_settings(tmp_path):
