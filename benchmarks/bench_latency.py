@@ -35,25 +35,13 @@ from sbmvtrack.config import load_config
 from sbmvtrack.models import build_model
 from sbmvtrack.tracking.api import Tracker
 from sbmvtrack.tracking.backend_options import BACKENDS
-from sbmvtrack.tracking.backends import BackendError, build_backend, cpu_flags
+from sbmvtrack.tracking.backends import BackendError, build_backend, cpu_flags, cpu_model
 from sbmvtrack.tracking.online import OnlineTracker
 
 CONFIGS = {"tiny": "configs/sbmvtrack_tiny.yaml", "S": "configs/sbmvtrack_s.yaml"}
 WIDTH, HEIGHT = 1280, 720
 REPORTED_FLAGS = ("avx", "avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16", "amx_tile", "neon")
 WARMUP = 3  # frames tracked before timing: first-call allocations and caches
-
-
-def cpu_model() -> str:
-    """The CPU's model name (/proc/cpuinfo; platform's processor string elsewhere)."""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def host() -> dict:
