@@ -320,8 +320,6 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     seconds: dict[str, float] = {}
     report = output / "report"
     report.mkdir(parents=True, exist_ok=True)
-    # A rerun over finished outputs reuses them; its summary keeps the times of the run that computed them.
-    reused = earlier_seconds(report, output / "train" / "model_final.pt")
     data_dir = data_dir or output / "data"
     t = _step(f"1/5 photo and synthetic benchmarks (train / val / test) -> {data_dir}")
     data, checks = make_data(data_dir, settings)
@@ -335,6 +333,9 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     t = _step(f"2/5 training {config} ({cfg.train.epochs} epochs x {cfg.data.pairs_per_epoch} pairs) -> "
               f"{output / 'train'}")
     trained = train_model(cfg, output / "train")
+    # A run that reuses the trained model keeps the phase times of the run that computed it; a retrained
+    # model (its identity changed) reports its own.
+    reused = earlier_seconds(report, trained.checkpoint) if trained.check.reused else {}
     checkpoint = trained.checkpoint
     checks.append(trained.check)
     seconds["train"] = time.perf_counter() - t
