@@ -20,7 +20,7 @@ import numpy as np
 
 from sbmvtrack.data.synthetic.appearance import Sprite
 from sbmvtrack.data.synthetic.motion import Style, camera_path, draw_style, move, smooth_noise
-from sbmvtrack.data.synthetic.scene import apply_gain, illumination, paste, plan_occluders
+from sbmvtrack.data.synthetic.scene import Placed, apply_gain, illumination, paste, plan_occluders
 from sbmvtrack.data.synthetic.sequence import FRAME_SIZES, FrameWriter, SequenceTask
 from sbmvtrack.data.synthetic.truth import Truth, attributes, record_frame
 
@@ -93,7 +93,7 @@ def _make_object(rng: np.random.Generator, photo: np.ndarray, wh: np.ndarray, pi
     return PhotoObject(region, power, feather, boost)
 
 
-def _centred(frame: np.ndarray, sprite: Sprite, centre: np.ndarray):
+def _centred(frame: np.ndarray, sprite: Sprite, centre: np.ndarray) -> tuple[Placed, tuple[int, int]]:
     ch, cw = sprite.alpha.shape
     x0, y0 = int(round(centre[0] - cw / 2)), int(round(centre[1] - ch / 2))
     return paste(frame, sprite.bgr, sprite.alpha, x0, y0), (x0, y0)
@@ -116,8 +116,7 @@ def _bake_clutter(rng: np.random.Generator, ground: np.ndarray, photos: list[np.
 def _shake(rng: np.random.Generator, n: int, sigma: float) -> np.ndarray:
     if not sigma:
         return np.zeros((n, 2))
-    jitter = rng.normal(0, sigma, (n, 2)) + sigma * np.stack([smooth_noise(rng, n, 3.0)] * 2, 1)
-    return jitter
+    return rng.normal(0, sigma, (n, 2)) + sigma * np.stack([smooth_noise(rng, n, 3.0)] * 2, 1)
 
 
 def _blur_plan(rng: np.random.Generator, n: int, clean: int, on: bool) -> dict[int, np.ndarray]:
