@@ -132,7 +132,8 @@ def child_train(data: Path, steps: int, run_dir: Path, main_threads: int | None,
     import torch
 
     from sbmvtrack.config import load_config
-    from sbmvtrack.training.trainer import build_components, train
+    from sbmvtrack.training.components import build_components
+    from sbmvtrack.training.trainer import train
 
     def components(*a):
         built = build_components(*a)

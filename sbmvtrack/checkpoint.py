@@ -29,6 +29,7 @@ import torch
 from torch import nn
 
 from sbmvtrack.config import Config, ConfigError, derive, from_dict, to_dict
+from sbmvtrack.errors import SbmvtrackError
 from sbmvtrack.fileio import atomic_open
 
 CHECKPOINT_DIR = "checkpoints"
@@ -39,7 +40,7 @@ FORMAT_VERSION = 1
 _NAME = re.compile(r"^ckpt_e(\d+)_s(\d+)\.pt$")
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(SbmvtrackError, RuntimeError):
     """A checkpoint is missing, unreadable or does not match the model; the message names the file."""
 
 

@@ -1,4 +1,5 @@
-"""The `sbmvtrack` command line. Each command's work lives in its own module, imported on demand.
+"""The `sbmvtrack` command line: the parser, the call of the command (:mod:`sbmvtrack.commands`, imported on
+demand) and the one error boundary.
 
 Every command runs inside one error boundary (:func:`run_command`):
 
@@ -15,6 +16,7 @@ Ctrl-C exits with status 130. Warnings are printed as one ``warning: ...`` line 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import importlib
 import math
@@ -28,44 +30,27 @@ from collections.abc import Callable
 from pathlib import Path
 
 from sbmvtrack.data.datasets import TESTABLE_NAMES
+from sbmvtrack.errors import SbmvtrackError
 from sbmvtrack.tracking.backend_options import add_backend_arguments
 
-# command -> "module:function"; the function takes the parsed argparse.Namespace and returns an exit code.
+# command -> (module, function, options class); the function takes the options dataclass (built from the
+# parsed values by field name) and returns the exit status.
 COMMANDS = {
-    "profile": "sbmvtrack.profile:cmd_profile",
-    "data verify": "sbmvtrack.data.verify:cmd_verify",
-    "data synth": "sbmvtrack.data.synthetic:cmd_synth",
-    "data photo": "sbmvtrack.data.photo:cmd_photo",
-    "train": "sbmvtrack.training.command:cmd_train",
-    "test": "sbmvtrack.evaluation.runner:cmd_test",
-    "eval": "sbmvtrack.evaluation.report:cmd_eval",
-    "energy": "sbmvtrack.evaluation.energy_report:cmd_energy",
-    "track": "sbmvtrack.tracking.video:cmd_track",
-    "demo": "sbmvtrack.demo:cmd_demo",
-    "export": "sbmvtrack.export:cmd_export",
-    "study": "sbmvtrack.study:cmd_study",
+    "profile": ("sbmvtrack.commands.profile", "profile", "ProfileOptions"),
+    "energy": ("sbmvtrack.commands.profile", "energy", "EnergyOptions"),
+    "data verify": ("sbmvtrack.commands.data", "verify", "VerifyOptions"),
+    "data synth": ("sbmvtrack.commands.data", "synth", "GenerateOptions"),
+    "data photo": ("sbmvtrack.commands.data", "photo", "GenerateOptions"),
+    "train": ("sbmvtrack.commands.train", "train", "TrainOptions"),
+    "test": ("sbmvtrack.commands.evaluate", "test", "TestOptions"),
+    "eval": ("sbmvtrack.commands.evaluate", "evaluate", "EvalOptions"),
+    "track": ("sbmvtrack.commands.track", "track", "TrackOptions"),
+    "demo": ("sbmvtrack.commands.demo", "demo", "DemoOptions"),
+    "export": ("sbmvtrack.commands.export", "export", "ExportOptions"),
+    "study": ("sbmvtrack.commands.study", "study", "StudyOptions"),
 }
-
-# Errors whose message is the whole story (module:class); only modules already imported can have
-# raised one, so none is imported to check.
-KNOWN_ERRORS = (
-    "sbmvtrack.config:ConfigError",
-    "sbmvtrack.paths:PathsError",
-    "sbmvtrack.preflight:PreflightError",
-    "sbmvtrack.data.datasets.base:DatasetLayoutError",
-    "sbmvtrack.data.datasets.base:AnnotationError",
-    "sbmvtrack.data.images:BadImageRateError",
-    "sbmvtrack.data.images:ImageReadError",
-    "sbmvtrack.checkpoint:CheckpointError",
-    "sbmvtrack.training.trainer:TrainingError",
-    "sbmvtrack.evaluation.runner:RunnerError",
-    "sbmvtrack.evaluation.results:ResultFileError",
-    "sbmvtrack.evaluation.report:EvalError",
-    "sbmvtrack.evaluation.energy_analysis:EnergyReportError",
-    "sbmvtrack.tracking.video:TrackSourceError",
-    "sbmvtrack.tracking.backends:BackendError",
-    "sbmvtrack.study:StudyError",
-)
+# Parsed values that are the command line's own, not a command's option.
+CLI_ONLY = ("command", "data_command", "debug")
 LOG_DIR_VAR = "SBMVTRACK_LOG_DIR"
 DEBUG_VAR = "SBMVTRACK_DEBUG"
 MAX_MESSAGE = 600  # characters of one error line; the log file (on --debug, the traceback) has the rest
@@ -98,10 +83,10 @@ positive_float = _number(float, 0, False)
 
 def _add_profile(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("profile", help="parameters, MACs, firing rates, energy and latency of a config")
-    p.add_argument("config")
-    p.add_argument("--checkpoint", default=None)
+    p.add_argument("config", type=Path)
+    p.add_argument("--checkpoint", type=Path, default=None)
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--runs", type=count, default=10, help="timed forward passes (model-only latency)")
     p.add_argument("--tracking-frames", type=count, default=None,
                    help="time end-to-end tracking (crop + forward + decode) over this many frames "
@@ -118,7 +103,7 @@ def _add_data(sub: argparse._SubParsersAction) -> None:
     dsub = p.add_subparsers(dest="data_command", required=True)
     v = dsub.add_parser("verify", help="check a dataset's on-disk layout and annotations")
     v.add_argument("name")
-    v.add_argument("--root", required=True)
+    v.add_argument("--root", type=Path, required=True)
     v.add_argument("--split", default=None, help="training sets: which split (e.g. train, test, a names file)")
     v.add_argument("--json", action="store_true")
     v.add_argument("--quick", action="store_true",
@@ -126,7 +111,7 @@ def _add_data(sub: argparse._SubParsersAction) -> None:
     for name, what in (("synth", "the synthetic UAV benchmark"),
                        ("photo", "the photo benchmark (real photographs; needs the 'photos' extra)")):
         s = dsub.add_parser(name, help=f"generate {what}")
-        s.add_argument("out")
+        s.add_argument("out", type=Path)
         s.add_argument("--train", type=count, default=None, help="training sequences (GOT-10k layout)")
         s.add_argument("--test", type=count, default=None, help="test sequences (UAV123 layout)")
         s.add_argument("--seed", type=count, default=0)
@@ -135,24 +120,24 @@ def _add_data(sub: argparse._SubParsersAction) -> None:
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a config")
-    p.add_argument("config")
-    p.add_argument("--output", default=None, help="run directory (default runs/<config name>)")
+    p.add_argument("config", type=Path)
+    p.add_argument("--output", type=Path, default=None, help="run directory (default runs/<config name>)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --output")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--paths", default=None, help="YAML file mapping dataset names to roots")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--paths", type=Path, default=None, help="YAML file mapping dataset names to roots")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads per process (default: the cores it may use / local world size)")
 
 
 def _add_test(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("test", help="run the online tracker over a benchmark")
-    p.add_argument("config")
-    p.add_argument("--checkpoint", required=True)
+    p.add_argument("config", type=Path)
+    p.add_argument("--checkpoint", type=Path, required=True)
     p.add_argument("--dataset", required=True, choices=TESTABLE_NAMES)
-    p.add_argument("--root", required=True)
-    p.add_argument("--output", default=None)
+    p.add_argument("--root", type=Path, required=True)
+    p.add_argument("--output", type=Path, default=None)
     p.add_argument("--workers", type=positive_int, default=1)
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--int-boxes", action="store_true", help="write int-truncated boxes (OSTrack family)")
     p.add_argument("--result-names", default="plain", choices=["plain", "pytracking"],
                    help="result file names: <seq>.txt, or pytracking's / OSTrack's (uav_<seq>.txt on UAV123)")
@@ -165,11 +150,11 @@ def _add_test(sub: argparse._SubParsersAction) -> None:
 
 def _add_eval(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="OPE evaluation of one or more result folders")
-    p.add_argument("results", nargs="+")
+    p.add_argument("results", type=Path, nargs="+")
     p.add_argument("--dataset", required=True, choices=TESTABLE_NAMES)
-    p.add_argument("--root", required=True)
+    p.add_argument("--root", type=Path, required=True)
     p.add_argument("--json", action="store_true")
-    p.add_argument("--plots", default=None, metavar="DIR")
+    p.add_argument("--plots", type=Path, default=None, metavar="DIR")
     p.add_argument("--attributes", action="store_true")
     p.add_argument("--convention", default="ostrack", choices=["ostrack", "exclude-invalid", "pysot"])
     p.add_argument("--sequences", nargs="*", default=None, help="only these sequences")
@@ -177,16 +162,16 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
 
 def _add_energy(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("energy", help="energy report of a `sbmvtrack test` results folder")
-    p.add_argument("results", nargs="+")
+    p.add_argument("results", type=Path, nargs="+")
     p.add_argument("--json", action="store_true")
-    p.add_argument("--plots", default=None, metavar="DIR")
+    p.add_argument("--plots", type=Path, default=None, metavar="DIR")
     p.add_argument("--dataset", default=None, choices=TESTABLE_NAMES, help="for the power-accuracy plot")
-    p.add_argument("--root", default=None)
+    p.add_argument("--root", type=Path, default=None)
     p.add_argument("--convention", default="ostrack", choices=["ostrack", "exclude-invalid", "pysot"],
                    help="invalid-GT convention of the success AUC (power-accuracy plot)")
     p.add_argument("--paper-points", action="store_true",
                    help="add the paper's reported (mJ, success) points to the power-accuracy plot")
-    p.add_argument("--output", default=None, metavar="FILE", help="also write the JSON report to FILE")
+    p.add_argument("--output", type=Path, default=None, metavar="FILE", help="also write the JSON report to FILE")
 
 
 def _add_track(sub: argparse._SubParsersAction) -> None:
@@ -194,9 +179,9 @@ def _add_track(sub: argparse._SubParsersAction) -> None:
     p.add_argument("source", help="video file, frame folder, camera index (0), device (/dev/video0), "
                                   "rtsp:// or http(s):// URL, or GStreamer pipeline")
     p.add_argument("--init", required=True, help="x,y,w,h of the target in the first frame")
-    p.add_argument("--checkpoint", required=True)
-    p.add_argument("--config", default=None, help="config (default: the one stored in the checkpoint)")
-    p.add_argument("--out", default=None, help="annotated video (.mp4)")
+    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--config", type=Path, default=None, help="config (default: the one stored in the checkpoint)")
+    p.add_argument("--out", type=Path, default=None, help="annotated video (.mp4)")
     p.add_argument("--results", default=None,
                    help="one line per frame: x,y,w,h text, or JSON lines for a .jsonl name or '-' (stdout)")
     p.add_argument("--max-frames", type=positive_int, default=None, help="stop after this many frames")
@@ -216,17 +201,17 @@ def _add_track(sub: argparse._SubParsersAction) -> None:
 
 def _add_export(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("export", help="write the fused inference network as ONNX (templates + search in, maps out)")
-    p.add_argument("checkpoint")
-    p.add_argument("--onnx", required=True, metavar="FILE", help="the .onnx file to write")
-    p.add_argument("--config", default=None, help="config (default: the one stored in the checkpoint)")
+    p.add_argument("checkpoint", type=Path)
+    p.add_argument("--onnx", type=Path, required=True, metavar="FILE", help="the .onnx file to write")
+    p.add_argument("--config", type=Path, default=None, help="config (default: the one stored in the checkpoint)")
 
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="synthetic data -> train tiny -> test -> eval -> report")
-    p.add_argument("--output", default="runs/demo")
+    p.add_argument("--output", type=Path, default=Path("runs/demo"))
     p.add_argument("--smoke", action="store_true", help="a seconds-long run at a tiny setting (tests)")
-    p.add_argument("--config", default=None, help="config to train (default configs/sbmvtrack_tiny.yaml)")
-    p.add_argument("--readme", default=None,
+    p.add_argument("--config", type=Path, default=None, help="config to train (default configs/demo.yaml)")
+    p.add_argument("--readme", type=Path, default=None,
                    help="maintainers: also publish the measured summary into this README's demo section")
     p.add_argument("--threads", type=positive_int, default=None,
                    help="torch CPU threads (default: the cores it may use)")
@@ -234,12 +219,13 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 
 def _add_study(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("study", help="train and test the ablation variants of a study plan (CONFIG_DIR/study.yaml)")
-    p.add_argument("config_dir", help="folder with study.yaml and the ablation configs it names")
-    p.add_argument("--output", default="runs/study")
+    p.add_argument("config_dir", type=Path, help="folder with study.yaml and the ablation configs it names")
+    p.add_argument("--output", type=Path, default=Path("runs/study"))
     p.add_argument("--seeds", type=positive_int, default=2, help="training seeds per variant (0 .. N-1)")
     p.add_argument("--jobs", type=positive_int, default=1, help="(variant, seed) runs in parallel, 1 thread each")
     p.add_argument("--only", default=None, help="comma-separated variant keys (default: all)")
-    p.add_argument("--data", default=None, help="an existing synthetic benchmark folder (default: generate one)")
+    p.add_argument("--data", type=Path, default=None,
+                   help="an existing synthetic benchmark folder (default: generate one)")
     p.add_argument("--smoke", action="store_true", help="a seconds-long run at a tiny setting (tests)")
     p.add_argument("--threads", type=positive_int, default=None,
                    help="torch CPU threads (training runs 1 per job regardless)")
@@ -288,30 +274,31 @@ def _join_negative_values(argv: list[str]) -> list[str]:
     return out
 
 
-def apply_thread_policy(args: argparse.Namespace) -> None:
-    """Wait and thread policy of this process (sbmvtrack.runtime), before a command imports torch."""
+def apply_thread_policy(args: argparse.Namespace) -> object | None:
+    """Wait and thread policy of this process (sbmvtrack.runtime), before a command imports torch; the
+    policy of a torch command, None for the others."""
     from sbmvtrack import runtime
 
     if args.command in TORCH_COMMANDS:
-        args.thread_policy = runtime.apply_policy(getattr(args, "threads", None))
-    else:  # no torch work of its own; its worker processes inherit the wait variables
-        runtime.set_wait_policy()
+        return runtime.apply_policy(getattr(args, "threads", None))
+    runtime.set_wait_policy()  # no torch work of its own; its worker processes inherit the wait variables
+    return None
 
 
-def _command(args: argparse.Namespace) -> Callable[[argparse.Namespace], int]:
+def _command(args: argparse.Namespace, policy: object | None) -> tuple[Callable[[object], int], object]:
+    """The command's function and its options, built from the parsed values by field name (and the
+    thread policy in force, for a command whose options have a ``thread_policy``)."""
     key = args.command if args.command != "data" else f"data {args.data_command}"
-    module_name, func_name = COMMANDS[key].split(":")
-    return getattr(importlib.import_module(module_name), func_name)
-
-
-def _known_errors() -> tuple[type[BaseException], ...]:
-    found = []
-    for entry in KNOWN_ERRORS:
-        module_name, cls_name = entry.split(":")
-        module = sys.modules.get(module_name)
-        if module is not None and hasattr(module, cls_name):
-            found.append(getattr(module, cls_name))
-    return tuple(found)
+    module_name, func_name, options_name = COMMANDS[key]
+    module = importlib.import_module(module_name)
+    options_cls = getattr(module, options_name)
+    values = {k: v for k, v in vars(args).items() if k not in CLI_ONLY}
+    names = {f.name for f in dataclasses.fields(options_cls)}
+    if "thread_policy" in names:
+        values["thread_policy"] = policy
+    if set(values) - names:  # a parser option the command would silently ignore: a bug here
+        raise TypeError(f"{options_name} has no field for {', '.join(sorted(set(values) - names))}")
+    return getattr(module, func_name), options_cls(**values)
 
 
 def one_line(message: str) -> str:
@@ -356,10 +343,10 @@ def run_command(func: Callable[[argparse.Namespace], int], args: argparse.Namesp
         warnings.showwarning = _show_warning
         try:
             return int(func(args) or 0)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as err:
             if debug:
                 raise
-            print("interrupted", file=sys.stderr)
+            print(one_line(str(err)) or "interrupted", file=sys.stderr)
             return 130
         except BrokenPipeError:  # `sbmvtrack ... | head`: the reader left, nothing to report
             sys.stdout = open(os.devnull, "w")  # keeps the interpreter's flush at exit quiet
@@ -367,7 +354,7 @@ def run_command(func: Callable[[argparse.Namespace], int], args: argparse.Namesp
         except Exception as err:
             if debug:
                 raise
-            if isinstance(err, _known_errors()):
+            if isinstance(err, SbmvtrackError):
                 print(f"error: {one_line(str(err))}", file=sys.stderr)
                 return 2
             if isinstance(err, OSError):
@@ -392,8 +379,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     """The thread policy, the command's import and the command itself: all inside the boundary."""
-    apply_thread_policy(args)
-    return _command(args)(args)
+    func, options = _command(args, apply_thread_policy(args))
+    return func(options)
 
 
 if __name__ == "__main__":

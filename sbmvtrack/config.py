@@ -29,12 +29,14 @@ from typing import Any
 
 import yaml
 
+from sbmvtrack.errors import SbmvtrackError
+
 from .fileio import write_text_atomic
 
 __all__ = ["Config", "ConfigError", "derive", "load_config", "save_config", "with_overrides", "write_text_atomic"]
 
 
-class ConfigError(ValueError):
+class ConfigError(SbmvtrackError, ValueError):
     """A config file or override is malformed; the message names the key and the file."""
 
     def __init__(self, message: str, key: str | None = None, body: str | None = None) -> None:

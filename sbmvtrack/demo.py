@@ -20,7 +20,6 @@ also publishes the measured summary into the README's demo section.
 
 from __future__ import annotations
 
-import argparse
 import json
 import multiprocessing
 import shutil
@@ -37,13 +36,13 @@ from .experiments import (
     SyntheticData,
     folder_cache,
     json_text,
-    package_version,
     run_split,
     score,
     synthetic_data,
     train_model,
-    write_text_atomic,
 )
+from .fileio import write_text_atomic
+from .identity import package_version
 
 TINY = "sbmvtrack_tiny"
 PAPER_INFERENCE = "sbmvtrack_tiny_paper_inference"  # the same weights, size_update_rate 1.0 (OSTrack, the paper)
@@ -160,7 +159,7 @@ def run_opencv_trackers(trackers: tuple[str, ...], roots: dict[str, Path], out: 
 
 
 def evaluate(result_dirs: dict[str, Path], test_root: Path, report: Path, label: str) -> dict:
-    from .evaluation.report import to_json, write_plots
+    from .analysis.report import to_json, write_plots
 
     evals, sequences = score(result_dirs, test_root)
     report.mkdir(parents=True, exist_ok=True)
@@ -169,9 +168,9 @@ def evaluate(result_dirs: dict[str, Path], test_root: Path, report: Path, label:
 
 
 def energy(results: Path, test_root: Path, report: Path) -> dict:
-    from .evaluation.energy_analysis import add_accuracy, analyze_run
-    from .evaluation.energy_text import format_report, report_json
-    from .evaluation.plots import write_energy_plots
+    from .analysis.energy_analysis import add_accuracy, analyze_run
+    from .analysis.energy_text import format_report, report_json
+    from .analysis.plots import write_energy_plots
 
     run = analyze_run(results, TINY)
     add_accuracy(run, "synthetic", str(test_root))
@@ -184,9 +183,9 @@ def energy(results: Path, test_root: Path, report: Path) -> dict:
 
 def size_bias(cfg: Config, checkpoint: Path, test_roots: dict[str, Path]) -> dict:
     """Size and aspect bias: on training pairs and on each test split's ground-truth-centred crops."""
+    from .checkpoint import load_inference_model
     from .data.datasets import build_dataset
     from .evaluation.diagnostics import bias_on_gt_crops, bias_on_training_pairs
-    from .training.checkpoint import load_inference_model
 
     model, cfg = load_inference_model(checkpoint, cfg)
     out = {"training_pairs": bias_on_training_pairs(model, cfg).to_dict()}
@@ -196,16 +195,18 @@ def size_bias(cfg: Config, checkpoint: Path, test_roots: dict[str, Path]) -> dic
 
 
 def annotated_video(config: Path, checkpoint: Path, test_root: Path, report: Path) -> Path:
-    from .cli import main as cli_main
+    """The first test sequence tracked as ``sbmvtrack track`` tracks a frame folder, into an annotated mp4."""
     from .data.datasets import build_dataset
+    from .tracking.api import Tracker
+    from .tracking.sources import open_source
+    from .tracking.video import TrackOutputs, track_to_outputs
 
     seq = build_dataset("synthetic", test_root)[0]
-    box = ",".join(f"{v:.2f}" for v in seq.boxes[0])
     out = report / f"{seq.name}_tracked.mp4"
-    code = cli_main(["track", str(Path(seq.frames[0]).parent), "--init", box, "--checkpoint", str(checkpoint),
-                     "--config", str(config), "--out", str(out), "--results", str(report / f"{seq.name}_tracked.txt")])
-    if code != 0:
-        raise RuntimeError(f"sbmvtrack track failed on {seq.name} (exit {code})")
+    tracker = Tracker.from_checkpoint(checkpoint, config=load_config(config), record_rates=True)
+    source = open_source(str(Path(seq.frames[0]).parent), "auto", "auto")
+    track_to_outputs(tracker, source, seq.boxes[0], source.first_size(),
+                     TrackOutputs(out, report / f"{seq.name}_tracked.txt"))
     return out
 
 
@@ -387,11 +388,3 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     return {"success_auc": {s: m["trackers"][TINY]["success_auc"] for s, m in metrics.items()},
             "csrt_success_auc": {s: m["trackers"].get(BAR_TRACKER, {}).get("success_auc") for s, m in metrics.items()},
             "size_rate": rate, "val_sweep": sweep, "seconds": seconds, "report": str(report), "checks": checks}
-
-
-def cmd_demo(args: argparse.Namespace) -> int:
-    settings = SMOKE if args.smoke else FULL
-    readme = Path(args.readme) if getattr(args, "readme", None) else None
-    config = Path(args.config) if getattr(args, "config", None) else default_config_path()
-    run_demo(Path(args.output), settings, config, readme)
-    return 0

@@ -299,8 +299,8 @@ def run_split(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, workers:
 def score(result_dirs: dict[str, Path], root: Path, dataset: str = "synthetic",
           convention: str = "ostrack") -> tuple[list, list]:
     """(one TrackerEvaluation per named results folder, the split's sequences) on the split ``root``."""
+    from sbmvtrack.analysis.scoring import UAV_TAG_DATASETS, evaluate_results_dir
     from sbmvtrack.data.datasets import build_dataset
-    from sbmvtrack.evaluation.scoring import UAV_TAG_DATASETS, evaluate_results_dir
 
     sequences = list(build_dataset(dataset, root))
     uav_tag = dataset in UAV_TAG_DATASETS

@@ -21,11 +21,12 @@ from collections.abc import Collection
 from pathlib import Path
 
 from sbmvtrack.config import read_yaml
+from sbmvtrack.errors import SbmvtrackError
 
 ENV_VAR = "SBMVTRACK_PATHS"
 
 
-class PathsError(ValueError):
+class PathsError(SbmvtrackError, ValueError):
     """The paths file is missing or malformed, or it lacks a needed dataset; the message says which."""
 
 

@@ -11,10 +11,11 @@ import os
 import tempfile
 from pathlib import Path
 
+from sbmvtrack.errors import SbmvtrackError
 from sbmvtrack.fileio import os_error_reason
 
 
-class PreflightError(ValueError):
+class PreflightError(SbmvtrackError, ValueError):
     """An output path or a device named by the user is unusable; the message names the option."""
 
 

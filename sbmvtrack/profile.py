@@ -1,4 +1,4 @@
-"""`sbmvtrack profile`: parameters, MACs by stage, per-layer firing rates and energy, and CPU latency.
+"""What `sbmvtrack profile` reports: parameters, MACs by stage, per-layer firing rates and energy, and CPU latency.
 
 Firing rates come from one forward pass on a fixed, seeded probe input (a smooth textured scene with a
 target in the middle, crops as the tracker makes them). With a trained checkpoint they are that model's
@@ -7,19 +7,15 @@ rates on the probe; benchmark-averaged rates come from `sbmvtrack energy` over a
 
 from __future__ import annotations
 
-import json
-import sys
-from dataclasses import asdict
-
 import torch
 from torch import nn
 
 from .accounting import SpikeRecorder, layer_table, stage_of
-from .config import Config, load_config
+from .config import Config
 from .energy import average_firing_rate, estimate_energy
-from .models import build_model, firing_init
-from .runtime import ThreadPolicy, apply_policy
+from .runtime import ThreadPolicy
 from .timing import hardware_stamp, measure_latency, probe_inputs
+from .tracking.speed import format_threads_choice
 
 
 def stage_firing_rates(rates: dict[str, float]) -> dict[str, float]:
@@ -78,80 +74,28 @@ def profile_model(cfg: Config, model: nn.Module, runs: int = 10, device: str = "
     }
 
 
-def _print_human(report: dict) -> None:
-    print(f"config {report['config']}: {report['params_total'] / 1e6:.3f}M parameters "
-          f"(backbone {report['params_backbone'] / 1e6:.3f}M, head {report['params_head'] / 1e6:.3f}M, "
-          f"embeddings {report['params_embeddings'] / 1e6:.3f}M)")
-    print(f"MACs per frame: {report['macs_total'] / 1e9:.3f} G")
-    for stage, macs in report["macs_by_stage"].items():
-        print(f"  {stage:8s} {macs / 1e9:8.4f} G")
-    print(f"energy: {report['energy_mj']:.3f} mJ/frame ({report['energy_formula']}, E_MAC={report['e_mac_pj']} pJ,"
-          f" E_AC={report['e_ac_pj']} pJ); dense ANN equivalent {report['dense_ann_mj']:.3f} mJ")
-    print(f"avg firing rate (normalized 0..1, probe input): {report['avg_firing_rate']:.4f}")
+def format_profile(report: dict) -> str:
+    """The human-readable form of :func:`profile_model`'s report (with the speed keys the command adds)."""
+    hw = report["hardware"]
+    lines = [f"config {report['config']}: {report['params_total'] / 1e6:.3f}M parameters "
+             f"(backbone {report['params_backbone'] / 1e6:.3f}M, head {report['params_head'] / 1e6:.3f}M, "
+             f"embeddings {report['params_embeddings'] / 1e6:.3f}M)",
+             f"MACs per frame: {report['macs_total'] / 1e9:.3f} G"]
+    lines += [f"  {stage:8s} {macs / 1e9:8.4f} G" for stage, macs in report["macs_by_stage"].items()]
+    lines.append(f"energy: {report['energy_mj']:.3f} mJ/frame ({report['energy_formula']}, "
+                 f"E_MAC={report['e_mac_pj']} pJ, E_AC={report['e_ac_pj']} pJ); dense ANN equivalent "
+                 f"{report['dense_ann_mj']:.3f} mJ")
+    lines.append(f"avg firing rate (normalized 0..1, probe input): {report['avg_firing_rate']:.4f}")
     if report.get("model_latency"):
         lat = report["model_latency"]
-        print(f"model-only latency on {report['hardware']['device']} ({report['hardware']['threads']} threads): "
-              f"median {lat['median_ms']:.2f} ms, mean {lat['mean_ms']:.2f} ms, p95 {lat['p95_ms']:.2f} ms "
-              f"({report['model_fps']:.1f} FPS)")
-    print(f"threads: {report['hardware']['thread_policy_text']}")
+        lines.append(f"model-only latency on {hw['device']} ({hw['threads']} threads): median "
+                     f"{lat['median_ms']:.2f} ms, mean {lat['mean_ms']:.2f} ms, p95 {lat['p95_ms']:.2f} ms "
+                     f"({report['model_fps']:.1f} FPS)")
+    lines.append(f"threads: {hw['thread_policy_text']}")
     if report.get("threads_choice"):
-        from .tracking.speed import format_threads_choice
-
-        print(f"threads in force: {format_threads_choice(report['threads_choice'])}")
+        lines.append(f"threads in force: {format_threads_choice(report['threads_choice'])}")
     if "tracking_latency" in report:
         lat = report["tracking_latency"]
-        print(f"end-to-end tracking (crop + forward + decode, batch 1): mean {lat['mean_ms']:.2f} ms, "
-                  f"median {lat['median_ms']:.2f} ms, p95 {lat['p95_ms']:.2f} ms ({report['tracking_fps']:.1f} FPS)")
-
-
-def cmd_profile(args) -> int:
-    from .preflight import check_device
-
-    check_device(args.device)  # errors reach the command line's error boundary
-    policy = getattr(args, "thread_policy", None) or apply_policy(args.threads)  # set at the CLI entry
-    if args.checkpoint:
-        from .checkpoint import load_inference_model
-
-        model, cfg = load_inference_model(args.checkpoint, load_config(args.config, args.set))
-    else:
-        cfg = load_config(args.config, args.set)
-        with torch.random.fork_rng():  # the random init is the config's seed's, so the report repeats
-            torch.manual_seed(cfg.train.seed)
-            model = build_model(cfg.model)
-        if firing_init.applies(cfg.model):  # a random-init model, as training would start it
-            firing_init.init_firing_band(model, probe_inputs(cfg, seed=1))
-    frames = getattr(args, "tracking_frames", 0)
-    frames = args.runs if frames is None else frames  # default: as cheap as the model-only timing
-    report = profile_model(cfg, model, runs=0, device=args.device, policy=policy)
-    from .tracking.backends import BackendError
-    from .tracking.speed import backend_label, compare_backends, format_comparison
-
-    backends = getattr(args, "backend", None) or ["eager"]
-    precision = getattr(args, "precision", "fp32")
-    if args.runs > 0 or frames > 0:
-        try:
-            speed = compare_backends(cfg, model, backends, args.runs, frames, precision, args.device)
-        except BackendError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 2
-        # Top-level model_fps / tracking_fps: the first backend named (each backend has its own below).
-        first = speed["backends"][backend_label(backends[0], precision)]
-        for key in ("model_latency", "model_fps", "tracking_latency", "tracking_fps"):
-            if key in first:
-                report[key] = first[key]
-        report["speed"] = speed
-        report["threads_choice"] = speed["threads_choice"]
-        report["hardware"]["threads"] = speed["threads"]  # after a measured choice, the count it runs at
-    if args.json:
-        print(json.dumps(report, default=_json_default))
-    else:
-        _print_human(report)
-        if "speed" in report:
-            print(format_comparison(report["speed"]))
-    return 0
-
-
-def _json_default(obj):
-    if hasattr(obj, "__dataclass_fields__"):
-        return asdict(obj)
-    raise TypeError(f"not JSON serializable: {type(obj).__name__}")
+        lines.append(f"end-to-end tracking (crop + forward + decode, batch 1): mean {lat['mean_ms']:.2f} ms, "
+                     f"median {lat['median_ms']:.2f} ms, p95 {lat['p95_ms']:.2f} ms ({report['tracking_fps']:.1f} FPS)")
+    return "\n".join(lines)

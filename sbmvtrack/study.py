@@ -32,18 +32,18 @@ at step 0 of one calibration run, ||grad(lambda L_EWSB)|| = ``ewsb_grad_fraction
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
 import multiprocessing
-import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from sbmvtrack.errors import SbmvtrackError
 
 from .config import (
     Config,
@@ -55,7 +55,6 @@ from .config import (
     merge_tree,
     read_yaml,
     to_dict,
-    write_text_atomic,
 )
 from .experiments import (
     CacheCheck,
@@ -68,6 +67,7 @@ from .experiments import (
     train_model,
     training_identity,
 )
+from .fileio import write_text_atomic
 from .identity import json_sha256
 
 PLAN_FILE = "study.yaml"
@@ -107,7 +107,7 @@ class Plan:
     tables: tuple[Table, ...]
 
 
-class StudyError(ValueError):
+class StudyError(SbmvtrackError, ValueError):
     """A study plan that cannot be run; the message names the file and key."""
 
 
@@ -267,8 +267,10 @@ def gradient_norms(cfg: Config) -> dict[str, float]:
     The network, its firing-band init and the first training batch are exactly those of a training run
     of ``cfg`` (same seeds); nothing is trained.
     """
+    from .training.batches import epoch_batches
+    from .training.components import build_components
     from .training.distributed import DistInfo
-    from .training.trainer import build_components, epoch_batches, rank_seed, seed_everything
+    from .training.seeding import rank_seed, seed_everything
 
     seed_everything(cfg.train.seed)
     info = DistInfo(rank=0, world_size=1, local_rank=0, device=torch.device(cfg.train.device))
@@ -377,8 +379,8 @@ def run_job(job: Job) -> dict:
 
 
 def _score_run(job: Job, cfg: Config, run_dir: Path, test_root: Path) -> dict:
-    from .evaluation.energy_analysis import analyze_run
-    from .evaluation.metrics import summarize
+    from .analysis.energy_analysis import analyze_run
+    from .analysis.metrics import summarize
 
     results = run_dir / "results"
     (ev,), sequences = score({job.variant: results}, test_root)
@@ -456,7 +458,7 @@ def format_tables(plan: Plan, agg: dict[str, dict], lam: dict | None, seeds: int
 
 
 def power_accuracy_plot(plan: Plan, agg: dict[str, dict], path: Path) -> None:
-    from .evaluation.plots import scatter_plot
+    from .analysis.plots import scatter_plot
 
     points = [(key, row["energy_mj"][0], row["success_auc"][0]) for key, row in agg.items()]
     scatter_plot(points, path, "Study: accuracy vs. estimated energy (tiny model, test split)",
@@ -530,14 +532,3 @@ def run_study(folder: Path, output: Path, seeds: int, jobs: int = 1, only: list[
     power_accuracy_plot(plan, agg, output / "power_accuracy.png")
     print(text)
     return json.loads(json_text(blob))
-
-
-def cmd_study(args: argparse.Namespace) -> int:
-    only = [k for k in args.only.split(",") if k] if args.only else None
-    try:
-        run_study(Path(args.config_dir), Path(args.output), args.seeds, args.jobs, only,
-                  Path(args.data) if args.data else None, args.smoke)
-    except StudyError as err:
-        print(f"sbmvtrack study: {err}", file=sys.stderr)
-        return 2
-    return 0

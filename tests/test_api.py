@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
+from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
 from sbmvtrack.config import load_config
 from sbmvtrack.evaluation.results import read_boxes
-from sbmvtrack.training.checkpoint import save_inference_model
 
 W, H, N = 160, 120, 8
 INIT = (34.0, 42.0, 20.0, 20.0)

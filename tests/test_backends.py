@@ -8,13 +8,13 @@ import pytest
 import torch
 
 from sbmvtrack import runtime
+from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
 from sbmvtrack.config import load_config
 from sbmvtrack.tracking import backends as backends_mod
 from sbmvtrack.tracking.backends import BackendError, build_backend
 from sbmvtrack.tracking.online import OnlineTracker
 from sbmvtrack.tracking.speed import synthetic_clip
-from sbmvtrack.training.checkpoint import save_inference_model
 
 MAPS = ("score_map", "size_map", "offset_map")
 CLIP_FRAMES = 10

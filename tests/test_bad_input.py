@@ -28,13 +28,13 @@ import pytest
 import torch
 
 from sbmvtrack import fileio
+from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
 from sbmvtrack.config import load_config
 from sbmvtrack.data import synthetic
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.lifetime import is_running, spawned_workers
 from sbmvtrack.models import build_model
-from sbmvtrack.training.checkpoint import save_inference_model
 
 TINY = "configs/sbmvtrack_tiny.yaml"
 REPO = Path(__file__).resolve().parents[1]

@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 
 from sbmvtrack.accounting import layer_table
+from sbmvtrack.analysis.energy_analysis import analyze_run, paper_points
+from sbmvtrack.analysis.plots import power_accuracy_plot, write_energy_plots
+from sbmvtrack.analysis.scoring import evaluate_results_dir
+from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
 from sbmvtrack.config import load_config, to_dict
 from sbmvtrack.energy import estimate_energy
-from sbmvtrack.evaluation.energy_analysis import analyze_run, paper_points
-from sbmvtrack.evaluation.plots import power_accuracy_plot, write_energy_plots
-from sbmvtrack.evaluation.report import evaluate_results_dir
 from sbmvtrack.evaluation.results import read_json, write_boxes, write_json, write_times
 from sbmvtrack.tracking.online import OnlineTracker
-from sbmvtrack.training.checkpoint import save_inference_model
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -195,7 +195,7 @@ def test_report_on_runner_output_matches_an_independent_computation(tiny_run, ca
 def test_runs_on_another_dataset_get_no_accuracy(tiny_run, tmp_path):
     tmp, out, _ = tiny_run
     run = analyze_run(out)
-    from sbmvtrack.evaluation.energy_analysis import add_accuracy
+    from sbmvtrack.analysis.energy_analysis import add_accuracy
 
     add_accuracy(run, "uav123", str(tmp / "bench"))
     assert run.success_auc is None and "not --dataset 'uav123'" in run.accuracy_note

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 import torch
 
+from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
 from sbmvtrack.config import load_config
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.synthetic import generate_synthetic
 from sbmvtrack.evaluation.results import read_boxes, read_json
 from sbmvtrack.models import build_model
-from sbmvtrack.training.checkpoint import save_inference_model
 
 TINY = "configs/sbmvtrack_tiny.yaml"
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from sbmvtrack.evaluation.metrics import (
+from sbmvtrack.analysis.metrics import (
     IOU_THRESHOLDS,
     NORM_PRECISION_THRESHOLDS,
     PRECISION_THRESHOLDS,

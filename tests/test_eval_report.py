@@ -5,15 +5,10 @@ import json
 import numpy as np
 import pytest
 
+from sbmvtrack.analysis import plots
+from sbmvtrack.analysis.report import format_attribute_tables, format_table, to_json, write_plots
+from sbmvtrack.analysis.scoring import evaluate_results_dir
 from sbmvtrack.data.datasets.base import Sequence
-from sbmvtrack.evaluation import plots
-from sbmvtrack.evaluation.report import (
-    evaluate_results_dir,
-    format_attribute_tables,
-    format_table,
-    to_json,
-    write_plots,
-)
 from sbmvtrack.evaluation.results import ResultFileError, write_boxes
 
 

@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 import torch
 
+from sbmvtrack.analysis.energy_analysis import add_accuracy, analyze_run
+from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
 from sbmvtrack.config import load_config
-from sbmvtrack.evaluation.energy_analysis import add_accuracy, analyze_run
 from sbmvtrack.evaluation.results import (
     ResultFileError,
     find_box_file,
@@ -24,7 +25,6 @@ from sbmvtrack.evaluation.results import (
     write_boxes,
 )
 from sbmvtrack.models import build_model
-from sbmvtrack.training.checkpoint import save_inference_model
 
 TINY = "configs/sbmvtrack_tiny.yaml"
 SEQS = {"bike2": 553, "bike3": 433}  # UAV123 table lengths

@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import torch
 
+from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
 from sbmvtrack.config import load_config, to_dict
 from sbmvtrack.evaluation.results import read_boxes, read_json, read_times
 from sbmvtrack.evaluation.runner import RunSpec, is_finished, run_benchmark, sequence_files
 from sbmvtrack.models import build_model
-from sbmvtrack.training.checkpoint import save_inference_model
 
 SEQS = {"seq_a": 6, "seq_b": 7, "seq_c": 5}
 TINY = "configs/sbmvtrack_tiny.yaml"

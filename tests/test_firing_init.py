@@ -6,7 +6,8 @@ import torch
 from sbmvtrack.config import load_config
 from sbmvtrack.models import build_model
 from sbmvtrack.models.firing_init import applies, init_firing_band, shift_for_rate
-from sbmvtrack.profile import probe_inputs, profile_model
+from sbmvtrack.profile import profile_model
+from sbmvtrack.timing import probe_inputs
 
 STAGES = {"stage1", "stage2", "stage3", "stage4", "stage5", "head"}
 

@@ -5,8 +5,8 @@ Nodes are the subpackages (``models``, ``losses``, ``data``, ``training``, ``tra
 and the top-level modules (``config``, ``cli``, ...). Every ``import`` statement counts, function-level
 ones included, read with :mod:`ast` (nothing is imported). ``ALLOWED`` is the intended direction of
 docs/architecture.md written out: models -> losses -> data -> training and models -> tracking ->
-evaluation, the foundation modules below everything, the commands on top. The same edges between single
-modules (``sbmvtrack.evaluation.report`` -> ``sbmvtrack.evaluation.plots``) must hold no cycle either: a
+evaluation -> analysis, the foundation modules below everything, the commands on top. The same edges between single
+modules (``sbmvtrack.analysis.report`` -> ``sbmvtrack.analysis.plots``) must hold no cycle either: a
 cycle hidden by an import inside a function is still one.
 """
 
@@ -24,10 +24,9 @@ import sbmvtrack
 ROOT = Path(sbmvtrack.__file__).parent
 PACKAGE = "sbmvtrack"
 
-_FOUNDATION = {"fileio", "lifetime", "runtime", "config", "preflight", "paths", "timing", "identity"}
+_FOUNDATION = {"errors", "fileio", "lifetime", "runtime", "config", "preflight", "paths", "timing", "identity"}
 _MODEL_LEVEL = _FOUNDATION | {"models", "accounting", "energy", "checkpoint"}
-_BELOW_COMMANDS = _MODEL_LEVEL | {"losses", "data", "training", "tracking", "evaluation"}
-_COMMANDS = {"profile", "export", "demo", "study", "cli", "experiments"}
+_PIPELINE = _MODEL_LEVEL | {"losses", "data", "training", "tracking", "evaluation", "analysis", "profile"}
 
 # node -> the nodes it may import. A node missing here fails the test: a new module gets its place.
 # Inside the foundation and inside the model level the order is left to the cycle check.
@@ -42,17 +41,19 @@ ALLOWED: dict[str, set[str]] = {
     "losses": _MODEL_LEVEL,
     "data": _FOUNDATION,
     "training": _MODEL_LEVEL | {"losses", "data"},
-    # inference and scoring: models -> tracking -> evaluation (neither imports training)
+    # inference: models -> tracking -> evaluation (running trackers) -> analysis (scoring what they wrote);
+    # none of them imports training
     "tracking": _MODEL_LEVEL | {"data"},
     "evaluation": _MODEL_LEVEL | {"data", "tracking"},
-    # commands, on top (the cycle check still applies among them)
+    "analysis": _MODEL_LEVEL | {"data", "evaluation"},
     "profile": _MODEL_LEVEL | {"tracking"},
-    "export": _MODEL_LEVEL | {"tracking"},
-    # the pipeline the demo and the study share: below both of them
-    "experiments": _BELOW_COMMANDS,
-    "demo": _BELOW_COMMANDS | (_COMMANDS - {"demo", "study"}),
-    "study": _BELOW_COMMANDS | (_COMMANDS - {"study"}),
-    "cli": _BELOW_COMMANDS | _COMMANDS | {"sbmvtrack"},
+    # the pipeline the demo and the study share, then the two experiments (the study reuses the demo's recipe)
+    "experiments": _PIPELINE,
+    "demo": _PIPELINE | {"experiments"},
+    "study": _PIPELINE | {"experiments", "demo"},
+    # the commands use everything below; the command line only parses, calls a command and reports errors
+    "commands": _PIPELINE | {"experiments", "demo", "study"},
+    "cli": _FOUNDATION | {"commands", "data", "tracking"},
 }
 
 _MODULE_NAME = re.compile(rf"^{PACKAGE}(\.\w+)+(:\w+)?$")
@@ -255,6 +256,53 @@ def test_the_graph_reader_sees_relative_function_level_and_named_imports():
     assert import_targets(ast.parse("from .writer import MANIFEST"), "sbmvtrack.data.synthetic", True) == [
         (1, "sbmvtrack.data.synthetic.writer")]
     assert ("training", "losses") in static_edges()
-    assert any("cmd_synth" in w for w in named_edges()["cli", "data"])  # 'sbmvtrack.data.synthetic:cmd_synth'
+    assert any("commands.data" in w for w in named_edges()["cli", "commands"])  # 'sbmvtrack.commands.data'
     graph = {("a", "b"): [], ("b", "c"): [], ("c", "a"): [], ("c", "d"): [], ("d", "e"): []}
     assert cycle_groups(graph) == [({"a", "b", "c"}, ["a", "b", "c", "a"])]
+
+
+def _defined_at_top(tree: ast.Module) -> set[str]:
+    """The names a module defines itself: functions, classes and assignments at its top level."""
+    names: set[str] = set()
+    for node in tree.body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names.add(node.name)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign, ast.AugAssign)):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            names |= {n.id for t in targets for n in ast.walk(t) if isinstance(n, ast.Name)}
+    return names
+
+
+def reexported_imports(modules: dict[str, Path]) -> list[str]:
+    """'file:line imports NAME from MODULE' for each name taken from a module (not a package's
+    ``__init__``, the package's public API) that does not define it but only imports it itself."""
+    found = []
+    for module, path in modules.items():
+        for node in ast.walk(_parse(path)):
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            base = _imported(node, module, path.name == "__init__.py", lambda m: m)[0].rpartition(".")[0]
+            source = modules.get(base)
+            if source is None or source.name == "__init__.py":
+                continue
+            defined = _defined_at_top(_parse(source))
+            found += [f"{path}:{node.lineno} imports {a.name} from {base}"
+                      for a in node.names if a.name not in defined and f"{base}.{a.name}" not in modules]
+    return found
+
+
+def test_every_name_is_imported_from_its_home():
+    found = reexported_imports(MODULES)
+    assert not found, "names imported through a module that only re-exports them:\n" + "\n".join(found)
+
+
+def test_the_reexport_check_sees_a_name_passed_on(tmp_path):
+    package = tmp_path / "pkg"
+    package.mkdir()
+    (package / "__init__.py").write_text("from .home import thing\n")
+    (package / "home.py").write_text("def thing():\n    pass\n")
+    (package / "relay.py").write_text("from pkg.home import thing\n")
+    (package / "user.py").write_text("from pkg.relay import thing\nfrom pkg import thing as t\n"
+                                     "from .home import thing\n")
+    modules = {f"pkg.{p.stem}" if p.stem != "__init__" else "pkg": p for p in package.glob("*.py")}
+    assert [line.rpartition(":")[2] for line in reexported_imports(modules)] == ["1 imports thing from pkg.relay"]

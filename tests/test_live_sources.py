@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from sbmvtrack.accounting import layer_table
+from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
 from sbmvtrack.config import load_config
 from sbmvtrack.tracking.api import Tracker
@@ -22,7 +23,6 @@ from sbmvtrack.tracking.backends import build_backend
 from sbmvtrack.tracking.online import OnlineTracker
 from sbmvtrack.tracking.sources import Capture, LiveSource, open_source
 from sbmvtrack.tracking.video import track_source
-from sbmvtrack.training.checkpoint import save_inference_model
 
 W, H = 160, 120
 INIT = np.array([34.0, 42.0, 20.0, 20.0])

@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 import torch
 
-from sbmvtrack.config import load_config
+from sbmvtrack import checkpoint as ckpt
+from sbmvtrack.config import load_config, to_dict
 from sbmvtrack.fileio import remove_stale_temp_files
 from sbmvtrack.models import build_model
-from sbmvtrack.training import checkpoint as ckpt
+from sbmvtrack.training import checkpoint as resume_ckpt
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -45,7 +46,7 @@ def test_truncated_temp_file_is_ignored_and_cleaned(tmp_path):
     stale = newer.parent / f".{newer.name}.abc123.tmp"
     stale.write_bytes(data[: len(data) // 2])
     assert ckpt.list_checkpoints(tmp_path) == [good]
-    path, state = ckpt.load_latest(tmp_path)
+    path, state = resume_ckpt.load_latest(tmp_path)
     assert path == good and state["step"] == 10
     assert remove_stale_temp_files(tmp_path / ckpt.CHECKPOINT_DIR) == [stale]
     assert not stale.exists() and good.exists()
@@ -59,7 +60,7 @@ def test_damaged_newest_checkpoint_falls_back_to_an_older_one(tmp_path):
     with pytest.raises(ckpt.CheckpointError, match=bad.name):
         ckpt.load_checkpoint(bad)
     with pytest.warns(UserWarning, match="unreadable checkpoint"):
-        path, state = ckpt.load_latest(tmp_path)
+        path, state = resume_ckpt.load_latest(tmp_path)
     assert path == old and state["step"] == 10
 
 
@@ -70,7 +71,7 @@ def test_discovery_orders_by_step_and_prunes(tmp_path):
     assert [p.name for p in ckpt.list_checkpoints(tmp_path)] == [
         "ckpt_e0001_s000000005.pt", "ckpt_e0002_s000000010.pt", "ckpt_e0003_s000000015.pt",
         "ckpt_e0010_s000000050.pt"]
-    ckpt.prune_checkpoints(tmp_path, keep=2)
+    resume_ckpt.prune_checkpoints(tmp_path, keep=2)
     assert [p.name for p in ckpt.list_checkpoints(tmp_path)] == ["ckpt_e0003_s000000015.pt",
                                                                   "ckpt_e0010_s000000050.pt"]
     assert ckpt.latest_checkpoint(tmp_path / "nowhere") is None
@@ -150,12 +151,12 @@ def test_rng_state_round_trips_through_a_weights_only_file(tmp_path):
     np.random.seed(2)
     torch.manual_seed(3)
     np.random.normal()  # leaves a cached gaussian in numpy's legacy state
-    ckpt.save_atomic({"model": {}, "rng": ckpt.capture_rng_state()}, tmp_path / "r.pt")
+    ckpt.save_atomic({"model": {}, "rng": resume_ckpt.capture_rng_state()}, tmp_path / "r.pt")
     expected = (random.random(), np.random.normal(), np.random.rand(3).tolist(), torch.rand(3))
     random.seed(9)
     np.random.seed(9)
     torch.manual_seed(9)
-    ckpt.restore_rng_state(ckpt.load_checkpoint(tmp_path / "r.pt")["rng"])
+    resume_ckpt.restore_rng_state(ckpt.load_checkpoint(tmp_path / "r.pt")["rng"])
     got = (random.random(), np.random.normal(), np.random.rand(3).tolist(), torch.rand(3))
     assert got[:3] == expected[:3] and torch.equal(got[3], expected[3])
 
@@ -178,7 +179,7 @@ def test_load_inference_model_from_every_kind_of_checkpoint(tmp_path):
     inference = ckpt.save_inference_model(tmp_path / "run" / ckpt.FINAL_MODEL, model, cfg, epoch=3, step=30)
     train_path = ckpt.checkpoint_path(tmp_path / "other", 3, 30)
     ckpt.save_atomic({"format": ckpt.TRAIN_FORMAT, "model": model.state_dict(), "objective": {"proj.w": torch.ones(2)},
-                      "config": ckpt.to_dict(cfg)}, train_path)
+                      "config": to_dict(cfg)}, train_path)
     for source in (inference, tmp_path / "run", train_path, tmp_path / "other"):
         loaded, loaded_cfg = ckpt.load_inference_model(source)
         assert loaded_cfg == cfg and not loaded.training

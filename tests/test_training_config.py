@@ -3,13 +3,12 @@ inheritance; the paper's training settings; the ablation configs of Tables 2-6."
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import pytest
 
+from sbmvtrack.cli import main
 from sbmvtrack.config import ConfigError, load_config, to_dict
-from sbmvtrack.training.command import cmd_train
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -42,12 +41,11 @@ def test_override_of_a_train_key_and_null(tmp_path):
     assert load_config(None, ["train.max_steps=null"]).train.max_steps is None
 
 
-def test_cmd_train_reports_config_errors(tmp_path, capsys):
+def test_train_command_reports_config_errors_before_making_the_run_folder(tmp_path, capsys):
     f = write(tmp_path / "bad.yaml", "train:\n  epochz: 3\n")
-    args = argparse.Namespace(config=str(f), output=str(tmp_path / "run"), resume=False, set=[], paths=None)
-    assert cmd_train(args) == 2
+    assert main(["train", str(f), "--output", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err
-    assert "bad.yaml" in err and "train.epochz" in err
+    assert err.startswith("error: ") and "bad.yaml" in err and "train.epochz" in err
     assert not (tmp_path / "run").exists()
 
 

@@ -13,8 +13,8 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 from torch.utils.data.distributed import DistributedSampler
 
+from sbmvtrack import checkpoint as ckpt
 from sbmvtrack.config import load_config
-from sbmvtrack.training import checkpoint as ckpt
 from sbmvtrack.training.components import Components
 from sbmvtrack.training.distributed import DistInfo
 from sbmvtrack.training.errors import TrainingError

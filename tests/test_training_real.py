@@ -26,9 +26,9 @@ from pathlib import Path
 import pytest
 import torch
 
+from sbmvtrack import checkpoint as ckpt
 from sbmvtrack.config import load_config
 from sbmvtrack.data.synthetic import generate_synthetic
-from sbmvtrack.training import checkpoint as ckpt
 from sbmvtrack.training.logger import LOG_KEYS, LOG_NAME, read_log
 from sbmvtrack.training.trainer import train
 

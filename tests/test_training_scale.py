@@ -17,9 +17,9 @@ import torch
 from _scale_worker import PerSampleObjective, RandomPairs, factory, tiny  # tests/ is on pytest's import path
 from torch import nn
 
+from sbmvtrack import checkpoint as ckpt
 from sbmvtrack.config import load_config
 from sbmvtrack.data.synthetic import generate_synthetic
-from sbmvtrack.training import checkpoint as ckpt
 from sbmvtrack.training.components import Components
 from sbmvtrack.training.distributed import DistInfo
 from sbmvtrack.training.logger import LOG_NAME, VAL_LOG_NAME, StepMeter, read_log

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from sbmvtrack.accounting import layer_table
+from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
 from sbmvtrack.config import load_config
 from sbmvtrack.energy import estimate_energy
@@ -12,8 +13,8 @@ from sbmvtrack.evaluation.results import read_boxes
 from sbmvtrack.runtime import available_cores
 from sbmvtrack.tracking.api import Tracker
 from sbmvtrack.tracking.online import OnlineTracker
-from sbmvtrack.tracking.video import annotate, open_source, track_source
-from sbmvtrack.training.checkpoint import save_inference_model
+from sbmvtrack.tracking.sources import open_source
+from sbmvtrack.tracking.video import annotate, track_source
 
 W, H, N = 160, 120, 12
 INIT = np.array([34.0, 42.0, 20.0, 20.0])

@@ -21,16 +21,18 @@ import os
 import cv2
 import numpy as np
 
+from sbmvtrack.errors import SbmvtrackError
+
 log = logging.getLogger("sbmvtrack.data")
 
 _TAIL = 4096  # bytes searched for the end marker: room for trailing padding some encoders add
 
 
-class BadImageRateError(RuntimeError):
+class BadImageRateError(SbmvtrackError, RuntimeError):
     """Too many images of a dataset could not be read."""
 
 
-class ImageReadError(OSError):
+class ImageReadError(SbmvtrackError, OSError):
     """A frame is missing, truncated or not decodable; the message names the file and the problem."""
 
 

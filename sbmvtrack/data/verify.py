@@ -1,4 +1,4 @@
-"""`sbmvtrack data verify NAME --root PATH [--split S] [--json]`: check a dataset's layout and annotations.
+"""Checks of a dataset's on-disk layout and annotations (the ``sbmvtrack data verify`` command).
 
 Reports the on-disk layout found (for datasets read in several layouts, which one), the sequences
 and frames found, missing files (table entries without annotation, frame folders, frames), broken
@@ -11,15 +11,11 @@ file and line). Exit status: 0 when clean, 1 when files are missing or annotatio
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import sys
 
 import numpy as np
 
-from .datasets import BENCHMARK_NAMES, DatasetLayoutError, SequenceDataset, build_dataset
-from .datasets.base import AnnotationError
+from .datasets.base import AnnotationError, SequenceDataset
 from .datasets.textfiles import FrameCountError
 from .images import frame_problem
 
@@ -70,42 +66,23 @@ def verify_dataset(ds: SequenceDataset, benchmark: bool, quick: bool = False) ->
     return report
 
 
-def _print_report(r: dict) -> None:
-    print(f"{r['dataset']} at {r['root']}")
-    print(f"  layout: {r['layout']}")
-    print(f"  sequences: {r['sequences']}   frames: {r['frames']}   visible: {r['visible_frames']}   "
-          f"absent-target rows: {r['absent_rows']}")
+def format_report(r: dict) -> str:
+    """The human-readable form of :func:`verify_dataset`'s report."""
+    lines = [f"{r['dataset']} at {r['root']}", f"  layout: {r['layout']}",
+             f"  sequences: {r['sequences']}   frames: {r['frames']}   visible: {r['visible_frames']}   "
+             f"absent-target rows: {r['absent_rows']}"]
     if r["missing_files"]:
-        print(f"  missing files: {len(r['missing_files'])}")
-        for path in r["missing_files"][:MAX_LISTED]:
-            print(f"    {path}")
+        lines.append(f"  missing files: {len(r['missing_files'])}")
+        lines += [f"    {path}" for path in r["missing_files"][:MAX_LISTED]]
     if r["missing_frames"]:
-        print(f"  missing frames: {r['missing_frames']}")
+        lines.append(f"  missing frames: {r['missing_frames']}")
     if r["broken_frames"]:
-        print(f"  broken frames: {len(r['broken_frames'])}")
-        for line in r["broken_frames"][:MAX_LISTED]:
-            print(f"    {line}")
+        lines.append(f"  broken frames: {len(r['broken_frames'])}")
+        lines += [f"    {line}" for line in r["broken_frames"][:MAX_LISTED]]
     if r["first_frame_invalid"]:
-        print(f"  sequences without a valid first-frame (init) box: {', '.join(r['first_frame_invalid'])}")
+        lines.append(f"  sequences without a valid first-frame (init) box: {', '.join(r['first_frame_invalid'])}")
     if r["errors"]:
-        print(f"  sequences with errors: {len(r['errors'])}")
-        for e in r["errors"][:MAX_LISTED]:
-            print(f"    {e['sequence']}: {e['error']}")
-    print("  OK" if r["ok"] else "  PROBLEMS FOUND")
-
-
-def cmd_verify(args: argparse.Namespace) -> int:
-    try:
-        ds = build_dataset(args.name, args.root, split=getattr(args, "split", None))
-    except (DatasetLayoutError, AnnotationError, ValueError) as err:
-        if getattr(args, "json", False):
-            print(json.dumps({"dataset": args.name, "root": args.root, "ok": False, "layout_error": str(err)}))
-        else:
-            print(f"error: {err}", file=sys.stderr)
-        return 2
-    report = verify_dataset(ds, args.name.lower() in BENCHMARK_NAMES, getattr(args, "quick", False))
-    if args.json:
-        print(json.dumps(report, indent=1))
-    else:
-        _print_report(report)
-    return 0 if report["ok"] else 1
+        lines.append(f"  sequences with errors: {len(r['errors'])}")
+        lines += [f"    {e['sequence']}: {e['error']}" for e in r["errors"][:MAX_LISTED]]
+    lines.append("  OK" if r["ok"] else "  PROBLEMS FOUND")
+    return "\n".join(lines)

@@ -27,13 +27,14 @@ from typing import Any
 import numpy as np
 
 from sbmvtrack.data.datasets.textfiles import format_boxes, numbered_lines
+from sbmvtrack.errors import SbmvtrackError
 from sbmvtrack.fileio import write_text_atomic
 
 RUN_INFO = "run_info.json"
 RATES_SUFFIX = "_rates.json"
 
 
-class ResultFileError(ValueError):
+class ResultFileError(SbmvtrackError, ValueError):
     """A result file is missing or malformed; the message names the file (and the line)."""
 
 

@@ -1,4 +1,4 @@
-"""`sbmvtrack test`: run the online tracker over a benchmark, resumable and parallel over sequences.
+"""The benchmark runner of `sbmvtrack test`: the online tracker over a benchmark, resumable and parallel.
 
 Output folder (default ``results/<dataset>/<config name>``; ``sbmvtrack eval`` names the tracker
 after the folder). Everything is written atomically (temp file + ``os.replace``):
@@ -42,7 +42,6 @@ SIGKILL, it leaves no worker running and writing (see :mod:`sbmvtrack.lifetime`)
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -57,9 +56,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from sbmvtrack.config import Config, from_dict, load_config, to_dict, upgrade_config_dict
-from sbmvtrack.data.datasets.base import Sequence, select_names
+from sbmvtrack.config import Config, from_dict, upgrade_config_dict
+from sbmvtrack.data.datasets.base import Sequence
 from sbmvtrack.data.images import read_image_rgb
+from sbmvtrack.errors import SbmvtrackError
 from sbmvtrack.evaluation.results import (
     RUN_INFO,
     is_finished,
@@ -73,7 +73,7 @@ from sbmvtrack.evaluation.results import (
 from sbmvtrack.fileio import remove_stale_temp_files
 from sbmvtrack.identity import as_stored, file_sha256, identity_changes
 from sbmvtrack.lifetime import init_pool_worker
-from sbmvtrack.runtime import available_cores, cores_shared_with, init_worker, resolve_auto_device
+from sbmvtrack.runtime import available_cores, cores_shared_with, init_worker
 from sbmvtrack.tracking.api import Tracker
 
 RUN_FORMAT = "sbmvtrack-test"
@@ -85,7 +85,7 @@ _IDENTITY_DEFAULTS = {"result_names": "plain"}
 FrameHook = Callable[[str, int], None]
 
 
-class RunnerError(RuntimeError):
+class RunnerError(SbmvtrackError, RuntimeError):
     """A benchmark run cannot start or continue; the message says why and where."""
 
 
@@ -277,48 +277,3 @@ def prepare_output(spec: RunSpec, model: torch.nn.Module) -> dict:
     else:
         write_json(path, info)
     return info
-
-
-def _check_sequences(dataset, names: list[str]) -> None:
-    """Read every selected sequence's annotation before the first frame: a malformed file, or rows
-    that do not match the frames, fails now rather than after hours of tracking."""
-    for name in names:
-        dataset.get_sequence(name)
-
-
-def cmd_test(args: argparse.Namespace) -> int:
-    from sbmvtrack.checkpoint import CheckpointError, load_inference_model, resolve_checkpoint
-    from sbmvtrack.data.datasets import build_benchmark
-    from sbmvtrack.preflight import check_device, check_output_dir
-
-    device = resolve_auto_device(check_device(args.device))
-    cfg = load_config(args.config, args.set)
-    out_dir = Path(args.output or Path("results") / args.dataset / cfg.name).resolve()
-    check_output_dir(out_dir, "--output" if args.output else "output folder")
-    checkpoint = resolve_checkpoint(args.checkpoint).resolve()
-    if not checkpoint.is_file():  # before reading the benchmark; load_inference_model says the rest
-        raise CheckpointError(f"checkpoint not found: {checkpoint}")
-    checkpoint = str(checkpoint)
-    result_names = getattr(args, "result_names", "plain")
-    dataset = build_benchmark(args.dataset, args.root)
-    names, unknown = select_names(dataset.sequence_names(), args.sequences)
-    if unknown:
-        raise RunnerError(f"{args.dataset}: no such sequence(s): {', '.join(unknown)}")
-    _check_sequences(dataset, [n for n in names
-                               if not is_finished(out_dir, result_stem(args.dataset, n, result_names))])
-    model, cfg = load_inference_model(checkpoint, cfg, map_location=device)
-    # --workers > 1: single-threaded workers unless --threads asks for more (sbmvtrack.runtime)
-    threads = args.threads or (1 if args.workers > 1 else None)
-    spec = RunSpec(checkpoint, to_dict(cfg), args.dataset, str(Path(args.root).resolve()), str(out_dir),
-                   args.int_boxes, device, threads, result_names=result_names,
-                   backend=getattr(args, "backend", "eager"), precision=getattr(args, "precision", "fp32"))
-    prepare_output(spec, model)
-    del model
-    if spec.backend != "eager":
-        print(f"note: backend {spec.backend} records no firing rates; `sbmvtrack energy` needs a run with "
-              "--backend eager", file=sys.stderr)
-    fps = run_benchmark(spec, names, args.workers)
-    skipped = len(names) - len(fps)
-    mean_fps = f", mean {np.mean(list(fps.values())):.1f} fps" if fps else ""
-    print(f"{len(fps)} sequences tracked, {skipped} already finished{mean_fps}; results in {out_dir}")
-    return 0

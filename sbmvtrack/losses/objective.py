@@ -41,12 +41,11 @@ import torch
 from torch import Tensor, nn
 
 from sbmvtrack.accounting import SpikeRecorder, layer_table, neuron_costs
-from sbmvtrack.config import LossConfig, MVTMConfig
+from sbmvtrack.config import MVTM_SEARCH_MASKS, LossConfig, MVTMConfig
 from sbmvtrack.models.head import decode_at
 
 from .ewsb import EWSBLoss, EWSBTerms
 from .mvtm import (
-    SEARCH_MASKS,
     VIEWS,
     MVTMTerms,
     ProjectionHead,
@@ -88,9 +87,9 @@ def frozen_bn_stats(model: nn.Module) -> Iterator[None]:
 
 
 def check_mvtm_settings(cfg: MVTMConfig) -> None:
-    if cfg.search_mask not in SEARCH_MASKS:
+    if cfg.search_mask not in MVTM_SEARCH_MASKS:
         raise ValueError(f"loss.mvtm.search_mask: unknown value '{cfg.search_mask}' "
-                         f"(choose from {', '.join(SEARCH_MASKS)})")
+                         f"(choose from {', '.join(MVTM_SEARCH_MASKS)})")
     if cfg.tap_sigma <= 0:
         raise ValueError(f"loss.mvtm.tap_sigma must be > 0, got {cfg.tap_sigma}")
     if cfg.mask_ratio < 0:

@@ -50,6 +50,7 @@ import torch
 from torch import Tensor, nn
 
 from sbmvtrack import runtime
+from sbmvtrack.errors import SbmvtrackError
 from sbmvtrack.fileio import atomic_open
 from sbmvtrack.models.fuse import fuse_for_inference
 from sbmvtrack.tracking.backend_options import BACKENDS, EXACT_BACKENDS, PRECISIONS
@@ -60,7 +61,7 @@ __all__ = ["MAP_KEYS", "Backend", "BackendError", "InferenceNet", "build_backend
 CACHE_VAR = "SBMVTRACK_CACHE_DIR"
 
 
-class BackendError(RuntimeError):
+class BackendError(SbmvtrackError, RuntimeError):
     """A backend or precision this machine or install cannot run; the message says why."""
 
 

@@ -31,6 +31,7 @@ import numpy as np
 
 from sbmvtrack.data.datasets.textfiles import frame_number, list_images
 from sbmvtrack.data.images import decode_bgr
+from sbmvtrack.errors import SbmvtrackError
 
 DEFAULT_FPS = 30.0
 POLICIES = ("auto", "latest", "all")
@@ -40,7 +41,7 @@ _STREAM = re.compile(r"^(rtsps?|rtmp|https?|udp|tcp|srt)://", re.IGNORECASE)
 _STOP_POLL_S = 0.1  # how often a wait for a frame looks at the stop flag
 
 
-class TrackSourceError(ValueError):
+class TrackSourceError(SbmvtrackError, ValueError):
     """The source, a frame or the init box is unusable; the message names which and why."""
 
 

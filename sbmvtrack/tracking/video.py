@@ -1,56 +1,9 @@
-"""`sbmvtrack track SOURCE --init x,y,w,h --checkpoint CKPT`: one target in a video, a frame folder, a
-camera or a stream.
-
-- **SOURCE** is a video file (anything ``cv2.VideoCapture`` decodes) or a folder of images
-  (.jpg/.jpeg/.png/.bmp), sorted numerically ('2.jpg' before '10.jpg'); or a live source: a camera
-  index (``0``), a device path (``/dev/video0``), an ``rtsp://`` / ``http(s)://`` (and rtmp, udp,
-  tcp, srt) URL, or a GStreamer pipeline string (see :mod:`sbmvtrack.tracking.sources`). Frames are
-  streamed, never all held in memory. Files keep every frame. Live sources default to the *latest*
-  frame policy (``--frame-policy latest``: a reader thread keeps only the newest frame, the others are
-  dropped and counted, so latency stays bounded when the tracker is slower than the camera);
-  ``--frame-policy all`` reads them in turn instead. ``--capture-backend`` picks OpenCV's capture
-  backend (default: OpenCV's choice; FFMPEG for URLs, GSTREAMER for pipelines).
-- **--init** is the target's box in the first frame, in pixels (0-based top-left corner, w, h > 0);
-  it must lie inside the frame. On a live source it applies to the first frame read after the model
-  is loaded. The tracker is :class:`sbmvtrack.tracking.api.Tracker`, the class of the Python API.
-- **--results** gets one line per frame (the first is the init box): ``x,y,w,h`` text, or with a
-  ``.jsonl`` / ``.ndjson`` name (or ``-`` for stdout) one JSON object per frame::
-
-      {"frame": 12, "time": 1766071234.125, "box": [x, y, w, h], "score": 0.83, "ok": true,
-       "latency_ms": 41.2, "dropped": 3}
-
-  ``frame`` is the source's frame number (gaps are dropped frames), ``time`` the capture timestamp
-  (Unix seconds, when the frame was read), ``latency_ms`` capture to box, ``dropped`` the frames
-  dropped so far; ``ok`` is ``score >= Tracker.threshold``; on the init frame ``score`` is null and
-  ``ok`` true, on an unreadable folder frame (box held) ``score`` and ``latency_ms`` are null and ``ok``
-  false. Lines are flushed one by one into ``<results>.partial``, which is
-  renamed onto ``<results>`` when the run ends (the source ends, ``--max-frames`` is reached, or a
-  first Ctrl-C / SIGTERM stops it), so a crashed or killed run keeps every line written so far in the
-  ``.partial`` file and never leaves a short file under the final name. Without ``--results`` the
-  boxes go to stdout as ``x,y,w,h`` lines.
-- **--out** gets an annotated video (mp4v; MJPG for .avi): the box, the windowed peak score and the
-  frame's estimated energy, from that frame's firing rates through
-  :func:`sbmvtrack.energy.estimate_energy`. The first frame only builds the templates (a crop, no
-  forward pass), so it shows the init box and no energy. The video is written to a temp file and
-  renamed when complete (also after a Ctrl-C / SIGTERM stop, so it is playable).
-- **Stopping.** The first SIGINT or SIGTERM ends the run after the current frame; results and video are
-  finished as at the end of the source, and the exit status is 0. A second one interrupts at once (exit
-  130, the ``.partial`` file is kept). At the end the FPS, the latency p50 / p95 / max and the number of
-  dropped frames are printed.
-
-Bad input fails before the model is loaded, with exit code 2 and a message naming the source,
-the file, or the box: a missing or undecodable source, a camera or URL that cannot be opened (with
-the capture backend), an empty folder, an unreadable first frame, a malformed or out-of-frame init
-box, an output path that cannot be written, a device that is not there. A frame whose size differs
-from the first stops the run naming the frame. In a frame folder a later frame that is truncated or
-cannot be decoded is skipped with a warning naming it (its box repeats the previous one, so the results
-keep one line per file), and a gap in the frame numbers (``1.jpg 2.jpg 4.jpg``) is reported before
-tracking starts.
-"""
+"""Tracking a frame source end to end (the loop of ``sbmvtrack track``, :mod:`sbmvtrack.commands.track`):
+the init box checks, the per-frame loop with latency and estimated energy, the box stream (text or JSON
+lines, written to ``.partial`` and renamed when done), the annotated video, and the stop on a signal."""
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import math
@@ -68,16 +21,13 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from sbmvtrack.config import load_config
 from sbmvtrack.data.datasets.textfiles import format_boxes
 from sbmvtrack.fileio import default_file_mode
-from sbmvtrack.runtime import apply_policy
-from sbmvtrack.tracking.sources import DEFAULT_FPS, FileSource, Frame, LiveSource, TrackSourceError, open_source
+from sbmvtrack.tracking.sources import FileSource, Frame, LiveSource, TrackSourceError
 
 if TYPE_CHECKING:  # the API module loads torch; this one is imported before the thread policy is set
     from sbmvtrack.tracking.api import Tracker
 
-__all__ = ["DEFAULT_FPS", "TrackSourceError", "annotate", "cmd_track", "open_source", "track_source"]
 JSONL_SUFFIXES = (".jsonl", ".ndjson")
 STDOUT = "-"
 
@@ -370,66 +320,30 @@ def stop_on_signals(signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)) 
             signal.signal(s, h)
 
 
-def _check_outputs(args: argparse.Namespace) -> None:
-    from sbmvtrack.preflight import PreflightError, check_output_file
+@dataclass(frozen=True)
+class TrackOutputs:
+    """Where a tracked source goes."""
 
-    results = None if args.results in (None, STDOUT) else args.results
-    outputs = [(p, o) for p, o in ((results, "--results"), (args.out, "--out")) if p]
-    for path, option in outputs:
-        check_output_file(path, option)
-    if len({Path(p).resolve() for p, _ in outputs}) < len(outputs):
-        raise PreflightError(f"--results and --out name the same file: {args.results}")
-
-
-def _build_tracker(args: argparse.Namespace, device: str) -> Tracker:
-    from sbmvtrack.tracking.api import Tracker
-
-    if getattr(args, "thread_policy", None) is None:  # not called through the CLI entry
-        apply_policy(args.threads)
-    cfg = load_config(args.config) if args.config else None
-    tracker = Tracker.from_checkpoint(args.checkpoint, getattr(args, "backend", "eager"), device=device,
-                                      precision=getattr(args, "precision", "fp32"), config=cfg, record_rates=True)
-    backend = tracker.online.model
-    if backend.name != "eager":
-        print(f"backend {backend.name} ({backend.precision}) built in {backend.setup_s:.1f} s (compile / export; "
-              "not in the FPS below)", file=sys.stderr)
-    return tracker
+    video: Path | None = None  # annotated video
+    results: str | os.PathLike | None = None  # box file, .jsonl file, "-" or None (stdout)
+    fps: float | None = None  # of the video (default: the source's)
+    max_frames: int | None = None  # stop after this many frames
 
 
-def cmd_track(args: argparse.Namespace) -> int:
-    from sbmvtrack.preflight import check_device
-    from sbmvtrack.tracking.api import resolve_device
-
-    device = resolve_device(check_device(getattr(args, "device", "cpu")))
-    _check_outputs(args)
-    init_box = parse_box(args.init)
-    source = open_source(args.source, getattr(args, "frame_policy", "auto"), getattr(args, "capture_backend", "auto"))
-    try:
-        size = source.first_size()
-        check_init_box(init_box, *size)  # fail before the (slow) model load
-        if isinstance(source, LiveSource):
-            source.start()  # the reader drains the camera while the model loads
-        tracker = _build_tracker(args, device)
-        result = _track_to_outputs(args, tracker, source, init_box, size)
-    finally:
-        if isinstance(source, LiveSource):
-            source.close()
-    _summary(args, source, result, size)
-    return 0
-
-
-def _track_to_outputs(args: argparse.Namespace, tracker: Tracker, source: FileSource | LiveSource, init_box: np.ndarray,
-                      size: tuple[int, int]) -> TrackResult:
-    from sbmvtrack.accounting import layer_table
+def track_to_outputs(tracker: Tracker, source: FileSource | LiveSource, init_box: np.ndarray, size: tuple[int, int],
+                     outputs: TrackOutputs) -> TrackResult:
+    """Track ``source`` until it ends, ``max_frames`` or a signal, writing the box stream and the video;
+    a failure keeps the boxes tracked so far (``.partial``) and never leaves a half-written video."""
+    from sbmvtrack.accounting import layer_table  # torch
 
     cfg = tracker.config
     energy_args = (cfg.energy.e_mac_pj, cfg.energy.e_ac_pj, cfg.model.neuron_levels, cfg.model.timesteps)
-    sink = VideoSink(args.out, args.fps or source.fps, size) if args.out else None
-    stream = BoxStream(args.results)
+    sink = VideoSink(outputs.video, outputs.fps or source.fps, size) if outputs.video else None
+    stream = BoxStream(outputs.results)
     try:
         with stop_on_signals() as stop:
             result = track_source(tracker, source, init_box, layer_table(tracker.network), energy_args, sink,
-                                  stream, stop, getattr(args, "max_frames", None))
+                                  stream, stop, outputs.max_frames)
         stream.commit()
         if sink is not None:
             sink.commit()
@@ -443,29 +357,3 @@ def _track_to_outputs(args: argparse.Namespace, tracker: Tracker, source: FileSo
         if sink is not None:
             sink.discard()
     return result
-
-
-def latency_summary(latency_ms: np.ndarray) -> str:
-    """'latency p50 A ms, p95 B ms, max C ms' over the tracked frames (the init frame excluded)."""
-    tracked = latency_ms[1:][np.isfinite(latency_ms[1:])]
-    if not len(tracked):
-        return "no tracked frame to time"
-    p50, p95 = np.percentile(tracked, [50, 95])
-    return f"latency p50 {p50:.1f} ms, p95 {p95:.1f} ms, max {tracked.max():.1f} ms (capture to box)"
-
-
-def _summary(args: argparse.Namespace, source: FileSource | LiveSource, result: TrackResult,
-             size: tuple[int, int]) -> None:
-    n = len(result.boxes)
-    # frames skipped as unreadable have no pass; backends other than eager record no rates (NaN)
-    tracked = result.energy_mj[1:][np.isfinite(result.scores[1:])]
-    energy = f", mean {tracked.mean():.3f} mJ/frame (estimated)" if len(tracked) and np.isfinite(tracked).all() else ""
-    wrote = [p for p in (args.results, args.out) if p and p != STDOUT]
-    stopped = f"stopped by {result.stopped_by}; " if result.stopped_by else ""
-    print(f"{stopped}tracked {n} frames ({size[0]}x{size[1]}) of {source.name} at "
-          f"{n / max(result.seconds, 1e-9):.1f} FPS{energy}" + (f"; wrote {', '.join(wrote)}" if wrote else ""),
-          file=sys.stderr)
-    dropped = (f"{result.dropped} frames dropped (latest-frame policy)" if getattr(source, "policy", "") == "latest"
-               else "every frame read in turn, none dropped")
-    print(f"{n / max(result.wall_s, 1e-9):.1f} FPS wall clock; {latency_summary(result.latency_ms)}; {dropped}",
-          file=sys.stderr)

@@ -1,8 +1,7 @@
 """Training checkpoints: resume-only parts on top of :mod:`sbmvtrack.checkpoint`.
 
-The file format, atomic writing, discovery and inference loading live in :mod:`sbmvtrack.checkpoint`
-(re-exported here, so ``training.checkpoint.X`` keeps working); this module adds what only resuming
-needs: pruning, the newest *readable* training checkpoint, and RNG states.
+The file format, atomic writing, discovery and inference loading live in :mod:`sbmvtrack.checkpoint`;
+this module adds what only resuming needs: pruning, the newest *readable* training checkpoint, and RNG states.
 """
 
 from __future__ import annotations
@@ -15,25 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sbmvtrack.checkpoint import (  # noqa: F401  (re-exported: the format and inference loading)
-    CHECKPOINT_DIR,
-    FINAL_MODEL,
-    FORMAT_VERSION,
-    INFERENCE_FORMAT,
-    TRAIN_FORMAT,
-    CheckpointError,
-    checkpoint_path,
-    config_difference,
-    latest_checkpoint,
-    list_checkpoints,
-    load_checkpoint,
-    load_inference_model,
-    resolve_checkpoint,
-    save_atomic,
-    save_inference_model,
-    weights_mismatch,
-)
-from sbmvtrack.config import to_dict  # noqa: F401  (re-exported, as before the move)
+from sbmvtrack.checkpoint import TRAIN_FORMAT, CheckpointError, list_checkpoints, load_checkpoint
 
 # ----------------------------------------------------------------------------------------------
 # Pruning and discovery for resuming

@@ -9,8 +9,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from sbmvtrack import checkpoint as ckpt
 from sbmvtrack.identity import diff_keys
-from sbmvtrack.training import checkpoint as ckpt
 from sbmvtrack.training.errors import TrainingError
 
 # Config keys that may differ between a checkpoint and the run resuming it without a warning.

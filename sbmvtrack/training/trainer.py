@@ -1,5 +1,5 @@
-"""`sbmvtrack train CONFIG`: the generic trainer. An objective, a model and a data loader go in;
-checkpoints, ``train_log.jsonl`` (+ ``val_log.jsonl``), ``config.yaml``, ``summary.json`` and
+"""The generic trainer (its command is :mod:`sbmvtrack.commands.train`). An objective, a model and a
+data loader go in; checkpoints, ``train_log.jsonl`` (+ ``val_log.jsonl``), ``config.yaml``, ``summary.json`` and
 ``model_final.pt`` come out.
 
 Scale (details in training/scale.py). ``train.batch_size`` is per process; under ``torchrun`` with W
@@ -67,18 +67,15 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from sbmvtrack import checkpoint as ckpt
 from sbmvtrack.config import Config, ConfigError, save_config, to_dict, upgrade_config_dict
 from sbmvtrack.fileio import remove_stale_temp_files, write_text_atomic
 from sbmvtrack.losses.objective import STAT_KEYS
-from sbmvtrack.training import checkpoint as ckpt
+from sbmvtrack.training import checkpoint as resume_ckpt
 from sbmvtrack.training import distributed as ddp
 from sbmvtrack.training import scale
 from sbmvtrack.training.batches import epoch_batches, release_workers, to_device
-from sbmvtrack.training.components import (
-    Components,  # noqa: F401  re-export: sbmvtrack.training.components
-    ComponentsFactory,
-    build_components,
-)
+from sbmvtrack.training.components import ComponentsFactory, build_components
 from sbmvtrack.training.errors import TrainingError
 from sbmvtrack.training.logger import VAL_LOG_NAME, StepMeter, TrainLog
 from sbmvtrack.training.optim import build_optimizer, step_unless
@@ -86,10 +83,6 @@ from sbmvtrack.training.run_state import parameter_fingerprint, refuse_existing_
 from sbmvtrack.training.schedule import BACKBONE_GROUP, HEAD_GROUP, WarmupStepSchedule
 from sbmvtrack.training.seeding import isolated_rng, rank_seed, seed_everything, shared_seed
 from sbmvtrack.training.summary import format_summary
-
-# study.py and demo.py import these from here; their homes are the modules named above
-# (re-export: build_components -> components, epoch_batches -> batches, rank_seed / seed_everything ->
-# seeding, TrainingError -> errors). `sbmvtrack train` is training/command.py, which imports this module.
 
 
 class _ObjectiveStep(nn.Module):
@@ -198,7 +191,7 @@ class Trainer:
 
     def _prepare_run_dir(self, resume: bool) -> None:
         refuse_existing_run(self.run_dir, resume)
-        loaded = ckpt.load_latest(self.run_dir) if resume else None
+        loaded = resume_ckpt.load_latest(self.run_dir) if resume else None
         if loaded is not None:
             self._restore(*loaded)
         elif resume and self.info.is_main:
@@ -245,7 +238,7 @@ class Trainer:
         ranks = state["ranks"]
         if len(ranks) == self.info.world_size:
             mine = ranks[self.info.rank]
-            ckpt.restore_rng_state(mine["rng"])
+            resume_ckpt.restore_rng_state(mine["rng"])
             for name, module in (("model", self.model), ("objective", self.objective)):
                 if mine["local_state"][name]:
                     module.load_state_dict(mine["local_state"][name], strict=False)
@@ -333,7 +326,7 @@ class Trainer:
 
     def save_checkpoint(self) -> Path | None:
         """Collective: every rank contributes its RNG and meter state; rank 0 writes."""
-        ranks = ddp.all_gather_objects({"rng": ckpt.capture_rng_state(), "meter": self.meter.state_dict(),
+        ranks = ddp.all_gather_objects({"rng": resume_ckpt.capture_rng_state(), "meter": self.meter.state_dict(),
                                         "local_state": self._local_state()}, self.info)
         path = None
         if self.info.is_main:
@@ -349,7 +342,7 @@ class Trainer:
                 "world_size": self.info.world_size, "global_batch": self.global_batch, "config": to_dict(self.cfg),
             }
             path = ckpt.save_atomic(state, ckpt.checkpoint_path(self.run_dir, position["epoch"], self.step))
-            ckpt.prune_checkpoints(self.run_dir, self.tc.keep_checkpoints)
+            resume_ckpt.prune_checkpoints(self.run_dir, self.tc.keep_checkpoints)
             self.last_checkpoint = path
         self._last_ckpt = time.monotonic()
         self._last_ckpt_step = self.step

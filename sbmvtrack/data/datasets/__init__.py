@@ -90,7 +90,9 @@ def _open(key: str, root: str | Path, split: str | None, **kw) -> SequenceDatase
     cls = _reader_class(reader)
     if reader.benchmark:
         if split not in (None, "", "test"):
-            raise ValueError(f"{cls.name}: has no split '{split}' (a benchmark is one test set)")
+            from .base import DatasetChoiceError
+
+            raise DatasetChoiceError(f"{cls.name}: has no split '{split}' (a benchmark is one test set)")
         return cls(root, **kw)
     if reader.renamed:  # synthetic_train: any empty split is the default one
         ds = cls(root, split=split or reader.default_split, **kw)
@@ -102,11 +104,11 @@ def _open(key: str, root: str | Path, split: str | None, **kw) -> SequenceDatase
 def build_dataset(name: str, root: str | Path, split: str | None = None, **kw) -> SequenceDataset:
     """Open dataset ``name`` at ``root``; a wrong layout, or a root without one sequence of the
     dataset (e.g. ``uav123`` on another benchmark's folder), raises :class:`DatasetLayoutError`."""
-    from .base import DatasetLayoutError
+    from .base import DatasetChoiceError, DatasetLayoutError
 
     key = name.lower()
     if key not in _REGISTRY:
-        raise ValueError(f"unknown dataset '{name}' (known: {', '.join(DATASET_NAMES)})")
+        raise DatasetChoiceError(f"unknown dataset '{name}' (known: {', '.join(DATASET_NAMES)})")
     ds = _open(key, root, split, **kw)
     if not ds.sequence_names():
         raise DatasetLayoutError(f"{name}: no sequence of {name} under {root}; is this the root of another "

@@ -10,13 +10,19 @@ from pathlib import Path
 
 import numpy as np
 
+from sbmvtrack.errors import SbmvtrackError
 
-class DatasetLayoutError(FileNotFoundError):
+
+class DatasetLayoutError(SbmvtrackError, FileNotFoundError):
     """The folder given as a dataset root does not have that dataset's on-disk layout."""
 
 
-class AnnotationError(ValueError):
+class AnnotationError(SbmvtrackError, ValueError):
     """An annotation file is malformed; the message names the file and the line."""
+
+
+class DatasetChoiceError(SbmvtrackError, ValueError):
+    """An unknown dataset name, split or sequence name."""
 
 
 @dataclass

@@ -15,7 +15,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from .base import AnnotationError, DatasetLayoutError, Sequence, SequenceDataset
+from .base import AnnotationError, DatasetChoiceError, DatasetLayoutError, Sequence, SequenceDataset
 from .textfiles import match_frames, read_boxes, read_flags, split_values, valid_boxes
 
 SPLIT_FILES = {"train": "training_set.txt", "test": "testing_set.txt"}
@@ -71,7 +71,7 @@ class LaSOT(SequenceDataset):
 
     def _apply_split(self, found: list[str], split: str | None) -> list[str]:
         if split in (None, ""):
-            raise ValueError(
+            raise DatasetChoiceError(
                 "lasot: choose a split: 'train' (the 1120 training sequences) or 'test' (the 280 test "
                 "sequences); 'all' reads both, a path reads a names file"
             )

@@ -13,10 +13,9 @@ UAV123 ``val/`` and ``test/``, sequences ``photo_001``...) and manifest, read as
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
-from sbmvtrack.data.synthetic.writer import Generator, generate_synthetic, write_benchmark_command
+from sbmvtrack.data.synthetic.writer import Generator, generate_synthetic
 
 from .sequence import render_photo_sequence
 from .sources import PHOTOS, SPLIT_SOURCES, PhotoSourceError, load_photo, split_photos
@@ -31,10 +30,5 @@ def generate_photo_benchmark(out: Path, n_train: int, n_test: int, seed: int = 0
                               workers=workers, n_val=n_val, kind=PHOTO)
 
 
-def cmd_photo(args: argparse.Namespace) -> int:
-    """`sbmvtrack data photo OUT [--train N] [--test M] [--seed S] [--frames F]`."""
-    return write_benchmark_command(args, PHOTO)
-
-
-__all__ = ["PHOTO", "PHOTOS", "SPLIT_SOURCES", "PhotoSourceError", "cmd_photo", "generate_photo_benchmark",
+__all__ = ["PHOTO", "PHOTOS", "SPLIT_SOURCES", "PhotoSourceError", "generate_photo_benchmark",
            "load_photo", "render_photo_sequence", "split_photos"]

@@ -19,6 +19,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from sbmvtrack.errors import SbmvtrackError
+
 
 @dataclass(frozen=True)
 class Photo:
@@ -54,7 +56,7 @@ SPLIT_SOURCES: dict[str, tuple[str, ...]] = {
 INSTALL_HINT = "pip install -e '.[photos]' (make installs it)"
 
 
-class PhotoSourceError(RuntimeError):
+class PhotoSourceError(SbmvtrackError, RuntimeError):
     """A photo the benchmark needs is not installed."""
 
 

@@ -32,7 +32,7 @@ visible (inside the image and not occluded). Output is a deterministic function 
 
 The package: :mod:`.appearance` (ground, sprites, canopies), :mod:`.motion` (camera, sizes, trajectories),
 :mod:`.scene` (compositing, occluders, light), :mod:`.truth` (boxes, visibility, UAV123 attributes),
-:mod:`.sequence` (one sequence from its random stream) and :mod:`.writer` (layouts, manifest, CLI).
+:mod:`.sequence` (one sequence from its random stream) and :mod:`.writer` (layouts, manifest).
 """
 
 from .sequence import SequenceTask, render_sequence
@@ -44,11 +44,10 @@ from .writer import (
     MANIFEST,
     PARTIAL,
     TRAIN_FRAMES,
-    cmd_synth,
     generate_synthetic,
 )
 
 __all__ = [
     "DEFAULT_TEST", "DEFAULT_TEST_FRAMES", "DEFAULT_TRAIN", "MANIFEST", "PARTIAL", "TRAIN_FRAMES",
-    "UAV123_ATTRIBUTES", "SequenceTask", "cmd_synth", "generate_synthetic", "render_sequence",
+    "UAV123_ATTRIBUTES", "SequenceTask", "generate_synthetic", "render_sequence",
 ]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -16,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sbmvtrack.config import write_text_atomic
+from sbmvtrack.fileio import write_text_atomic
 from sbmvtrack.lifetime import die_with_parent
 
 from .sequence import FrameWriter, SequenceTask, render_sequence
@@ -179,26 +178,3 @@ def generate_synthetic(out: Path, n_train: int = DEFAULT_TRAIN, n_test: int = DE
     (out / PARTIAL).unlink(missing_ok=True)
     manifest["seconds"] = round(time.perf_counter() - start, 2)
     return manifest
-
-
-def cmd_synth(args: argparse.Namespace) -> int:
-    """`sbmvtrack data synth OUT [--train N] [--test M] [--seed S] [--frames F]`."""
-    return write_benchmark_command(args, SYNTHETIC)
-
-
-def write_benchmark_command(args: argparse.Namespace, kind: Generator) -> int:
-    """The `data synth` / `data photo` commands: ``kind``'s benchmark under ``args.out``."""
-    n_train = DEFAULT_TRAIN if args.train is None else args.train
-    n_test = DEFAULT_TEST if args.test is None else args.test
-    from sbmvtrack.preflight import check_output_dir
-
-    check_output_dir(args.out, "OUT")
-    try:
-        manifest = generate_synthetic(Path(args.out), n_train, n_test, args.seed, args.frames, kind=kind)
-    except (FileExistsError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    print(f"wrote {n_train} training sequences ({manifest['train']['frames']} frames, GOT-10k layout) to "
-          f"{Path(args.out) / 'train'} and {n_test} test sequences ({manifest['test']['frames']} frames, "
-          f"UAV123 layout, dataset 'synthetic') to {Path(args.out) / 'test'} in {manifest['seconds']} s")
-    return 0

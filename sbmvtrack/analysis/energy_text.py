@@ -1,14 +1,14 @@
 """`sbmvtrack energy`'s text forms: the JSON report and the human-readable table.
 
-The rates and estimates are those of :mod:`sbmvtrack.evaluation.energy_analysis`.
+The rates and estimates are those of :mod:`sbmvtrack.analysis.energy_analysis`.
 """
 
 from __future__ import annotations
 
 import math
 
+from sbmvtrack.analysis.energy_analysis import RunEnergy
 from sbmvtrack.energy import FORMULA, average_firing_rate
-from sbmvtrack.evaluation.energy_analysis import RunEnergy
 
 RATE_SCALE = ("normalized 0..1: r = mean(S), S in {0, 1/D, ..., 1} (SpikeTrack's hooks report D*r, 0..D); "
               "averaged over the tracked frames of each sequence, then over sequences with equal weight")

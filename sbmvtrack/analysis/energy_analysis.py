@@ -16,7 +16,7 @@ What is reported, per dataset and per run:
   the rates, so E of the sequence-averaged rates equals the equal-weight mean of per-sequence E.
 - **Baseline.** The dense ANN-equivalent: every MAC of the same network at E_MAC.
 - **Accuracy** (optional): the success AUC of the same sequences, from
-  :mod:`sbmvtrack.evaluation.report`, for the power-accuracy plot (paper Fig. 1 style).
+  :mod:`sbmvtrack.analysis.report`, for the power-accuracy plot (paper Fig. 1 style).
 
 How the templates are counted (checked against ``models/sbmvtrack.py`` and ``tracking/online.py``):
 RPM pastes Z1, Z2 and X into one canvas, so the single forward pass of every tracked frame already
@@ -34,8 +34,10 @@ from pathlib import Path
 import numpy as np
 
 from sbmvtrack.accounting import LayerCost
+from sbmvtrack.analysis.scoring import UAV_TAG_DATASETS, evaluate_results_dir
 from sbmvtrack.config import Config, ConfigError, from_dict
 from sbmvtrack.energy import EnergyEstimate, average_firing_rate, estimate_energy
+from sbmvtrack.errors import SbmvtrackError
 from sbmvtrack.evaluation.results import (
     RATES_SUFFIX,
     RUN_INFO,
@@ -44,7 +46,6 @@ from sbmvtrack.evaluation.results import (
     read_json,
     result_stem,
 )
-from sbmvtrack.evaluation.scoring import UAV_TAG_DATASETS, evaluate_results_dir
 
 # Paper Table 1 (success AUC %, power mJ): reference points only, never measured here.
 PAPER_SUCCESS = {
@@ -55,7 +56,7 @@ PAPER_SUCCESS = {
 PAPER_POWER_MJ = {"SBMVTrack": 4.4, "SBMVTrack-S": 2.5, "SpikeTrack": 8.1}
 
 
-class EnergyReportError(ValueError):
+class EnergyReportError(SbmvtrackError, ValueError):
     """A results folder cannot be reported on; the message names the file (and the key)."""
 
 

@@ -1,8 +1,8 @@
 """PNG plots (matplotlib's Agg canvas, no pyplot global state): OPE curves, generic bar / scatter plots
 and the energy report's plots built on them.
 
-The OPE plots take already computed curves (see :mod:`sbmvtrack.evaluation.metrics`), the energy plots
-an analysed run (see :mod:`sbmvtrack.evaluation.energy_analysis`); nothing here computes a metric.
+The OPE plots take already computed curves (see :mod:`sbmvtrack.analysis.metrics`), the energy plots
+an analysed run (see :mod:`sbmvtrack.analysis.energy_analysis`); nothing here computes a metric.
 Every file is written atomically.
 """
 
@@ -20,7 +20,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
-from sbmvtrack.evaluation.metrics import (
+from sbmvtrack.analysis.metrics import (
     IOU_THRESHOLDS,
     NORM_PRECISION_THRESHOLDS,
     PRECISION_THRESHOLDS,
@@ -28,7 +28,7 @@ from sbmvtrack.evaluation.metrics import (
 from sbmvtrack.fileio import write_bytes_atomic
 
 if TYPE_CHECKING:
-    from sbmvtrack.evaluation.energy_analysis import RunEnergy
+    from sbmvtrack.analysis.energy_analysis import RunEnergy
 
 
 def _new_axes(title: str, xlabel: str, ylabel: str, width: float = 6.0, grid_axis: str = "both",
@@ -171,7 +171,7 @@ def firing_rate_plot(run: RunEnergy, path: str | os.PathLike) -> None:
 def power_accuracy_plot(runs: list[RunEnergy], dataset: str, path: str | os.PathLike,
                         with_paper: bool = False) -> None:
     """Fig. 1 style: success AUC over mJ per frame, measured runs as stars, paper numbers hollow grey."""
-    from sbmvtrack.evaluation.energy_analysis import paper_points
+    from sbmvtrack.analysis.energy_analysis import paper_points
 
     measured = [(f"{r.name} ({r.estimate.energy_mj:.2f} mJ, {100.0 * r.success_auc:.1f})", r.estimate.energy_mj,
                  100.0 * r.success_auc) for r in runs]

@@ -1,4 +1,4 @@
-"""`sbmvtrack eval`: OPE comparison of one or more result folders on a benchmark.
+"""The reports of `sbmvtrack eval`: OPE comparison tables, JSON and plots of one or more result folders.
 
 Each RESULTS_DIR holds one ``<seq>.txt`` box file per sequence (ours from ``sbmvtrack test``, or any
 other tracker's, comma / tab / space separated); the tracker's name is the folder's name. The
@@ -16,7 +16,7 @@ optional per-attribute tables, PNG plots, or with ``--json`` a single JSON objec
                                                "norm_precision"}}}}}   # attributes: --attributes only
 
 Values are 0-100; a score that is undefined (no counted frame) is ``null``. The invalid-GT
-convention (see :mod:`sbmvtrack.evaluation.metrics`) is named in every output. Under ``ostrack``
+convention (see :mod:`sbmvtrack.analysis.metrics`) is named in every output. Under ``ostrack``
 the pytracking ``uav`` tag (invalid GT frames count as precision hits) applies to the UAV123 family
 (``uav123``, ``uav123_10fps``), whose annotations mark absent targets with NaN rows; the other
 benchmarks count those frames as precision misses, as the OSTrack/AVTrack readers tag them.
@@ -24,26 +24,13 @@ benchmarks count those frames as precision misses, as the OSTrack/AVTrack reader
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import sys
 from pathlib import Path
 
-from sbmvtrack.data.datasets.base import AnnotationError, DatasetLayoutError, Sequence, select_names
-from sbmvtrack.evaluation import plots
-from sbmvtrack.evaluation.metrics import Summary, summarize
-from sbmvtrack.evaluation.results import ResultFileError, folder_labels
-from sbmvtrack.evaluation.scoring import (  # noqa: F401  re-exported: the scoring API's old home
-    UAV_TAG_DATASETS,
-    TrackerEvaluation,
-    convention_label,
-    evaluate_results_dir,
-)
-
-
-class EvalError(ValueError):
-    """The evaluation request itself is wrong (e.g. an unknown sequence name)."""
+from sbmvtrack.analysis import plots
+from sbmvtrack.analysis.metrics import Summary, summarize
+from sbmvtrack.analysis.scoring import TrackerEvaluation, convention_label
+from sbmvtrack.data.datasets.base import Sequence
 
 
 def attribute_summaries(ev: TrackerEvaluation, sequences: list[Sequence]) -> dict[str, tuple[int, Summary]]:
@@ -142,36 +129,3 @@ def write_plots(evals: list[TrackerEvaluation], sequences: list[Sequence], out_d
                                f"Success plot: {attr} ({tail})")
             written.append(path)
     return written
-
-
-def cmd_eval(args: argparse.Namespace) -> int:
-    from sbmvtrack.data.datasets import build_benchmark
-    from sbmvtrack.preflight import check_output_dir
-
-    uav_tag = args.dataset in UAV_TAG_DATASETS
-    label = convention_label(args.convention, uav_tag)
-    dirs = [Path(p).resolve() for p in args.results]
-    if args.plots:
-        check_output_dir(args.plots, "--plots")  # before the (long) scoring
-    try:
-        dataset = build_benchmark(args.dataset, args.root)
-        names, unknown = select_names(dataset.sequence_names(), args.sequences)
-        if unknown:
-            raise EvalError(f"the dataset has no sequence(s) {', '.join(sorted(set(unknown)))}")
-        sequences = [dataset.get_sequence(n) for n in names]
-        evals = [evaluate_results_dir(d, sequences, args.convention, uav_tag, name)
-                 for d, name in zip(dirs, folder_labels(dirs), strict=True)]
-    except (ResultFileError, DatasetLayoutError, AnnotationError, EvalError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    if args.plots:
-        written = write_plots(evals, sequences, args.plots, args.dataset, label, args.attributes)
-        print(f"wrote {len(written)} plots to {args.plots}", file=sys.stderr)
-    if args.json:
-        print(json.dumps(to_json(evals, sequences, args.dataset, args.convention, uav_tag, args.attributes)))
-        return 0
-    print(format_table(evals, args.dataset, label))
-    if args.attributes:
-        print()
-        print(format_attribute_tables(evals, sequences, label))
-    return 0

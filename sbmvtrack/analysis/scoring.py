@@ -7,8 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from sbmvtrack.analysis.metrics import SequenceScores, Summary, evaluate_sequence, summarize
 from sbmvtrack.data.datasets.base import Sequence
-from sbmvtrack.evaluation.metrics import SequenceScores, Summary, evaluate_sequence, summarize
 from sbmvtrack.evaluation.results import ResultFileError, find_box_file, read_boxes
 
 UAV_TAG_DATASETS = frozenset({"uav123", "uav123_10fps"})

@@ -1,0 +1,23 @@
+"""``sbmvtrack demo``: data, training, validation, test, evaluation and report on the embedded default
+data (the pipeline is :mod:`sbmvtrack.demo`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    output: Path = Path("runs/demo")
+    smoke: bool = False  # a seconds-long run at a tiny setting (tests)
+    config: Path | None = None  # default configs/demo.yaml
+    readme: Path | None = None  # maintainers: also publish the summary into this README
+    threads: int | None = None
+
+
+def demo(opts: DemoOptions) -> int:
+    from sbmvtrack.demo import FULL, SMOKE, default_config_path, run_demo  # torch
+
+    run_demo(opts.output, SMOKE if opts.smoke else FULL, opts.config or default_config_path(), opts.readme)
+    return 0

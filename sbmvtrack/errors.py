@@ -1,0 +1,21 @@
+"""The base of every known error: one whose message names the file, line, key or option at fault.
+
+The command line (:mod:`sbmvtrack.cli`) prints such an error as one ``error: ...`` line with exit
+status 2; any other exception is a bug and gets a crash log. Each package defines its own subclasses
+(``ConfigError``, ``CheckpointError``, ...), keeping a builtin base (ValueError, OSError, ...) so that
+library callers can catch them either way.
+"""
+
+from __future__ import annotations
+
+
+class SbmvtrackError(Exception):
+    """A known error: the message is the whole story."""
+
+
+class UsageError(SbmvtrackError, ValueError):
+    """A command's options that do not go together (e.g. ``--dataset`` without ``--root``)."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C, with what the interrupted command leaves behind (printed instead of 'interrupted')."""
