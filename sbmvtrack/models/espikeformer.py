@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from .layers import KeyValueProduct, QueryProduct, SynConv1d, SynConv2d, conv_bn
+from .layers import InferenceForm, KeyValueProduct, QueryProduct, SynConv1d, SynConv2d, conv_bn
 from .neuron import NILIF
 
 log = logging.getLogger(__name__)
@@ -42,6 +42,8 @@ DEFAULT_NEURON = NeuronSpec()  # D = 4, T = 1 (the paper's setting); frozen, so 
 class Downsample(nn.Module):
     """[spike] -> conv (with bias) -> BN. The stem (first layer) has no neuron: it sees real pixels."""
 
+    inference_form = InferenceForm(batchnorm_folds=(("encode_conv", "encode_bn"),), fp32_outputs=("encode_conv",))
+
     def __init__(self, cin: int, cout: int, kernel: int, stride: int, neuron: NeuronSpec, first: bool) -> None:
         super().__init__()
         self.encode_conv = SynConv2d(cin, cout, kernel, stride, kernel // 2, bias=True)
@@ -59,6 +61,8 @@ class Downsample(nn.Module):
 
 class SepConv(nn.Module):
     """SSConv: SN, pw 1x1 d->2d, BN, SN, depthwise kxk, BN, SN, pw 2d->d, BN."""
+
+    inference_form = InferenceForm(fp32_outputs=("pwconv2.0",))  # each conv_bn declares its own fold
 
     def __init__(self, dim: int, kernel: int, neuron: NeuronSpec, expansion: int = 2) -> None:
         super().__init__()
@@ -80,6 +84,8 @@ class SepConv(nn.Module):
 class ConvBlock(nn.Module):
     """U' = U + SSConv(U); U'' = U' + ChConv(U'), ChConv = SN, 3x3 d->4d, BN, SN, 3x3 4d->d, BN."""
 
+    inference_form = InferenceForm(batchnorm_folds=(("conv1", "bn1"), ("conv2", "bn2")), fp32_outputs=("conv2",))
+
     def __init__(self, dim: int, mlp_ratio: int, neuron: NeuronSpec) -> None:
         super().__init__()
         self.Conv = SepConv(dim, 7, neuron)
@@ -98,6 +104,11 @@ class ConvBlock(nn.Module):
 
 class SDSA(nn.Module):
     """Spike-driven self-attention without softmax: q (kᵀv) * 2 * (d/heads)^-0.5, v 4x wide."""
+
+    inference_form = InferenceForm(
+        fp32_outputs=("proj_conv.0",),
+        product_scales=(("kv_product", ("k_spike", "v_spike")), ("q_product", ("q_spike",))),
+    )
 
     def __init__(self, dim: int, heads: int, neuron: NeuronSpec, v_ratio: int = 4) -> None:
         super().__init__()
@@ -133,6 +144,9 @@ class SDSA(nn.Module):
 
 class ChannelMLP(nn.Module):
     """ChMLP: SN, 1x1 Conv1d (bias) d->4d, BN1d, SN, 1x1 Conv1d (bias) 4d->d, BN1d."""
+
+    inference_form = InferenceForm(batchnorm_folds=(("fc1_conv", "fc1_bn"), ("fc2_conv", "fc2_bn")),
+                                   fp32_outputs=("fc2_conv",))
 
     def __init__(self, dim: int, ratio: int, neuron: NeuronSpec) -> None:
         super().__init__()

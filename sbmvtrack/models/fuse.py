@@ -3,8 +3,12 @@
 Applied to a network loaded for tracking (``sbmvtrack track / test / profile / export``), never in
 training: the result has no BatchNorm left to train and its neurons have no surrogate gradient.
 
+Each block declares what the transform does to its layers (``inference_form``, see models/layers.py);
+this module applies the declarations by path and replaces modules (never their classes), so every
+module path is unchanged.
+
 1. **BatchNorm folding.** Every BN (eval mode, running statistics) is folded into the conv or token-wise
-   linear it follows: ``W' = W * g / sqrt(var + eps)``, ``b' = (b - mean) * g / sqrt(var + eps) + beta``
+   linear its block declares it follows: ``W' = W * g / sqrt(var + eps)``, ``b' = (b - mean) * g / sqrt(var + eps) + beta``
    (computed in float64, stored in the parameter dtype); the BN becomes ``nn.Identity`` so that every
    module path (the layer table, the spike recorder, the ``feeds`` declarations) is unchanged.
 2. **Fused NI-LIF.** Each neuron emits the integer activation ``k = clip(round(u), 0, D)`` as two ops
@@ -27,12 +31,13 @@ is the standard inference transform (e.g. Jacob et al., CVPR 2018, "batch normal
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
-from .layers import KeyValueProduct, QueryProduct, SynConv1d, SynConv2d, feeder_map
+from .layers import InferenceForm, KeyValueProduct, QueryProduct, SynConv1d, SynConv2d, feeder_map, resolve_path
 from .neuron import NILIF, SpikeTrain
 
 PRECISIONS = ("fp32", "bf16")  # the same names as sbmvtrack.tracking.backend_options
@@ -91,6 +96,11 @@ class FusedKeyValueProduct(KeyValueProduct):
         super().__init__(heads)
         self.factor = factor
 
+    @classmethod
+    def from_product(cls, product: KeyValueProduct, levels: int) -> FusedKeyValueProduct:
+        """``levels``: the product of the D of both operands' neurons."""
+        return cls(product.heads, 1.0 / levels)
+
     def forward(self, k: Tensor, v: Tensor) -> Tensor:  # type: ignore[override]
         if isinstance(k, SpikeTrain) or isinstance(v, SpikeTrain):
             raise RuntimeError("FusedKeyValueProduct runs integer activations, not spike trains")
@@ -104,6 +114,11 @@ class FusedKeyValueProduct(KeyValueProduct):
 class FusedQueryProduct(QueryProduct):
     """(kv)ᵀ q per head -> (B, h*c', N), already in the layout the next conv reads."""
 
+    @classmethod
+    def from_product(cls, product: QueryProduct, levels: int) -> FusedQueryProduct:
+        """``levels``: the D of the query's neuron."""
+        return cls(product.heads, product.scale / levels)
+
     def forward(self, q: Tensor, kv: Tensor) -> Tensor:  # type: ignore[override]
         if isinstance(q, SpikeTrain):
             raise RuntimeError("FusedQueryProduct runs integer activations, not spike trains")
@@ -113,6 +128,17 @@ class FusedQueryProduct(QueryProduct):
         kv = kv * self.scale  # tiny (B, h, c, c')
         out = kv.transpose(-1, -2) @ qh  # (B, h, c', N), contiguous
         return out.reshape(b, -1, out.shape[-1])
+
+
+def _rebuilt(cls: type[nn.Module], conv: nn.Module) -> nn.Module:
+    """A ``cls`` layer with ``conv``'s geometry that shares (not copies) its weight and bias."""
+    new = cls(conv.in_channels, conv.out_channels, conv.kernel_size, stride=conv.stride, padding=conv.padding,
+              dilation=conv.dilation, groups=conv.groups, bias=conv.bias is not None,
+              padding_mode=conv.padding_mode, device="meta")  # meta: no weights allocated only to be dropped
+    new.weight = conv.weight
+    new.bias = conv.bias
+    new.train(conv.training)
+    return new
 
 
 class CastingSynConv2d(SynConv2d):
@@ -125,6 +151,10 @@ class CastingSynConv2d(SynConv2d):
 
     input_format = torch.contiguous_format
     output_dtype: torch.dtype | None = torch.float32
+
+    @classmethod
+    def from_conv(cls, conv: SynConv2d) -> CastingSynConv2d:
+        return conv if isinstance(conv, cls) else _rebuilt(cls, conv)
 
     def forward(self, x: Tensor) -> Tensor:  # type: ignore[override]
         if self.input_format is torch.channels_last:
@@ -142,6 +172,10 @@ class CastingSynConv1d(SynConv1d):
 
     output_dtype: torch.dtype | None = torch.float32
 
+    @classmethod
+    def from_conv(cls, conv: SynConv1d) -> CastingSynConv1d:
+        return conv if isinstance(conv, cls) else _rebuilt(cls, conv)
+
     def forward(self, x: Tensor) -> Tensor:  # type: ignore[override]
         x = x.to(self.weight.dtype)
         pointwise = self.kernel_size == (1,) and self.stride == (1,) and self.padding == (0,) and self.groups == 1
@@ -151,6 +185,10 @@ class CastingSynConv1d(SynConv1d):
         else:
             out = super().forward(x)
         return out if self.output_dtype is None else out.to(self.output_dtype)
+
+
+def _casting(conv: nn.Module) -> CastingSynConv1d | CastingSynConv2d:
+    return CastingSynConv1d.from_conv(conv) if isinstance(conv, SynConv1d) else CastingSynConv2d.from_conv(conv)
 
 
 @torch.no_grad()
@@ -173,97 +211,111 @@ def fold_batchnorm(conv: nn.Module, bn: nn.Module) -> None:
         conv.bias.copy_(new_bias)
 
 
+# Declarations: each module that the transform changes says how in its ``inference_form`` (layers.py);
+# the functions below apply them by path and never look inside a block themselves.
+
+def _declarations(model: nn.Module) -> list[tuple[str, nn.Module, InferenceForm]]:
+    return [(name, m, m.inference_form) for name, m in model.named_modules()
+            if isinstance(getattr(m, "inference_form", None), InferenceForm)]
+
+
+def _declared(model: nn.Module, owner: str, block: nn.Module, path: str, kinds: tuple[type, ...]
+              ) -> tuple[str, nn.Module]:
+    """(full path, module) of a path a block declares, checked to exist and to be of ``kinds``."""
+    full = resolve_path(owner, path)
+    try:
+        module = model.get_submodule(full)
+    except AttributeError:
+        module = None
+    if not isinstance(module, kinds):
+        found = "nothing" if module is None else type(module).__name__
+        raise ValueError(f"{type(block).__name__} '{owner}' declares '{path}' in its inference_form, but that is "
+                         f"{found}, not a {' or '.join(k.__name__ for k in kinds)}")
+    return full, module
+
+
+def _replace(model: nn.Module, path: str, new: nn.Module) -> nn.Module:
+    """Put ``new`` at ``path`` (its parent's child of that name): module paths, and so state-dict keys,
+    the layer table and the spike recorder's names, stay those of the original."""
+    parent, _, child = path.rpartition(".")
+    setattr(model.get_submodule(parent), child, new)
+    return new
+
+
 def _fold_all_batchnorms(model: nn.Module) -> int:
-    """Fold each BN into the conv that directly precedes it in its parent's registration order."""
-    folded = 0
-    for parent in list(model.modules()):
-        previous: tuple[str, nn.Module] | None = None
-        for name, child in list(parent.named_children()):
-            if isinstance(child, _BNS):
-                if previous is None or not isinstance(previous[1], _CONVS):
-                    raise ValueError(f"BatchNorm '{name}' in {type(parent).__name__} does not follow a conv")
-                fold_batchnorm(previous[1], child)
-                setattr(parent, name, nn.Identity())
-                folded += 1
-            previous = (name, child)
-    return folded
-
-
-def _check_forward_order(model: nn.Module) -> None:
-    """Registration order is only a proxy for data flow: check it against the modules this code knows."""
-    from .espikeformer import ChannelMLP, ConvBlock, Downsample
-
-    expected = {Downsample: [("encode_conv", "encode_bn")], ConvBlock: [("conv1", "bn1"), ("conv2", "bn2")],
-                ChannelMLP: [("fc1_conv", "fc1_bn"), ("fc2_conv", "fc2_bn")]}
-    for module in model.modules():
-        for conv_name, bn_name in expected.get(type(module), []):
-            names = [n for n, _ in module.named_children()]
-            if names.index(bn_name) != names.index(conv_name) + 1:
-                raise ValueError(f"{type(module).__name__}: '{bn_name}' is not registered right after '{conv_name}'")
-        if isinstance(module, nn.Sequential) and any(isinstance(c, _BNS) for c in module):
-            kinds = [type(c) for c in module]
-            if len(kinds) != 2 or not issubclass(kinds[0], _CONVS):
-                raise ValueError(f"unexpected Sequential with BatchNorm: {kinds}")
+    """Fold each declared (conv, BN) pair; a BatchNorm no block declares is an error, not a guess."""
+    pairs = []
+    for owner, block, form in _declarations(model):
+        for conv_path, bn_path in form.batchnorm_folds:
+            conv = _declared(model, owner, block, conv_path, _CONVS)[1]
+            pairs.append((conv, *_declared(model, owner, block, bn_path, _BNS)))
+    declared = {path for _, path, _ in pairs}
+    if len(declared) != len(pairs):
+        raise ValueError("a BatchNorm is declared in more than one inference_form.batchnorm_folds")
+    undeclared = [name for name, m in model.named_modules() if isinstance(m, _BNS) and name not in declared]
+    if undeclared:
+        raise ValueError(f"BatchNorm '{undeclared[0]}' is in no module's inference_form.batchnorm_folds "
+                         f"({len(undeclared)} undeclared): declare the conv it follows")
+    for conv, path, bn in pairs:
+        fold_batchnorm(conv, bn)
+        _replace(model, path, nn.Identity())
+    return len(pairs)
 
 
 def _fuse_neurons(model: nn.Module, out_dtype: torch.dtype | None) -> dict[str, FusedNILIF]:
     fused: dict[str, FusedNILIF] = {}
-    for parent in list(model.modules()):
-        for name, child in list(parent.named_children()):
-            if isinstance(child, NILIF) and not isinstance(child, FusedNILIF):
-                setattr(parent, name, FusedNILIF.from_neuron(child, out_dtype))
-    for name, module in model.named_modules():
-        if isinstance(module, FusedNILIF):
-            fused[name] = module
+    for name, module in list(model.named_modules()):
+        if isinstance(module, NILIF) and not isinstance(module, FusedNILIF):
+            fused[name] = _replace(model, name, FusedNILIF.from_neuron(module, out_dtype))
     return fused
+
+
+_FUSED_PRODUCTS = ((KeyValueProduct, FusedKeyValueProduct), (QueryProduct, FusedQueryProduct))
 
 
 @torch.no_grad()
 def _fold_neuron_scales(model: nn.Module, neurons: dict[str, FusedNILIF]) -> None:
-    """Move each neuron's 1/D into the weights of the synaptic layers it feeds."""
-    from .espikeformer import SDSA
-
+    """Move each neuron's 1/D into the weights of the convs it feeds, or the factor of the product it feeds."""
     modules = dict(model.named_modules())
+    products = [name for name, m in modules.items() if isinstance(m, (KeyValueProduct, QueryProduct))]
     for layer_name, feeder in feeder_map(model).items():
         layer = modules[layer_name]
         if isinstance(layer, _CONVS) and feeder is not None:
             layer.weight.mul_(1.0 / neurons[feeder].levels)
-    for module in model.modules():
-        if isinstance(module, SDSA):
-            levels = {n: getattr(module, n).levels for n in ("q_spike", "k_spike", "v_spike")}
-            old_q = module.q_product
-            module.kv_product = FusedKeyValueProduct(module.kv_product.heads,
-                                                     1.0 / (levels["k_spike"] * levels["v_spike"]))
-            module.q_product = FusedQueryProduct(old_q.heads, old_q.scale / levels["q_spike"])
+    for owner, block, form in _declarations(model):
+        for product_path, neuron_paths in form.product_scales:
+            path, product = _declared(model, owner, block, product_path, (KeyValueProduct, QueryProduct))
+            levels = math.prod(_declared(model, owner, block, n, (FusedNILIF,))[1].levels for n in neuron_paths)
+            fused_cls = next(f for kind, f in _FUSED_PRODUCTS if isinstance(product, kind))
+            _replace(model, path, fused_cls.from_product(product, levels))
+            products.remove(path)
+    if products:
+        raise ValueError(f"attention product '{products[0]}' is in no module's inference_form.product_scales")
+
+
+def _declared_paths(model: nn.Module, field: str) -> set[str]:
+    return {resolve_path(owner, p) for owner, _, form in _declarations(model) for p in getattr(form, field)}
 
 
 @torch.no_grad()
 def _to_bf16_synapses(model: nn.Module) -> None:
-    """bf16 weights for every conv fed by spikes; the stem (real pixels) and the head's output convs stay fp32.
+    """bf16 weights for every conv fed by spikes; the stem (real pixels) and the declared ``fp32_weights``
+    (the head's output convs) stay fp32.
 
     Residual sums, the SDSA products and everything the tracker decodes stay fp32; the neurons round
     (exactly, see FusedNILIF.forward) and hand the integers 0..D, exact in bf16, to the next conv.
+    Convs declared in ``fp32_outputs`` hand their output to the residual stream in fp32; the rest feed a neuron.
     """
-    from .espikeformer import SDSA, ChannelMLP, ConvBlock, Downsample, SepConv
-    from .head import SpikingBranch
-
+    keep_fp32 = _declared_paths(model, "fp32_weights")
+    to_residual = _declared_paths(model, "fp32_outputs")
     modules = dict(model.named_modules())
-    keep_fp32 = {id(m.out) for m in model.modules() if isinstance(m, SpikingBranch)}
-    # Convs whose output joins the residual stream (or starts it) hand it on in fp32; the rest feed a neuron.
-    to_residual = set()
-    for m in model.modules():
-        conv = {SepConv: lambda b: b.pwconv2[0], ConvBlock: lambda b: b.conv2, SDSA: lambda b: b.proj_conv[0],
-                ChannelMLP: lambda b: b.fc2_conv, Downsample: lambda b: b.encode_conv}.get(type(m))
-        if conv is not None:
-            to_residual.add(id(conv(m)))
     for name, feeder in feeder_map(model).items():
-        conv = modules[name]
-        if not isinstance(conv, (SynConv1d, SynConv2d)):
+        if not isinstance(modules[name], (SynConv1d, SynConv2d)):
             continue
-        conv.__class__ = CastingSynConv1d if isinstance(conv, SynConv1d) else CastingSynConv2d
-        if feeder is not None and id(conv) not in keep_fp32:
+        conv = _replace(model, name, _casting(modules[name]))
+        if feeder is not None and name not in keep_fp32:
             conv.to(torch.bfloat16)
-            if id(conv) not in to_residual:
+            if name not in to_residual:
                 conv.output_dtype = None
 
 
@@ -284,13 +336,12 @@ def fuse_for_inference(model: nn.Module, channels_last: bool = False, inplace: b
     model.eval()
     for p in model.parameters():
         p.requires_grad_(False)
-    _check_forward_order(model)
     _fold_all_batchnorms(model)
     neurons = _fuse_neurons(model, torch.bfloat16 if precision == "bf16" else None)
     _fold_neuron_scales(model, neurons)
-    for m in model.modules():
+    for name, m in list(model.named_modules()):
         if type(m) is SynConv1d:
-            m.__class__ = CastingSynConv1d
+            _replace(model, name, CastingSynConv1d.from_conv(m))
     if precision == "bf16":
         _to_bf16_synapses(model)
     if channels_last:
@@ -298,8 +349,7 @@ def fuse_for_inference(model: nn.Module, channels_last: bool = False, inplace: b
         for name, feeder in feeder_map(model).items():
             stem = modules_by_name(model)[name]
             if feeder is None and isinstance(stem, SynConv2d):
-                stem.__class__ = CastingSynConv2d
-                stem.input_format = torch.channels_last
+                _replace(model, name, CastingSynConv2d.from_conv(stem)).input_format = torch.channels_last
     model.fused_for_inference = True
     model.channels_last = channels_last
     model.precision = precision

@@ -12,10 +12,12 @@ import torch
 from torch import Tensor, nn
 
 from .espikeformer import DEFAULT_NEURON, NeuronSpec
-from .layers import SynConv2d, conv_bn
+from .layers import InferenceForm, SynConv2d, conv_bn
 
 
 class SpikingBranch(nn.Module):
+    inference_form = InferenceForm(fp32_weights=("out",))  # bf16 mode: the decoded maps stay fp32
+
     def __init__(self, cin: int, channels: int, cout: int, neuron: NeuronSpec, input_feeder: str) -> None:
         super().__init__()
         widths = [cin, channels, channels // 2, channels // 4, channels // 8]

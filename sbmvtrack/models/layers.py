@@ -6,10 +6,13 @@ the integer activation. Each layer class also knows its dense MAC count for the 
 
 Every module that owns synaptic layers declares, in ``feeds``, which neuron feeds each of them;
 :func:`feeder_map` resolves those declarations for the whole network (the layer table, the fused
-network's scale folding and its bf16 casting all read it).
+network's scale folding and its bf16 casting all read it). A module whose layers the inference transform
+changes also declares how, in its ``inference_form`` (:class:`InferenceForm`, read by models/fuse.py).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -110,15 +113,37 @@ def _dense(x: Tensor | SpikeTrain) -> Tensor:
 SYNAPTIC_TYPES = (SynConv2d, SynConv1d, KeyValueProduct, QueryProduct)
 
 
-def conv_bn(cin: int, cout: int, kernel: int = 1, stride: int = 1, groups: int = 1, bias: bool = False
-            ) -> nn.Sequential:
+@dataclass(frozen=True)
+class InferenceForm:
+    """How the inference transform (models/fuse.py) treats a module's own layers.
+
+    Paths are relative to the declaring module, as in ``feeds``. The declaration sits next to the layers
+    it names, so a block that changes its layers changes it too; fuse.py refuses a BatchNorm that no
+    block declares rather than guessing which conv it follows.
+    """
+
+    # (conv, bn): the BN normalizes that conv's output and folds into its weights
+    batchnorm_folds: tuple[tuple[str, str], ...] = ()
+    # bf16 mode: convs whose output joins the fp32 residual stream (or starts it) hand it on in fp32
+    fp32_outputs: tuple[str, ...] = ()
+    # bf16 mode: convs that keep fp32 weights (outputs the tracker decodes)
+    fp32_weights: tuple[str, ...] = ()
+    # (attention product, the neurons whose 1/D it absorbs): a product's operands are not conv weights
+    product_scales: tuple[tuple[str, tuple[str, ...]], ...] = ()
+
+
+class ConvBN(nn.Sequential):
     """Conv followed by BatchNorm, as `<name>.0` / `<name>.1` (the reference's key layout)."""
-    return nn.Sequential(
-        SynConv2d(cin, cout, kernel, stride, kernel // 2, groups=groups, bias=bias), nn.BatchNorm2d(cout)
-    )
+
+    inference_form = InferenceForm(batchnorm_folds=(("0", "1"),))
 
 
-def _resolve(owner: str, path: str) -> str:
+def conv_bn(cin: int, cout: int, kernel: int = 1, stride: int = 1, groups: int = 1, bias: bool = False
+            ) -> ConvBN:
+    return ConvBN(SynConv2d(cin, cout, kernel, stride, kernel // 2, groups=groups, bias=bias), nn.BatchNorm2d(cout))
+
+
+def resolve_path(owner: str, path: str) -> str:
     """A `feeds` path is relative to its owning module; a leading '^' makes it relative to the parent."""
     base = owner
     while path.startswith("^"):
@@ -131,5 +156,5 @@ def feeder_map(model: nn.Module) -> dict[str, str | None]:
     mapping: dict[str, str | None] = {}
     for name, module in model.named_modules():
         for neuron, layer in getattr(module, "feeds", []):
-            mapping[_resolve(name, layer)] = None if neuron is None else _resolve(name, neuron)
+            mapping[resolve_path(name, layer)] = None if neuron is None else resolve_path(name, neuron)
     return mapping
