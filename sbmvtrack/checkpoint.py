@@ -134,15 +134,17 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path:
 
 
 def load_inference_model(checkpoint_path: str | os.PathLike, cfg: Config | None = None,
-                         map_location: str | torch.device = "cpu") -> tuple[nn.Module, Config]:
+                         map_location: str | torch.device = "cpu", strict: bool = True) -> tuple[nn.Module, Config]:
     """Rebuild the tracking network from a training or inference checkpoint (or a run directory).
 
     The config stored in the checkpoint is used unless ``cfg`` is given. The network is built without
     ``model.pretrained`` (every weight comes from the checkpoint, so the ImageNet file need not exist
     on this machine); the returned config is unchanged. The model is returned in eval mode on
-    ``map_location``; the weights must match the network exactly.
+    ``map_location``. The weights must match the network exactly: a missing, unexpected or wrongly
+    shaped key fails naming the keys; ``strict=False`` loads a partial network, logging what it left out.
     """
     from sbmvtrack.models import build_model  # imported here: the model package is heavy
+    from sbmvtrack.models.weights import load_weights
 
     path = resolve_checkpoint(checkpoint_path)
     state = load_checkpoint(path, map_location)
@@ -155,32 +157,20 @@ def load_inference_model(checkpoint_path: str | os.PathLike, cfg: Config | None 
             raise CheckpointError(str(err)) from err
     model = build_model(derive(cfg.model, {"pretrained": None}, "model"))
     problem = weights_mismatch(model.state_dict(), state["model"])
-    if problem:  # one line, not torch's line per tensor
+    if problem and strict:  # one line, not torch's line per tensor
         raise CheckpointError(f"{path}: weights do not match the network of this config ({problem})"
                               f"{config_difference(state.get('config'), cfg)}")
-    model.load_state_dict(state["model"])
+    load_weights(model, state["model"], strict, str(path))
     model.to(map_location)
     model.eval()
     return model, cfg
 
 
 def weights_mismatch(expected: dict, found: dict) -> str:
-    """'' when ``found`` has exactly the keys and shapes of ``expected``, else a one-line count."""
-    missing = [k for k in expected if k not in found]
-    unexpected = [k for k in found if k not in expected]
-    shaped = [k for k in expected if k in found and hasattr(found[k], "shape")
-              and tuple(found[k].shape) != tuple(expected[k].shape)]
-    if not (missing or unexpected or shaped):
-        return ""
-    parts = [f"{len(shaped)} of {len(expected)} tensors differ in shape"] if shaped else []
-    if shaped:
-        k = shaped[0]
-        parts[0] += f", e.g. {k}: {tuple(found[k].shape)} in the file, {tuple(expected[k].shape)} here"
-    if missing:
-        parts.append(f"{len(missing)} missing, e.g. {missing[0]}")
-    if unexpected:
-        parts.append(f"{len(unexpected)} unexpected, e.g. {unexpected[0]}")
-    return "; ".join(parts)
+    """'' when ``found`` has exactly the keys and shapes of ``expected``, else one line naming the keys."""
+    from sbmvtrack.models.weights import compare_state
+
+    return compare_state(expected, found).describe()
 
 
 def _flat(tree: dict, prefix: str = "") -> dict[str, Any]:

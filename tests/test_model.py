@@ -7,7 +7,7 @@ from torch import nn
 
 from sbmvtrack.cli import main
 from sbmvtrack.config import ModelConfig
-from sbmvtrack.models import build_model
+from sbmvtrack.models import WeightsError, build_model
 from sbmvtrack.models.espikeformer import espikeformer_5m, load_official_checkpoint
 from sbmvtrack.models.rpm import LAYOUTS, STRIDE
 
@@ -73,7 +73,10 @@ def test_checkpoint_loader_reports_missing_and_unexpected(tmp_path):
     state["block9.0.extra"] = torch.zeros(1)
     path = tmp_path / "ckpt.pth"
     torch.save({"model": state}, path)
-    report = load_official_checkpoint(espikeformer_5m(), path)
+    named = r"1 missing: block4\.1\.mlp\.fc2_bn\.weight; 1 unexpected: block9\.0\.extra"
+    with pytest.raises(WeightsError, match=named):
+        load_official_checkpoint(espikeformer_5m(), path)  # strict unless asked otherwise
+    report = load_official_checkpoint(espikeformer_5m(), path, strict=False)
     assert report.missing == ["block4.1.mlp.fc2_bn.weight"]
     assert report.unexpected == ["block9.0.extra"]
 

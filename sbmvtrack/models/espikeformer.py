@@ -22,6 +22,7 @@ from torch import Tensor, nn
 
 from .layers import InferenceForm, KeyValueProduct, QueryProduct, SynConv1d, SynConv2d, conv_bn
 from .neuron import NILIF
+from .weights import LoadReport, load_weights
 
 log = logging.getLogger(__name__)
 
@@ -269,17 +270,12 @@ class ESpikeFormer(nn.Module):
         return self.forward_transformer_stages(self.forward_conv_stages(x))
 
 
-@dataclass
-class LoadReport:
-    missing: list[str]
-    unexpected: list[str]
-    dropped: list[str]
+def load_official_checkpoint(backbone: ESpikeFormer, path: str | Path, strict: bool = True) -> LoadReport:
+    """Load an official E-SpikeFormer ImageNet checkpoint (.pth, state dict under 'model'), by its own key names.
 
-
-def load_official_checkpoint(backbone: ESpikeFormer, path: str | Path) -> LoadReport:
-    """Load an official E-SpikeFormer ImageNet checkpoint (.pth, state dict under 'model').
-
-    The classifier ``head.*`` is dropped; missing and unexpected keys are reported (and logged).
+    The classifier ``head.*`` (which the backbone does not have) is dropped and reported as such. Any
+    other missing or unexpected key, or a shape that differs, raises ``models.weights.WeightsError``
+    naming the keys; ``strict=False`` loads what matches and returns the rest in the report instead.
     """
     path = Path(path)
     if not path.is_file():
@@ -289,10 +285,9 @@ def load_official_checkpoint(backbone: ESpikeFormer, path: str | Path) -> LoadRe
     if not isinstance(state, dict):
         raise ValueError(f"{path}: expected a state dict (optionally under 'model'), got {type(blob).__name__}")
     state = {k.removeprefix("module."): v for k, v in state.items()}
-    dropped = sorted(k for k in state if k.startswith("head."))
+    dropped = [k for k in state if k.startswith("head.")]
     state = {k: v for k, v in state.items() if not k.startswith("head.")}
-    result = backbone.load_state_dict(state, strict=False)
-    report = LoadReport(sorted(result.missing_keys), sorted(result.unexpected_keys), dropped)
+    report = load_weights(backbone, state, strict, str(path), dropped)
     log.info("loaded %s: %d missing, %d unexpected, %d classifier keys dropped", path, len(report.missing),
              len(report.unexpected), len(dropped))
     return report

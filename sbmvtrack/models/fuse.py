@@ -8,7 +8,8 @@ this module applies the declarations by path and replaces modules (never their c
 module path is unchanged.
 
 1. **BatchNorm folding.** Every BN (eval mode, running statistics) is folded into the conv or token-wise
-   linear its block declares it follows: ``W' = W * g / sqrt(var + eps)``, ``b' = (b - mean) * g / sqrt(var + eps) + beta``
+   linear its block declares it follows:
+   ``W' = W * g / sqrt(var + eps)``, ``b' = (b - mean) * g / sqrt(var + eps) + beta``
    (computed in float64, stored in the parameter dtype); the BN becomes ``nn.Identity`` so that every
    module path (the layer table, the spike recorder, the ``feeds`` declarations) is unchanged.
 2. **Fused NI-LIF.** Each neuron emits the integer activation ``k = clip(round(u), 0, D)`` as two ops

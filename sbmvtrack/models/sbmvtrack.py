@@ -96,8 +96,13 @@ class SBMVTrack(nn.Module):
         set_spike_mode(self, enabled)
 
 
-def build_model(cfg: ModelConfig) -> SBMVTrack:
+def build_model(cfg: ModelConfig, strict: bool = True) -> SBMVTrack:
+    """The network of ``cfg``; with ``model.pretrained``, its backbone starts from that ImageNet checkpoint.
+
+    The checkpoint's classifier is dropped; any other key it lacks or adds fails naming the keys, unless
+    ``strict=False`` (then the report is logged and kept as ``model.backbone_load_report``).
+    """
     model = SBMVTrack(cfg)
     if cfg.pretrained:
-        load_official_checkpoint(model.backbone, cfg.pretrained)
+        model.backbone_load_report = load_official_checkpoint(model.backbone, cfg.pretrained, strict)
     return model
