@@ -278,7 +278,7 @@ _FUSED_PRODUCTS = ((KeyValueProduct, FusedKeyValueProduct), (QueryProduct, Fused
 def _fold_neuron_scales(model: nn.Module, neurons: dict[str, FusedNILIF]) -> None:
     """Move each neuron's 1/D into the weights of the convs it feeds, or the factor of the product it feeds."""
     modules = dict(model.named_modules())
-    products = [name for name, m in modules.items() if isinstance(m, (KeyValueProduct, QueryProduct))]
+    products = {name for name, m in modules.items() if isinstance(m, (KeyValueProduct, QueryProduct))}
     for layer_name, feeder in feeder_map(model).items():
         layer = modules[layer_name]
         if isinstance(layer, _CONVS) and feeder is not None:
@@ -286,12 +286,14 @@ def _fold_neuron_scales(model: nn.Module, neurons: dict[str, FusedNILIF]) -> Non
     for owner, block, form in _declarations(model):
         for product_path, neuron_paths in form.product_scales:
             path, product = _declared(model, owner, block, product_path, (KeyValueProduct, QueryProduct))
+            if path not in products:
+                raise ValueError(f"attention product '{path}' is declared in more than one product_scales")
             levels = math.prod(_declared(model, owner, block, n, (FusedNILIF,))[1].levels for n in neuron_paths)
             fused_cls = next(f for kind, f in _FUSED_PRODUCTS if isinstance(product, kind))
             _replace(model, path, fused_cls.from_product(product, levels))
             products.remove(path)
     if products:
-        raise ValueError(f"attention product '{products[0]}' is in no module's inference_form.product_scales")
+        raise ValueError(f"attention product '{min(products)}' is in no module's inference_form.product_scales")
 
 
 def _declared_paths(model: nn.Module, field: str) -> set[str]:
