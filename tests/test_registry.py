@@ -141,3 +141,10 @@ def test_a_backbone_is_created_from_its_imagenet_checkpoint(tmp_path):
     with pytest.raises(WeightsError, match=r"tensors differ in shape, e\.g\. downsample1_1\.encode_conv\.weight: "
                        r"\(16, 3, 7, 7\) in the file, \(24, 3, 7, 7\) here"):
         create_model("espikeformer_10m", pretrained=tmp_path / "e5m.pth")
+
+
+def test_a_file_holding_code_is_refused(tmp_path):
+    torch.save({"model": {}, "hook": print}, tmp_path / "evil.pt")
+    with pytest.raises(WeightsError, match=r"evil\.pt: refused: the file holds pickled code") as err:
+        create_model("sbmvtrack_tiny", pretrained=tmp_path / "evil.pt")
+    assert "weights_only=False" not in str(err.value)

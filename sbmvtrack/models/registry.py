@@ -18,6 +18,7 @@ A tracker run from a saved run folder, with its stored config, is ``sbmvtrack.ch
 from __future__ import annotations
 
 import os
+import pickle
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -80,7 +81,9 @@ def create_model(name: str, pretrained: str | os.PathLike | None = None, strict:
     """Build registered model ``name``; with ``pretrained``, load that checkpoint strictly (module docstring).
 
     ``model_overrides``: for a tracker, ``ModelConfig`` fields (checked as a loaded config is, e.g.
-    ``timesteps=2``); for a backbone, its factory's arguments (``neuron=NeuronSpec(...)``).
+    ``timesteps=2``); for a backbone, its factory's arguments (``neuron=NeuronSpec(...)``). A tracker's
+    ``pretrained`` is its own checkpoint; an ImageNet start for its backbone is ``model.pretrained`` of a
+    config given to :func:`build_model`.
     """
     if name in _BACKBONES:
         backbone = _BACKBONES[name](**model_overrides)
@@ -101,7 +104,10 @@ def read_tracker_state(path: str | os.PathLike) -> dict[str, torch.Tensor]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
-    blob = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:  # torch's message advises turning the check off: not repeated
+        raise WeightsError(f"{path}: refused: the file holds pickled code or objects other than weights") from err
     if not isinstance(blob, dict) or not isinstance(blob.get("model"), dict):
         raise WeightsError(f"{path}: not an sbmvtrack checkpoint (no 'model' entry)")
     return blob["model"]
