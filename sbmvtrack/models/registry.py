@@ -12,7 +12,7 @@ needs ``strict=False`` (the return then carries the :class:`~sbmvtrack.models.we
 - *backbones* (``espikeformer_10m``, ``espikeformer_5m``): the E-SpikeFormer feature extractor;
   ``pretrained`` is an official ImageNet checkpoint, loaded by its own key names (the classifier dropped).
 
-A tracker run from a saved run folder, with its stored config, is ``sbmvtrack.checkpoint.load_inference_model``.
+A tracker from a run folder, built with the config stored beside its weights: ``checkpoint.load_inference_model``.
 """
 
 from __future__ import annotations
