@@ -57,6 +57,7 @@ KNOWN_ERRORS = (
     "sbmvtrack.data.images:BadImageRateError",
     "sbmvtrack.data.images:ImageReadError",
     "sbmvtrack.checkpoint:CheckpointError",
+    "sbmvtrack.models.weights:WeightsError",
     "sbmvtrack.training.trainer:TrainingError",
     "sbmvtrack.evaluation.runner:RunnerError",
     "sbmvtrack.evaluation.results:ResultFileError",
