@@ -20,8 +20,9 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from .layers import KeyValueProduct, QueryProduct, SynConv1d, SynConv2d, conv_bn
+from .layers import InferenceForm, KeyValueProduct, QueryProduct, SynConv1d, SynConv2d, conv_bn
 from .neuron import NILIF
+from .weights import LoadReport, load_weights
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +43,8 @@ DEFAULT_NEURON = NeuronSpec()  # D = 4, T = 1 (the paper's setting); frozen, so 
 class Downsample(nn.Module):
     """[spike] -> conv (with bias) -> BN. The stem (first layer) has no neuron: it sees real pixels."""
 
+    inference_form = InferenceForm(batchnorm_folds=(("encode_conv", "encode_bn"),), fp32_outputs=("encode_conv",))
+
     def __init__(self, cin: int, cout: int, kernel: int, stride: int, neuron: NeuronSpec, first: bool) -> None:
         super().__init__()
         self.encode_conv = SynConv2d(cin, cout, kernel, stride, kernel // 2, bias=True)
@@ -59,6 +62,8 @@ class Downsample(nn.Module):
 
 class SepConv(nn.Module):
     """SSConv: SN, pw 1x1 d->2d, BN, SN, depthwise kxk, BN, SN, pw 2d->d, BN."""
+
+    inference_form = InferenceForm(fp32_outputs=("pwconv2.0",))  # each conv_bn declares its own fold
 
     def __init__(self, dim: int, kernel: int, neuron: NeuronSpec, expansion: int = 2) -> None:
         super().__init__()
@@ -80,6 +85,8 @@ class SepConv(nn.Module):
 class ConvBlock(nn.Module):
     """U' = U + SSConv(U); U'' = U' + ChConv(U'), ChConv = SN, 3x3 d->4d, BN, SN, 3x3 4d->d, BN."""
 
+    inference_form = InferenceForm(batchnorm_folds=(("conv1", "bn1"), ("conv2", "bn2")), fp32_outputs=("conv2",))
+
     def __init__(self, dim: int, mlp_ratio: int, neuron: NeuronSpec) -> None:
         super().__init__()
         self.Conv = SepConv(dim, 7, neuron)
@@ -98,6 +105,11 @@ class ConvBlock(nn.Module):
 
 class SDSA(nn.Module):
     """Spike-driven self-attention without softmax: q (kᵀv) * 2 * (d/heads)^-0.5, v 4x wide."""
+
+    inference_form = InferenceForm(
+        fp32_outputs=("proj_conv.0",),
+        product_scales=(("kv_product", ("k_spike", "v_spike")), ("q_product", ("q_spike",))),
+    )
 
     def __init__(self, dim: int, heads: int, neuron: NeuronSpec, v_ratio: int = 4) -> None:
         super().__init__()
@@ -133,6 +145,9 @@ class SDSA(nn.Module):
 
 class ChannelMLP(nn.Module):
     """ChMLP: SN, 1x1 Conv1d (bias) d->4d, BN1d, SN, 1x1 Conv1d (bias) 4d->d, BN1d."""
+
+    inference_form = InferenceForm(batchnorm_folds=(("fc1_conv", "fc1_bn"), ("fc2_conv", "fc2_bn")),
+                                   fp32_outputs=("fc2_conv",))
 
     def __init__(self, dim: int, ratio: int, neuron: NeuronSpec) -> None:
         super().__init__()
@@ -255,17 +270,12 @@ class ESpikeFormer(nn.Module):
         return self.forward_transformer_stages(self.forward_conv_stages(x))
 
 
-@dataclass
-class LoadReport:
-    missing: list[str]
-    unexpected: list[str]
-    dropped: list[str]
+def load_official_checkpoint(backbone: ESpikeFormer, path: str | Path, strict: bool = True) -> LoadReport:
+    """Load an official E-SpikeFormer ImageNet checkpoint (.pth, state dict under 'model'), by its own key names.
 
-
-def load_official_checkpoint(backbone: ESpikeFormer, path: str | Path) -> LoadReport:
-    """Load an official E-SpikeFormer ImageNet checkpoint (.pth, state dict under 'model').
-
-    The classifier ``head.*`` is dropped; missing and unexpected keys are reported (and logged).
+    The classifier ``head.*`` (which the backbone does not have) is dropped and reported as such. Any
+    other missing or unexpected key, or a shape that differs, raises ``models.weights.WeightsError``
+    naming the keys; ``strict=False`` loads what matches and returns the rest in the report instead.
     """
     path = Path(path)
     if not path.is_file():
@@ -275,10 +285,9 @@ def load_official_checkpoint(backbone: ESpikeFormer, path: str | Path) -> LoadRe
     if not isinstance(state, dict):
         raise ValueError(f"{path}: expected a state dict (optionally under 'model'), got {type(blob).__name__}")
     state = {k.removeprefix("module."): v for k, v in state.items()}
-    dropped = sorted(k for k in state if k.startswith("head."))
+    dropped = [k for k in state if k.startswith("head.")]
     state = {k: v for k, v in state.items() if not k.startswith("head.")}
-    result = backbone.load_state_dict(state, strict=False)
-    report = LoadReport(sorted(result.missing_keys), sorted(result.unexpected_keys), dropped)
+    report = load_weights(backbone, state, strict, str(path), dropped)
     log.info("loaded %s: %d missing, %d unexpected, %d classifier keys dropped", path, len(report.missing),
              len(report.unexpected), len(dropped))
     return report
