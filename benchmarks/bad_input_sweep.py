@@ -123,7 +123,7 @@ def build_assets(ctx: Ctx) -> None:
     """Benchmark, checkpoints (good, other config, code, damaged), a finished test run, a trained run."""
     import pickle
 
-    from sbmvtrack.config import load_config
+    from sbmvtrack.config.loading import load_config
     from sbmvtrack.data.synthetic import generate_synthetic
     from sbmvtrack.models import build_model
     from sbmvtrack.training.checkpoint import save_inference_model

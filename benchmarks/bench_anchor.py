@@ -37,7 +37,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.models import build_model
 from sbmvtrack.timing import hardware_stamp
 from sbmvtrack.tracking.speed import time_side_by_side

@@ -101,7 +101,7 @@ def child_track(seconds: float, progress: Path) -> dict:
     """Track for ``seconds``, appending each frame's (start, end) monotonic time to ``progress``."""
     import torch
 
-    from sbmvtrack.config import load_config
+    from sbmvtrack.config.loading import load_config
     from sbmvtrack.models import build_model
     from sbmvtrack.tracking.backends import build_backend
     from sbmvtrack.tracking.online import OnlineTracker
@@ -131,7 +131,7 @@ def child_train(data: Path, steps: int, run_dir: Path, main_threads: int | None,
     """The real trainer for ``steps`` steps (its log, one line per step, is the parent's progress file)."""
     import torch
 
-    from sbmvtrack.config import load_config
+    from sbmvtrack.config.loading import load_config
     from sbmvtrack.training.trainer import build_components, train
 
     def components(*a):

@@ -37,7 +37,7 @@ HERE = Path(__file__).resolve()
 
 
 def _dataset(root: str, t: int, s: int, pairs: int):
-    from sbmvtrack.config import DataConfig, DatasetSpec, ModelConfig
+    from sbmvtrack.config.schema import DataConfig, DatasetSpec, ModelConfig
     from sbmvtrack.data.loader import build_train_dataset
 
     cfg = DataConfig(datasets=[DatasetSpec(name="synthetic_train", root=root)], pairs_per_epoch=pairs)

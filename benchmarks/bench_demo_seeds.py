@@ -26,7 +26,7 @@ from sbmvtrack.runtime import set_wait_policy
 
 set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
 
-from sbmvtrack.config import load_config  # noqa: E402
+from sbmvtrack.config.loading import load_config  # noqa: E402
 from sbmvtrack.demo import BAR_TRACKER, FULL, TINY, default_config_path, run_demo  # noqa: E402
 
 

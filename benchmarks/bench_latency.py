@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 import torch
 
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.models import build_model
 from sbmvtrack.tracking.api import Tracker
 from sbmvtrack.tracking.backend_options import BACKENDS

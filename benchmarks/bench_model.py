@@ -17,7 +17,7 @@ set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, w
 import torch
 
 from sbmvtrack.accounting import layer_table
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.models import build_model
 from sbmvtrack.timing import hardware_stamp, matmul_peak_gflops, measure_latency, probe_inputs
 

@@ -29,7 +29,7 @@ set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, w
 
 import torch
 
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.losses.objective import build_objective
 from sbmvtrack.models import build_model
 

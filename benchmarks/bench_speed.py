@@ -45,7 +45,7 @@ from bench_anchor import build_anchors  # noqa: E402 - the benchmarks folder is 
 from bench_anchor import macs as anchor_macs  # noqa: E402
 
 from sbmvtrack.accounting import layer_table  # noqa: E402
-from sbmvtrack.config import load_config  # noqa: E402
+from sbmvtrack.config.loading import load_config  # noqa: E402
 from sbmvtrack.models import build_model  # noqa: E402
 from sbmvtrack.timing import hardware_stamp, matmul_peak_gflops, probe_inputs  # noqa: E402
 from sbmvtrack.tracking.backends import BackendError, bf16_hardware, build_backend, cpu_flags  # noqa: E402

@@ -18,7 +18,7 @@ set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, w
 import numpy as np
 import torch
 
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.models import build_model
 from sbmvtrack.tracking.online import OnlineTracker
 

@@ -56,7 +56,7 @@ def measure(args: argparse.Namespace, data: Path, run_dir: Path) -> dict:
     """Train ``warmup + steps`` steps with this process's ``sbmvtrack`` and summarize the log."""
     import torch
 
-    from sbmvtrack.config import load_config
+    from sbmvtrack.config.loading import load_config
     from sbmvtrack.training.logger import LOG_NAME, read_log
     from sbmvtrack.training.trainer import train
 

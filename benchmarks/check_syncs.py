@@ -17,7 +17,7 @@ from pathlib import Path
 
 import torch
 
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.training.trainer import Trainer
 
 

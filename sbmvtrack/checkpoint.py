@@ -28,7 +28,10 @@ from typing import Any
 import torch
 from torch import nn
 
-from sbmvtrack.config import Config, ConfigError, derive, from_dict, to_dict
+from sbmvtrack.config.coerce import to_dict
+from sbmvtrack.config.errors import ConfigError
+from sbmvtrack.config.loading import config_from_tree, derive
+from sbmvtrack.config.schema import Config
 from sbmvtrack.fileio import atomic_open
 
 CHECKPOINT_DIR = "checkpoints"
@@ -150,7 +153,7 @@ def load_inference_model(checkpoint_path: str | os.PathLike, cfg: Config | None 
         if not isinstance(state.get("config"), dict):
             raise CheckpointError(f"{path}: no config stored in the checkpoint; pass one explicitly")
         try:
-            cfg = from_dict(Config, state["config"], f"{path} (stored config)")
+            cfg = config_from_tree(state["config"], f"{path} (stored config)")
         except ConfigError as err:
             raise CheckpointError(str(err)) from err
     model = build_model(derive(cfg.model, {"pretrained": None}, "model"))

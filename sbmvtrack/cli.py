@@ -49,7 +49,7 @@ COMMANDS = {
 # Errors whose message is the whole story (module:class); only modules already imported can have
 # raised one, so none is imported to check.
 KNOWN_ERRORS = (
-    "sbmvtrack.config:ConfigError",
+    "sbmvtrack.config.errors:ConfigError",
     "sbmvtrack.paths:PathsError",
     "sbmvtrack.preflight:PreflightError",
     "sbmvtrack.data.datasets.base:DatasetLayoutError",

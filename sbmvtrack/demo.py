@@ -30,7 +30,8 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from .config import Config, derive, load_config, save_config
+from .config.loading import derive, load_config, save_config
+from .config.schema import Config
 from .energy import FORMULA
 from .experiments import (
     CacheCheck,

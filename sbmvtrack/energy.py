@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from .accounting import LayerCost
-from .config import EnergyConfig
+from .config.schema import EnergyConfig
 
 PJ_TO_MJ = 1e-9
 _PAPER = EnergyConfig()  # the paper's 45 nm constants (E_MAC, E_AC in pJ): defined once, in the config

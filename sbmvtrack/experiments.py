@@ -30,7 +30,8 @@ from typing import Any
 
 import torch
 
-from sbmvtrack.config import Config, to_dict
+from sbmvtrack.config.coerce import to_dict
+from sbmvtrack.config.schema import Config
 from sbmvtrack.fileio import write_text_atomic
 from sbmvtrack.identity import (
     as_stored,

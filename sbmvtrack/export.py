@@ -15,7 +15,8 @@ from sbmvtrack.tracking.onnx_graph import check_onnx, export_onnx
 
 def cmd_export(args: argparse.Namespace) -> int:
     from sbmvtrack.checkpoint import CheckpointError, load_inference_model
-    from sbmvtrack.config import ConfigError, load_config
+    from sbmvtrack.config.errors import ConfigError
+    from sbmvtrack.config.loading import load_config
     from sbmvtrack.models.fuse import fuse_for_inference
     from sbmvtrack.preflight import check_output_file
 

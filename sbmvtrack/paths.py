@@ -20,7 +20,7 @@ import os
 from collections.abc import Collection
 from pathlib import Path
 
-from sbmvtrack.config import read_yaml
+from sbmvtrack.config.loading import read_yaml
 
 ENV_VAR = "SBMVTRACK_PATHS"
 

@@ -15,7 +15,8 @@ import torch
 from torch import nn
 
 from .accounting import SpikeRecorder, layer_table, stage_of
-from .config import Config, load_config
+from .config.loading import load_config
+from .config.schema import Config
 from .energy import average_firing_rate, estimate_energy
 from .models import build_model, firing_init
 from .runtime import ThreadPolicy, apply_policy

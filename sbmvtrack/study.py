@@ -45,18 +45,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .config import (
-    Config,
-    ConfigError,
-    apply_overrides,
-    derive,
-    from_dict,
-    load_config,
-    merge_tree,
-    read_yaml,
-    to_dict,
-    write_text_atomic,
-)
+from .config.coerce import to_dict
+from .config.errors import ConfigError
+from .config.loading import apply_overrides, config_from_tree, derive, load_config, merge_tree, read_yaml
+from .config.schema import Config
 from .experiments import (
     CacheCheck,
     json_cache,
@@ -68,6 +60,7 @@ from .experiments import (
     train_model,
     training_identity,
 )
+from .fileio import write_text_atomic
 from .identity import json_sha256
 
 PLAN_FILE = "study.yaml"
@@ -246,7 +239,7 @@ def variant_config(plan: Plan, variant: Variant, data_root: Path, seed: int, ext
     tree = merge_tree(to_dict(load_config(plan.recipe)), {"loss": variant.loss, "name": name})
     try:
         apply_overrides(tree, overrides)  # after the ablation's loss keys: a row's `set` wins over its file
-        cfg = from_dict(Config, tree, f"{plan.recipe} + loss of {variant.config} + overrides")
+        cfg = config_from_tree(tree, f"{plan.recipe} + loss of {variant.config} + overrides")
     except ConfigError as err:
         raise StudyError(str(err)) from err
     if variant.ewsb_lambda == "scaled" and cfg.loss.ewsb.mode != "off":
@@ -365,7 +358,7 @@ def run_job(job: Job) -> dict:
     """Train, test and score one (variant, seed): each step reused when its identity is unchanged, an
     interrupted one resumed. Returns {'result': result.json's content, 'reuse': step -> status}."""
     run_dir = Path(job.run_dir)
-    cfg = from_dict(Config, job.config, f"study variant {job.variant}")
+    cfg = config_from_tree(job.config, f"study variant {job.variant}")
     trained = train_model(cfg, run_dir / "train")
     test_root = Path(job.data_root) / "test"
     tested = run_split(cfg, trained.checkpoint, test_root, run_dir / "results", workers=1)

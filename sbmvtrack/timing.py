@@ -14,7 +14,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from sbmvtrack.config import Config
+from sbmvtrack.config.schema import Config
 from sbmvtrack.runtime import ThreadPolicy, current_policy
 
 

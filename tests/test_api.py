@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from sbmvtrack.cli import main
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.evaluation.results import read_boxes
 from sbmvtrack.training.checkpoint import save_inference_model
 

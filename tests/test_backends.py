@@ -9,7 +9,7 @@ import torch
 
 from sbmvtrack import runtime
 from sbmvtrack.cli import main
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.tracking import backends as backends_mod
 from sbmvtrack.tracking.backends import BackendError, build_backend
 from sbmvtrack.tracking.online import OnlineTracker

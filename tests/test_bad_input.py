@@ -29,7 +29,7 @@ import torch
 
 from sbmvtrack import fileio
 from sbmvtrack.cli import main
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.data import synthetic
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.lifetime import is_running, spawned_workers

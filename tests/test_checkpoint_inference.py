@@ -11,7 +11,8 @@ from pathlib import Path
 import torch
 
 from sbmvtrack.checkpoint import load_inference_model, save_inference_model
-from sbmvtrack.config import load_config, to_dict
+from sbmvtrack.config.coerce import to_dict
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.models import build_model
 
 TINY = str(Path(__file__).resolve().parents[1] / "configs" / "sbmvtrack_tiny.yaml")
@@ -42,7 +43,7 @@ def test_tracking_and_evaluation_do_not_import_the_trainer(tmp_path):
     path, _, _ = trained_like(tmp_path)
     code = f"""
 import sys
-from sbmvtrack.config import to_dict
+from sbmvtrack.config.coerce import to_dict
 from sbmvtrack.evaluation import runner
 from sbmvtrack.tracking import video, online, speed
 from sbmvtrack import profile

@@ -2,15 +2,9 @@ import copy
 
 import pytest
 
-from sbmvtrack.config import (
-    Config,
-    ConfigError,
-    from_dict,
-    load_config,
-    save_config,
-    to_dict,
-    upgrade_config_dict,
-)
+from sbmvtrack.config.coerce import to_dict
+from sbmvtrack.config.errors import ConfigError
+from sbmvtrack.config.loading import config_from_tree, load_config, save_config
 
 
 def test_unknown_key_names_key_and_file(tmp_path):
@@ -57,18 +51,49 @@ def test_paper_configs_hold_the_paper_settings():
 # ----------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("override", ["name=no", "loss.ewsb.mode=off", "train.amp=off", "train.compile_mode=on"])
-def test_a_boolean_given_to_a_string_key_fails_naming_the_key(override):
+@pytest.mark.parametrize("override", ["loss.mvtm.mode=off", "loss.ewsb.mode=off", "train.amp=off",
+                                      "loss.mvtm.mode=Off", "model.pretrained=off"])
+def test_a_choice_key_takes_its_own_name_that_yaml_reads_as_a_boolean(override):
+    key, value = override.split("=")
+    if key == "model.pretrained":  # not a choice key: a path, which 'off' is not
+        with pytest.raises(ConfigError, match=rf"--set {override}: key '{key}' must be a string, got False; quote"):
+            load_config(None, [override])
+        return
+    cfg = load_config(None, [override])
+    section, name = key.rsplit(".", 1)
+    for part in section.split("."):
+        cfg = getattr(cfg, part)
+    assert getattr(cfg, name) == "off"
+
+
+@pytest.mark.parametrize("override", ["name=no", "tracker.hann_window=1"])
+def test_a_boolean_given_to_a_non_choice_string_key_fails_naming_the_key(override):
     key = override.split("=")[0]
-    with pytest.raises(ConfigError, match=rf"--set {override}: key '{key}' must be a string, got (True|False); quote"):
+    if key == "name":
+        with pytest.raises(ConfigError, match=rf"--set {override}: key '{key}' must be a string, got False; quote"):
+            load_config(None, [override])
+    else:
+        with pytest.raises(ConfigError, match=rf"--set {override}: key '{key}' must be true or false, got 1"):
+            load_config(None, [override])
+
+
+@pytest.mark.parametrize("override", ["train.compile_mode=on", "loss.mvtm.mode=yes", "loss.mvtm.mode=none"])
+def test_a_name_that_is_not_a_choice_fails_naming_the_key_and_the_choices(override):
+    key = override.split("=")[0]
+    with pytest.raises(ConfigError, match=rf"--set {override}: key '{key}' must be one of .*, got (True|'none')"):
         load_config(None, [override])
 
 
-def test_a_bare_off_in_a_file_fails_and_a_quoted_one_is_the_string(tmp_path):
+def test_a_bare_off_in_a_file_is_the_choice_off_as_is_a_quoted_one(tmp_path):
     bare = tmp_path / "bare.yaml"
-    bare.write_text("loss:\n  mvtm: {mode: off}\n")
-    with pytest.raises(ConfigError, match=r"bare\.yaml: key 'loss\.mvtm\.mode' must be a string, got False"):
-        load_config(bare)
+    bare.write_text("loss:\n  mvtm: {mode: off}\n  ewsb: {mode: off}\ntrain: {amp: off}\n")
+    cfg = load_config(bare)
+    assert (cfg.loss.mvtm.mode, cfg.loss.ewsb.mode, cfg.train.amp) == ("off", "off", "off")
+    wrong = tmp_path / "wrong.yaml"
+    wrong.write_text("loss:\n  mvtm: {mode: on}\n")
+    with pytest.raises(ConfigError, match=r"wrong\.yaml: key 'loss\.mvtm\.mode' must be one of off, rec, con, both, "
+                                          r"got True"):
+        load_config(wrong)
     quoted = tmp_path / "quoted.yaml"
     quoted.write_text('loss:\n  mvtm: {mode: "off"}\ntrain: {amp: \'off\'}\n')
     cfg = load_config(quoted)
@@ -150,11 +175,12 @@ def test_a_config_stored_in_the_old_layout_loads_with_the_factors_at_model():
     old = copy.deepcopy(S_CONFIG_BEFORE)
     for section in ("data", "tracker"):
         old[section].update(template_factor=1.5, search_factor=5.0)
-    cfg = from_dict(Config, old, "model.pt (stored config)")
+    cfg = config_from_tree(old, "model.pt (stored config)")
     assert (cfg.model.template_factor, cfg.model.search_factor) == (1.5, 5.0)
     assert to_dict(cfg) == _factors_moved_to_model(old)
-    assert upgrade_config_dict(old) == to_dict(cfg)
-    assert upgrade_config_dict(to_dict(cfg)) == to_dict(cfg)  # today's layout is left as it is
+    assert to_dict(config_from_tree(to_dict(cfg))) == to_dict(cfg)  # today's layout is left as it is
+    partial = {"data": {"search_factor": 5.0}}  # a stored tree compares in today's layout, defaults filled in
+    assert to_dict(config_from_tree(partial, validate=False))["model"]["search_factor"] == 5.0
 
 
 def test_old_copies_of_a_crop_factor_must_agree(tmp_path):
@@ -162,7 +188,7 @@ def test_old_copies_of_a_crop_factor_must_agree(tmp_path):
     old["tracker"]["search_factor"] = 5.0
     with pytest.raises(ConfigError, match=r"model\.pt: key 'model\.search_factor' is given twice with different "
                                           r"values \(data\.search_factor=4\.0, tracker\.search_factor=5\.0\)"):
-        from_dict(Config, old, "model.pt")
+        config_from_tree(old, "model.pt")
     path = tmp_path / "old.yaml"
     path.write_text("data: {search_factor: 4.0}\nmodel: {search_factor: 4.5}\n")
     with pytest.raises(ConfigError, match=r"old\.yaml: key 'model\.search_factor' is given twice"):

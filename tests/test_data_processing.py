@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from sbmvtrack.config import DataConfig, ModelConfig
+from sbmvtrack.config.schema import DataConfig, ModelConfig
 from sbmvtrack.data.processing import (
     IMAGENET_MEAN,
     IMAGENET_STD,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from sbmvtrack.config import DataConfig, DatasetSpec, ModelConfig
+from sbmvtrack.config.schema import DataConfig, DatasetSpec, ModelConfig
 from sbmvtrack.data import build_train_dataset, build_train_loader
 from sbmvtrack.data.images import BadImageRateError
 from sbmvtrack.data.sampler import dataset_probabilities, sample_frame_ids

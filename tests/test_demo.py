@@ -9,7 +9,7 @@ import shutil
 import numpy as np
 import pytest
 
-from sbmvtrack.config import load_config, with_overrides
+from sbmvtrack.config.loading import load_config, with_overrides
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.demo import (
     README_END,

@@ -8,7 +8,8 @@ import pytest
 
 from sbmvtrack.accounting import layer_table
 from sbmvtrack.cli import main
-from sbmvtrack.config import load_config, to_dict
+from sbmvtrack.config.coerce import to_dict
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.energy import estimate_energy
 from sbmvtrack.evaluation.energy_analysis import analyze_run, paper_points
 from sbmvtrack.evaluation.plots import power_accuracy_plot, write_energy_plots

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from sbmvtrack.cli import main
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.synthetic import generate_synthetic
 from sbmvtrack.evaluation.results import read_boxes, read_json

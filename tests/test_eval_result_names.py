@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from sbmvtrack.cli import main
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.evaluation.energy_analysis import add_accuracy, analyze_run
 from sbmvtrack.evaluation.results import (
     ResultFileError,

@@ -14,7 +14,8 @@ import pytest
 import torch
 
 from sbmvtrack.cli import main
-from sbmvtrack.config import load_config, to_dict
+from sbmvtrack.config.coerce import to_dict
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.evaluation.results import read_boxes, read_json, read_times
 from sbmvtrack.evaluation.runner import RunSpec, is_finished, run_benchmark, sequence_files
 from sbmvtrack.models import build_model

@@ -6,7 +6,7 @@ import json
 import pytest
 import torch
 
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.experiments import (
     IDENTITY,
     SyntheticData,

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.models import build_model
 from sbmvtrack.models.firing_init import applies, init_firing_band, shift_for_rate
 from sbmvtrack.profile import probe_inputs, profile_model

@@ -20,7 +20,7 @@ def _inputs(cfg, batch=2, seed=0):
 
 @pytest.fixture(scope="module")
 def calibrated(calibrated_tiny_model):
-    from sbmvtrack.config import load_config
+    from sbmvtrack.config.loading import load_config
 
     cfg = load_config("configs/sbmvtrack_tiny.yaml")
     return cfg, calibrated_tiny_model(cfg)

@@ -16,7 +16,7 @@ import pytest
 
 from sbmvtrack.accounting import layer_table
 from sbmvtrack.cli import main
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.tracking.api import Tracker
 from sbmvtrack.tracking.backends import build_backend
 from sbmvtrack.tracking.online import OnlineTracker

@@ -34,7 +34,7 @@ def make_batch(cfg, batch: int = 2, seed: int = 0) -> dict:
 
 @pytest.fixture(scope="module")
 def pristine_tiny():
-    from sbmvtrack.config import load_config
+    from sbmvtrack.config.loading import load_config
 
     cfg = load_config("configs/sbmvtrack_tiny.yaml")
     torch.manual_seed(0)

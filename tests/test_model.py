@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from sbmvtrack.cli import main
-from sbmvtrack.config import ModelConfig
+from sbmvtrack.config.schema import ModelConfig
 from sbmvtrack.models import build_model
 from sbmvtrack.models.espikeformer import espikeformer_5m, load_official_checkpoint
 from sbmvtrack.models.rpm import LAYOUTS, STRIDE
@@ -182,7 +182,7 @@ def test_profile_json_keys_and_latency(capsys):
 
 
 def test_rpm_geometry_covers_exactly_the_config_layout_names():
-    from sbmvtrack.config import RPM_LAYOUTS
+    from sbmvtrack.config.schema import RPM_LAYOUTS
     from sbmvtrack.models.rpm import _placements
 
     assert tuple(_placements(1, 2)) == RPM_LAYOUTS

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from sbmvtrack.config import ModelConfig, TrackerConfig
+from sbmvtrack.config.schema import ModelConfig, TrackerConfig
 from sbmvtrack.data.processing import box_to_crop, crop_square, normalize_image
 from sbmvtrack.models import build_model
 from sbmvtrack.models.neuron import NILIF

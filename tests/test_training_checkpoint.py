@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 import torch
 
-from sbmvtrack.config import load_config
+from sbmvtrack.config.coerce import to_dict
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.fileio import remove_stale_temp_files
 from sbmvtrack.models import build_model
 from sbmvtrack.training import checkpoint as ckpt
@@ -178,7 +179,7 @@ def test_load_inference_model_from_every_kind_of_checkpoint(tmp_path):
     inference = ckpt.save_inference_model(tmp_path / "run" / ckpt.FINAL_MODEL, model, cfg, epoch=3, step=30)
     train_path = ckpt.checkpoint_path(tmp_path / "other", 3, 30)
     ckpt.save_atomic({"format": ckpt.TRAIN_FORMAT, "model": model.state_dict(), "objective": {"proj.w": torch.ones(2)},
-                      "config": ckpt.to_dict(cfg)}, train_path)
+                      "config": to_dict(cfg)}, train_path)
     for source in (inference, tmp_path / "run", train_path, tmp_path / "other"):
         loaded, loaded_cfg = ckpt.load_inference_model(source)
         assert loaded_cfg == cfg and not loaded.training

@@ -8,7 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from sbmvtrack.config import ConfigError, load_config, to_dict
+from sbmvtrack.config.coerce import to_dict
+from sbmvtrack.config.errors import ConfigError
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.training.command import cmd_train
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"

@@ -13,7 +13,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 from torch.utils.data.distributed import DistributedSampler
 
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.training import checkpoint as ckpt
 from sbmvtrack.training.components import Components
 from sbmvtrack.training.distributed import DistInfo

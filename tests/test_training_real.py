@@ -26,7 +26,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.synthetic import generate_synthetic
 from sbmvtrack.training import checkpoint as ckpt
 from sbmvtrack.training.logger import LOG_KEYS, LOG_NAME, read_log

@@ -17,7 +17,7 @@ import torch
 from _scale_worker import PerSampleObjective, RandomPairs, factory, tiny  # tests/ is on pytest's import path
 from torch import nn
 
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.synthetic import generate_synthetic
 from sbmvtrack.training import checkpoint as ckpt
 from sbmvtrack.training.components import Components

@@ -6,7 +6,7 @@ import pytest
 
 from sbmvtrack.accounting import layer_table
 from sbmvtrack.cli import main
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.energy import estimate_energy
 from sbmvtrack.evaluation.results import read_boxes
 from sbmvtrack.runtime import available_cores

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from sbmvtrack.config import DataConfig, ModelConfig
+from sbmvtrack.config.schema import DataConfig, ModelConfig
 from sbmvtrack.paths import resolve_root
 from sbmvtrack.runtime import init_worker, share_cores_with_workers, single_thread_opencv
 

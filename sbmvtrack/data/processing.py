@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from sbmvtrack.config import DataConfig, ModelConfig
+from sbmvtrack.config.schema import DataConfig, ModelConfig
 
 
 @dataclass

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from sbmvtrack.config import Config
+from sbmvtrack.config.schema import Config
 from sbmvtrack.data.datasets.base import Sequence
 from sbmvtrack.data.images import read_image_rgb
 from sbmvtrack.data.processing import Crop, crop_square, normalize_image

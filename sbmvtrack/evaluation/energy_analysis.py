@@ -34,7 +34,9 @@ from pathlib import Path
 import numpy as np
 
 from sbmvtrack.accounting import LayerCost
-from sbmvtrack.config import Config, ConfigError, from_dict
+from sbmvtrack.config.errors import ConfigError
+from sbmvtrack.config.loading import config_from_tree
+from sbmvtrack.config.schema import Config
 from sbmvtrack.energy import EnergyEstimate, average_firing_rate, estimate_energy
 from sbmvtrack.evaluation.results import (
     RATES_SUFFIX,
@@ -199,7 +201,7 @@ def analyze_run(results_dir: str | Path, name: str | None = None) -> RunEnergy:
     info = load_run_info(results_dir)
     info_path = results_dir / RUN_INFO
     try:
-        cfg = from_dict(Config, _require(info, "config", dict, info_path), f"{info_path} (config)")
+        cfg = config_from_tree(_require(info, "config", dict, info_path), f"{info_path} (config)")
     except ConfigError as err:
         raise EnergyReportError(str(err)) from err
     table = parse_layer_table(info.get("layer_table"), info_path)

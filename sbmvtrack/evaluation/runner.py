@@ -57,7 +57,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from sbmvtrack.config import Config, from_dict, load_config, to_dict, upgrade_config_dict
+from sbmvtrack.config.coerce import to_dict
+from sbmvtrack.config.loading import config_from_tree, load_config
+from sbmvtrack.config.schema import Config
 from sbmvtrack.data.datasets.base import Sequence, select_names
 from sbmvtrack.data.images import read_image_rgb
 from sbmvtrack.evaluation.results import (
@@ -156,7 +158,7 @@ def write_sequence(out_dir: str | Path, name: str, boxes: np.ndarray, times: np.
 def _load(spec: RunSpec) -> tuple[Tracker, Config]:
     if spec.threads:
         torch.set_num_threads(min(spec.threads, available_cores()))
-    cfg = from_dict(Config, spec.config, f"{spec.out_dir}/{RUN_INFO} (config)")
+    cfg = config_from_tree(spec.config, f"{spec.out_dir}/{RUN_INFO} (config)")
     # the benchmark's frames are read as RGB (read_image_rgb); the tracker is the Python API's
     tracker = Tracker.from_checkpoint(spec.checkpoint, spec.backend, color="rgb", device=spec.device,
                                       precision=spec.precision, config=cfg, record_rates=True)
@@ -267,7 +269,7 @@ def prepare_output(spec: RunSpec, model: torch.nn.Module) -> dict:
     if path.is_file():
         old = read_json(path)
         if isinstance(old.get("config"), dict):  # a folder written before a config key moved still resumes
-            old["config"] = upgrade_config_dict(old["config"], str(path))
+            old["config"] = to_dict(config_from_tree(old["config"], str(path), validate=False))
         changed = identity_changes(old, info, _IDENTITY_KEYS, _IDENTITY_DEFAULTS)
         if changed:
             key = changed[0].split(".")[0]

@@ -41,7 +41,7 @@ import torch
 from torch import Tensor, nn
 
 from sbmvtrack.accounting import SpikeRecorder, layer_table, neuron_costs
-from sbmvtrack.config import LossConfig, MVTMConfig
+from sbmvtrack.config.schema import LossConfig, MVTMConfig
 from sbmvtrack.models.head import decode_at
 
 from .ewsb import EWSBLoss, EWSBTerms

@@ -32,7 +32,8 @@ import cv2
 import numpy as np
 import torch
 
-from sbmvtrack.config import Config, load_config
+from sbmvtrack.config.loading import load_config
+from sbmvtrack.config.schema import Config
 from sbmvtrack.runtime import available_cores, set_threads
 from sbmvtrack.tracking.online import OnlineTracker
 

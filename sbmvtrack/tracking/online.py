@@ -49,7 +49,7 @@ import torch
 from torch import nn
 
 from sbmvtrack.accounting import SpikeRecorder
-from sbmvtrack.config import ModelConfig, TrackerConfig
+from sbmvtrack.config.schema import ModelConfig, TrackerConfig
 from sbmvtrack.data.processing import Crop, box_from_crop, crop_square, normalize_image
 from sbmvtrack.models.head import decode_boxes
 

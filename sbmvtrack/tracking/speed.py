@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from sbmvtrack.config import Config
+from sbmvtrack.config.schema import Config
 from sbmvtrack.timing import interleaved, latency_stats, matmul_peak_gflops, measure_latency, probe_inputs
 from sbmvtrack.tracking.online import OnlineTracker
 

@@ -68,7 +68,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.datasets.textfiles import format_boxes
 from sbmvtrack.fileio import default_file_mode
 from sbmvtrack.runtime import apply_policy

@@ -33,7 +33,6 @@ from sbmvtrack.checkpoint import (  # noqa: F401  (re-exported: the format and i
     save_inference_model,
     weights_mismatch,
 )
-from sbmvtrack.config import to_dict  # noqa: F401  (re-exported, as before the move)
 
 # ----------------------------------------------------------------------------------------------
 # Pruning and discovery for resuming

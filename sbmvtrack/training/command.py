@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 
 from sbmvtrack.checkpoint import CHECKPOINT_DIR
-from sbmvtrack.config import ConfigError, load_config
+from sbmvtrack.config.errors import ConfigError
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.training.trainer import train
 
 

@@ -14,7 +14,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from sbmvtrack.config import Config, derive
+from sbmvtrack.config.loading import derive
+from sbmvtrack.config.schema import Config
 from sbmvtrack.training import scale
 from sbmvtrack.training.distributed import DistInfo
 

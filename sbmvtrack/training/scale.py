@@ -26,7 +26,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from sbmvtrack.config import ConfigError, TrainConfig
+from sbmvtrack.config.errors import ConfigError
+from sbmvtrack.config.schema import TrainConfig
 
 
 @dataclass(frozen=True)

@@ -67,7 +67,10 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from sbmvtrack.config import Config, ConfigError, save_config, to_dict, upgrade_config_dict
+from sbmvtrack.config.coerce import to_dict
+from sbmvtrack.config.errors import ConfigError
+from sbmvtrack.config.loading import config_from_tree, save_config
+from sbmvtrack.config.schema import Config
 from sbmvtrack.fileio import remove_stale_temp_files, write_text_atomic
 from sbmvtrack.losses.objective import STAT_KEYS
 from sbmvtrack.training import checkpoint as ckpt
@@ -187,7 +190,7 @@ class Trainer:
 
     def _check_settings(self) -> None:
         """What the config cannot check when it loads: the settings that depend on the device or the
-        number of processes (every value's own range is checked by config.py)."""
+        number of processes (every value's own range is checked by config/schema.py)."""
         tc = self.tc
         if tc.amp == "fp16" and self.device.type != "cuda":
             raise ConfigError("train.amp='fp16' needs CUDA; use 'bf16' or 'off' on CPU")
@@ -216,7 +219,8 @@ class Trainer:
     def _restore(self, path: Path, state: dict) -> None:
         saved = state.get("config", {})
         # a checkpoint written before a config key moved compares in today's layout
-        saved = upgrade_config_dict(saved, str(path)) if isinstance(saved, dict) and saved else saved
+        if isinstance(saved, dict) and saved:
+            saved = to_dict(config_from_tree(saved, str(path), validate=False))
         changed = resume_config_changes(to_dict(self.cfg), saved)
         if changed and self.info.is_main:
             print(f"warning: resuming {path.name} with a config that differs in: {', '.join(changed)}",

@@ -16,7 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sbmvtrack.config import write_text_atomic
+from sbmvtrack.fileio import write_text_atomic
 from sbmvtrack.lifetime import die_with_parent
 
 from .sequence import FrameWriter, SequenceTask, render_sequence
