@@ -35,19 +35,20 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import multiprocessing
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
-from .config.coerce import to_dict
+from .config.coerce import from_dict, to_dict
 from .config.errors import ConfigError
 from .config.loading import apply_overrides, config_from_tree, derive, load_config, merge_tree, read_yaml
+from .config.rules import above, at_least, checked, list_of, one_of
 from .config.schema import Config
 from .experiments import (
     CacheCheck,
@@ -104,99 +105,104 @@ class StudyError(ValueError):
     """A study plan that cannot be run; the message names the file and key."""
 
 
-def _need(tree: dict, key: str, kind: type | tuple, where: str):
-    if key not in tree:
-        raise StudyError(f"{where}: missing key '{key}'")
-    if not isinstance(tree[key], kind):
-        raise StudyError(f"{where}: '{key}' must be {getattr(kind, '__name__', kind)}, got {tree[key]!r}")
-    return tree[key]
+# ----------------------------------------------------------------------------------------------
+# The plan file and the ablation files it names, as the config loader reads them: the same builder
+# and rules as a config, so an unknown, missing or ill-typed key fails naming the file and the key.
+# ----------------------------------------------------------------------------------------------
+
+_OVERRIDES = list_of(None, lambda text, _s: None if "=" in text else "no '='", "'key=value' strings")
+_ROWS = list_of(None, lambda row, _s: None if len(row) == 2 else "not a pair", "[label, variant] pairs")
 
 
-def _strings(value, where: str) -> tuple[str, ...]:
-    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-        raise StudyError(f"{where}: must be a list of 'key=value' strings, got {value!r}")
-    return tuple(value)
+@dataclass
+class VariantEntry:
+    """A variant of the plan: its ablation file (relative to the plan's folder) and how it trains."""
+
+    config: str
+    ewsb_lambda: str = checked("paper", one_of("paper", "scaled"))
+    set: list[str] = checked(factory=list, rule=_OVERRIDES)
+    seeds: int = checked(0, at_least(0))  # this variant runs max(--seeds, seeds) seeds
 
 
-PLAN_KEYS = ("recipe", "full_model", "set", "tracker_set", "ewsb_grad_fraction", "variants", "tables")
-VARIANT_KEYS = ("config", "ewsb_lambda", "set", "seeds")
-TABLE_KEYS = ("name", "title", "rows")
-# An ablation file's keys the study reads: `loss` is merged on the recipe; `base` must be the plan's
-# full_model (the file is a loss change of that model, which the study moves onto the recipe); `name`
-# names the variant's runs. Any other key would change what the file trains alone but not in the study.
-ABLATION_KEYS = ("loss", "base", "name")
+@dataclass
+class TableEntry:
+    name: str
+    title: str
+    rows: list[list[str]] = checked(rule=_ROWS)  # [label, variant key]
 
 
-def _only(tree: dict, allowed: tuple[str, ...], where: str) -> None:
-    unknown = sorted(str(k) for k in tree if k not in allowed)
-    if unknown:
-        raise StudyError(f"{where}: unknown key(s) {', '.join(unknown)} (allowed: {', '.join(allowed)})")
+@dataclass
+class PlanFile:
+    """``study.yaml``; file names are relative to its folder."""
+
+    recipe: str  # the config every variant trains
+    full_model: str  # the config each ablation file is a loss change of (its `base`)
+    ewsb_grad_fraction: float = checked(rule=above(0))
+    variants: dict[str, VariantEntry] = checked()
+    tables: list[TableEntry] = checked()
+    set: list[str] = checked(factory=list, rule=_OVERRIDES)
+    tracker_set: list[str] = checked(factory=list, rule=_OVERRIDES)
 
 
-def _read_variant(folder: Path, key: str, spec, where: str) -> Variant:
-    if not isinstance(spec, dict):
-        raise StudyError(f"{where}: must be a mapping")
-    _only(spec, VARIANT_KEYS, where)
-    min_seeds = spec.get("seeds", 0)
-    if not isinstance(min_seeds, int) or isinstance(min_seeds, bool) or min_seeds < 0:
-        raise StudyError(f"{where}.seeds: must be a count >= 0, got {min_seeds!r}")
-    config = folder / _need(spec, "config", str, where)
-    if not config.is_file():
-        raise StudyError(f"{where}.config: file not found: {config}")
-    lam = spec.get("ewsb_lambda", "paper")
-    if lam not in ("paper", "scaled"):
-        raise StudyError(f"{where}.ewsb_lambda: must be 'paper' or 'scaled', got {lam!r}")
-    return Variant(key, config, lam, _strings(spec.get("set", []), f"{where}.set"), min_seeds)
+@dataclass
+class AblationFile:
+    """The keys of an ablation file the study reads: ``loss`` is merged on the recipe; ``base`` must be
+    the plan's full_model (the file is a loss change of that model, which the study moves onto the
+    recipe); ``name`` names the variant's runs. Any other key would change what the file trains alone
+    but not in the study, so it is refused."""
+
+    loss: dict[str, Any] | None = None
+    base: str | None = None
+    name: str | None = None
 
 
-def _read_table(i: int, t, variants: dict[str, Variant], path: Path) -> Table:
-    where = f"{path}: tables.{i}"
-    if not isinstance(t, dict):
-        raise StudyError(f"{where}: must be a mapping")
-    _only(t, TABLE_KEYS, where)
-    rows = []
-    for j, row in enumerate(_need(t, "rows", list, where)):
-        if not (isinstance(row, list) and len(row) == 2 and all(isinstance(v, str) for v in row)):
-            raise StudyError(f"{where}.rows.{j}: must be [label, variant], got {row!r}")
-        if row[1] not in variants:
-            raise StudyError(f"{where}.rows.{j}: unknown variant '{row[1]}' (have: {', '.join(variants)})")
-        rows.append((row[0], row[1]))
-    return Table(_need(t, "name", str, where), _need(t, "title", str, where), tuple(rows))
-
-
-def _config_file(folder: Path, tree: dict, key: str, where: str) -> Path:
-    """The config file the plan names under ``key``: it exists and loads."""
-    path = folder / _need(tree, key, str, where)
-    if not path.is_file():
-        raise StudyError(f"{where}: {key}: file not found: {path}")
+def _read(cls: type, path: Path, missing: str | None = None, hint: str = "") -> Any:
+    """Section ``cls`` read from YAML file ``path``; ``hint`` follows the message of an unknown key."""
+    tree = read_yaml(path, StudyError, missing)
     try:
-        load_config(path)
+        return from_dict(cls, tree, str(path))
     except ConfigError as err:
-        raise StudyError(f"{where}: {key}: {err}") from err
-    return path
+        unknown = hint and (err.body or "").startswith("unknown key")
+        raise StudyError(f"{err}; {hint}" if unknown else str(err)) from err
+
+
+def _variant(folder: Path, path: Path, key: str, entry: VariantEntry) -> Variant:
+    config = folder / entry.config
+    if not config.is_file():
+        raise StudyError(f"{path}: variants.{key}.config: file not found: {config}")
+    return Variant(key, config, entry.ewsb_lambda, tuple(entry.set), entry.seeds)
+
+
+def _table(path: Path, i: int, entry: TableEntry, variants: dict[str, Variant]) -> Table:
+    for j, (_, key) in enumerate(entry.rows):
+        if key not in variants:
+            raise StudyError(f"{path}: tables.{i}.rows.{j}: unknown variant '{key}' (have: {', '.join(variants)})")
+    return Table(entry.name, entry.title, tuple((label, key) for label, key in entry.rows))
+
+
+def _config_file(folder: Path, path: Path, key: str, name: str) -> Path:
+    """The config file the plan names under ``key``: it exists and loads."""
+    config = folder / name
+    if not config.is_file():
+        raise StudyError(f"{path}: {key}: file not found: {config}")
+    try:
+        load_config(config)
+    except ConfigError as err:
+        raise StudyError(f"{path}: {key}: {err}") from err
+    return config
 
 
 def read_ablation(variant: Variant, full_model: Path) -> Variant:
     """``variant`` with its ablation file's ``loss`` and ``name``; any other key, or a ``base`` other than
     the plan's full model, is refused naming the file and the key."""
-    own = read_yaml(variant.config, StudyError) or {}
-    if not isinstance(own, dict):
-        raise StudyError(f"{variant.config}: must be a mapping")
-    unknown = sorted(str(k) for k in own if k not in ABLATION_KEYS)
-    if unknown:
-        raise StudyError(f"{variant.config}: key '{unknown[0]}' is not read by the study (it reads only "
-                         f"{', '.join(ABLATION_KEYS)}: put other changes in the variant's `set`)")
-    base = own.get("base")
-    same_model = isinstance(base, str) and (variant.config.parent / base).resolve() == full_model.resolve()
-    if base is not None and not same_model:
-        raise StudyError(f"{variant.config}: key 'base' is {base!r}, not the plan's full_model {full_model}: the study "
-                         "moves the file's loss section onto the recipe, which holds only for a loss change of it")
-    loss, name = own.get("loss") or {}, own.get("name")
-    if not isinstance(loss, dict):
-        raise StudyError(f"{variant.config}: key 'loss' must be a mapping, got {loss!r}")
-    if name is not None and not isinstance(name, str):
-        raise StudyError(f"{variant.config}: key 'name' must be a string, got {name!r}")
-    return dataclasses.replace(variant, loss=loss, name=name)
+    own = _read(AblationFile, variant.config, hint="the study reads only an ablation file's loss, base and "
+                                                    "name: put other changes in the variant's `set`")
+    same_model = own.base is not None and (variant.config.parent / own.base).resolve() == full_model.resolve()
+    if own.base is not None and not same_model:
+        raise StudyError(f"{variant.config}: key 'base' is {own.base!r}, not the plan's full_model {full_model}: "
+                         "the study moves the file's loss section onto the recipe, which holds only for a loss change "
+                         "of it")
+    return dataclasses.replace(variant, loss=own.loss or {}, name=own.name)
 
 
 def read_plan(folder: str | Path) -> Plan:
@@ -204,24 +210,15 @@ def read_plan(folder: str | Path) -> Plan:
     the configs to load)."""
     folder = Path(folder)
     path = folder / PLAN_FILE
-    where = str(path)
-    tree = read_yaml(path, StudyError, f"{path}: no study plan (see configs/ablations/{PLAN_FILE})")
-    if not isinstance(tree, dict):
-        raise StudyError(f"{path}: must be a mapping")
-    _only(tree, PLAN_KEYS, where)
-    variants = {str(key): _read_variant(folder, str(key), spec, f"{path}: variants.{key}")
-                for key, spec in _need(tree, "variants", dict, where).items()}
-    tables = [_read_table(i, t, variants, path) for i, t in enumerate(_need(tree, "tables", list, where))]
+    spec = _read(PlanFile, path, f"{path}: no study plan (see configs/ablations/{PLAN_FILE})")
+    variants = {key: _variant(folder, path, key, entry) for key, entry in spec.variants.items()}
+    tables = tuple(_table(path, i, entry, variants) for i, entry in enumerate(spec.tables))
     if CALIBRATION_VARIANT not in variants and any(v.ewsb_lambda == "scaled" for v in variants.values()):
         raise StudyError(f"{path}: scaled lambda needs the calibration variant '{CALIBRATION_VARIANT}'")
-    fraction = _need(tree, "ewsb_grad_fraction", (int, float), where)
-    if isinstance(fraction, bool) or not (math.isfinite(fraction) and fraction > 0):
-        raise StudyError(f"{path}: ewsb_grad_fraction must be a number > 0, got {fraction}")
-    recipe, full = (_config_file(folder, tree, key, where) for key in ("recipe", "full_model"))
+    recipe, full = (_config_file(folder, path, key, getattr(spec, key)) for key in ("recipe", "full_model"))
     variants = {key: read_ablation(v, full) for key, v in variants.items()}
-    return Plan(folder, recipe, full, _strings(tree.get("set", []), f"{where}: set"),
-                _strings(tree.get("tracker_set", []), f"{where}: tracker_set"), float(fraction), variants,
-                tuple(tables))
+    return Plan(folder, recipe, full, tuple(spec.set), tuple(spec.tracker_set), spec.ewsb_grad_fraction, variants,
+                tables)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -52,32 +52,24 @@ def test_paper_configs_hold_the_paper_settings():
 
 
 @pytest.mark.parametrize("override", ["loss.mvtm.mode=off", "loss.ewsb.mode=off", "train.amp=off",
-                                      "loss.mvtm.mode=Off", "model.pretrained=off"])
+                                      "loss.mvtm.mode=Off"])
 def test_a_choice_key_takes_its_own_name_that_yaml_reads_as_a_boolean(override):
-    key, value = override.split("=")
-    if key == "model.pretrained":  # not a choice key: a path, which 'off' is not
-        with pytest.raises(ConfigError, match=rf"--set {override}: key '{key}' must be a string, got False; quote"):
-            load_config(None, [override])
-        return
-    cfg = load_config(None, [override])
+    key = override.split("=")[0]
+    cfg = to_dict(load_config("configs/sbmvtrack.yaml", [override]))  # its modes are 'both' and 'full', amp 'bf16'
     section, name = key.rsplit(".", 1)
     for part in section.split("."):
-        cfg = getattr(cfg, part)
-    assert getattr(cfg, name) == "off"
+        cfg = cfg[part]
+    assert cfg[name] == "off"
 
 
-@pytest.mark.parametrize("override", ["name=no", "tracker.hann_window=1"])
-def test_a_boolean_given_to_a_non_choice_string_key_fails_naming_the_key(override):
+@pytest.mark.parametrize("override", ["name=no", "model.pretrained=off", "train.device=on"])
+def test_a_boolean_given_to_a_string_key_without_choices_fails_naming_the_key(override):
     key = override.split("=")[0]
-    if key == "name":
-        with pytest.raises(ConfigError, match=rf"--set {override}: key '{key}' must be a string, got False; quote"):
-            load_config(None, [override])
-    else:
-        with pytest.raises(ConfigError, match=rf"--set {override}: key '{key}' must be true or false, got 1"):
-            load_config(None, [override])
+    with pytest.raises(ConfigError, match=rf"--set {override}: key '{key}' must be a string, got (True|False); quote"):
+        load_config(None, [override])
 
 
-@pytest.mark.parametrize("override", ["train.compile_mode=on", "loss.mvtm.mode=yes", "loss.mvtm.mode=none"])
+@pytest.mark.parametrize("override", ["train.compile_mode=on", "loss.mvtm.mode=yes", "loss.ewsb.mode=none"])
 def test_a_name_that_is_not_a_choice_fails_naming_the_key_and_the_choices(override):
     key = override.split("=")[0]
     with pytest.raises(ConfigError, match=rf"--set {override}: key '{key}' must be one of .*, got (True|'none')"):

@@ -239,7 +239,7 @@ def test_every_plan_key_and_ablation_key_is_checked(tmp_path):
     plan = _small_plan(tmp_path / "plan")
     text = (plan / "study.yaml").read_text()
     (plan / "study.yaml").write_text(text + "seed: 3\n")
-    with pytest.raises(StudyError, match=r"study.yaml: unknown key\(s\) seed \(allowed: recipe, full_model"):
+    with pytest.raises(StudyError, match=r"study.yaml: unknown key 'seed' \(allowed here: ewsb_grad_fraction, "):
         read_plan(plan)
     for key, value in (("recipe", "missing.yaml"), ("full_model", "missing.yaml")):
         (plan / "study.yaml").write_text(text.replace(f"{key}: ", f"{key}: {value} #"))
@@ -250,7 +250,7 @@ def test_every_plan_key_and_ablation_key_is_checked(tmp_path):
     with pytest.raises(StudyError, match=r"study.yaml: recipe: .*bad.yaml: key 'train.epochs' must be >= 1"):
         read_plan(plan)
     (plan / "study.yaml").write_text(text.replace("rows: [['0.12', ewsb]]}", "rows: [['0.12', ewsb]], note: x}"))
-    with pytest.raises(StudyError, match=r"tables.1: unknown key\(s\) note"):
+    with pytest.raises(StudyError, match=r"study.yaml: unknown key 'tables\[1\]\.note'"):
         read_plan(plan)
     (plan / "study.yaml").write_text(text)
     ablation = (plan / "baseline.yaml").read_text()
@@ -258,9 +258,37 @@ def test_every_plan_key_and_ablation_key_is_checked(tmp_path):
     with pytest.raises(StudyError, match=r"baseline.yaml: key 'base' is .*not the plan's full_model"):
         read_plan(plan)
     (plan / "baseline.yaml").write_text(ablation + "train: {epochs: 2}\n")
-    with pytest.raises(StudyError, match=r"baseline.yaml: key 'train' is not read by the study"):
+    with pytest.raises(StudyError, match=r"baseline.yaml: unknown key 'train' .*the study reads only an ablation"):
         read_plan(plan)
     (plan / "baseline.yaml").write_text(ablation)
     baseline = read_plan(plan).variants["baseline"]
     assert baseline.name == "ablation_baseline" and baseline.loss == {"ewsb": {"mode": "off"}, "mvtm": {"mode": "off"}}
     assert variant_config(read_plan(plan), baseline, tmp_path, seed=0).name == "ablation_baseline-baseline"
+
+
+@pytest.mark.parametrize("change, message", [
+    (("ewsb_grad_fraction: 0.1", "ewsb_grad_fraction: -1"), r"key 'ewsb_grad_fraction' must be > 0, got -1"),
+    (("ewsb_grad_fraction: 0.1\n", ""), r"missing key 'ewsb_grad_fraction'"),
+    (("ewsb_lambda: scaled", "ewsb_lambda: often"), r"key 'variants.ewsb.ewsb_lambda' must be one of paper, scaled"),
+    (("seeds: 2", "seeds: -1"), r"key 'variants.baseline.seeds' must be >= 0, got -1"),
+    (("seeds: 2", "seeds: two"), r"key 'variants.baseline.seeds' must be an integer, got 'two'"),
+    (("tracker_set: ['", "tracker_set: ['x', '"), r"key 'tracker_set' must hold 'key=value' strings; item 0 is not"),
+    (("rows: [['0.12', ewsb]]", "rows: [['0.12']]"), r"key 'tables\[1\].rows' must hold \[label, variant\] pairs"),
+])
+def test_plan_keys_are_read_by_the_config_loader_and_its_rules(tmp_path, change, message):
+    plan = _small_plan(tmp_path / "plan")
+    text = (plan / "study.yaml").read_text()
+    assert change[0] in text
+    (plan / "study.yaml").write_text(text.replace(change[0], change[1]))
+    with pytest.raises(StudyError, match=rf"study.yaml: {message}"):
+        read_plan(plan)
+
+
+def test_an_ablation_file_takes_a_bare_off_as_the_choice_off(tmp_path):
+    plan = _small_plan(tmp_path / "plan")
+    ablation = (plan / "baseline.yaml").read_text()
+    assert 'mode: "off"' in ablation
+    (plan / "baseline.yaml").write_text(ablation.replace('mode: "off"', "mode: off"))
+    read = read_plan(plan)
+    cfg = variant_config(read, read.variants["baseline"], tmp_path, seed=0)
+    assert (cfg.loss.ewsb.mode, cfg.loss.mvtm.mode) == ("off", "off")
