@@ -138,8 +138,8 @@ class PlanFile:
     recipe: str  # the config every variant trains
     full_model: str  # the config each ablation file is a loss change of (its `base`)
     ewsb_grad_fraction: float = checked(rule=above(0))
-    variants: dict[str, VariantEntry] = checked()
-    tables: list[TableEntry] = checked()
+    variants: dict[str, VariantEntry]
+    tables: list[TableEntry]
     set: list[str] = checked(factory=list, rule=_OVERRIDES)
     tracker_set: list[str] = checked(factory=list, rule=_OVERRIDES)
 

@@ -90,7 +90,7 @@ def test_a_bare_off_in_a_file_is_the_choice_off_as_is_a_quoted_one(tmp_path):
     quoted.write_text('loss:\n  mvtm: {mode: "off"}\ntrain: {amp: \'off\'}\n')
     cfg = load_config(quoted)
     assert cfg.loss.mvtm.mode == "off" and cfg.train.amp == "off"
-    for text in ('loss.mvtm.mode="off"', "loss.mvtm.mode='off'"):  # configs/ablations/README.md
+    for text in ('loss.mvtm.mode="off"', "loss.mvtm.mode='off'"):  # quoted, it is the string as well
         assert load_config(None, [text]).loss.mvtm.mode == "off"
 
 
