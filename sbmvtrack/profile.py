@@ -11,7 +11,7 @@ import torch
 from torch import nn
 
 from .accounting import SpikeRecorder, layer_table, stage_of
-from .config import Config
+from .config.schema import Config
 from .energy import average_firing_rate, estimate_energy
 from .runtime import ThreadPolicy
 from .timing import hardware_stamp, measure_latency, probe_inputs

@@ -11,7 +11,7 @@ import pytest
 
 from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.evaluation.results import read_boxes
 
 W, H, N = 160, 120, 8

@@ -30,7 +30,7 @@ import torch
 from sbmvtrack import fileio
 from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.data import synthetic
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.lifetime import is_running, spawned_workers

@@ -12,7 +12,8 @@ from sbmvtrack.analysis.plots import power_accuracy_plot, write_energy_plots
 from sbmvtrack.analysis.scoring import evaluate_results_dir
 from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
-from sbmvtrack.config import load_config, to_dict
+from sbmvtrack.config.coerce import to_dict
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.energy import estimate_energy
 from sbmvtrack.evaluation.results import read_json, write_boxes, write_json, write_times
 from sbmvtrack.tracking.online import OnlineTracker

@@ -15,7 +15,7 @@ import torch
 from sbmvtrack.analysis.energy_analysis import add_accuracy, analyze_run
 from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.evaluation.results import (
     ResultFileError,
     find_box_file,

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from sbmvtrack.checkpoint import CheckpointError, load_inference_model, save_inference_model
-from sbmvtrack.config import derive, load_config
+from sbmvtrack.config.loading import derive, load_config
 from sbmvtrack.models import WeightsError, build_model, create_model, list_models
 from sbmvtrack.models.registry import BACKBONE_OF, model_config
 

@@ -15,7 +15,8 @@ import pytest
 import torch
 
 from sbmvtrack import checkpoint as ckpt
-from sbmvtrack.config import load_config, to_dict
+from sbmvtrack.config.coerce import to_dict
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.fileio import remove_stale_temp_files
 from sbmvtrack.models import build_model
 from sbmvtrack.training import checkpoint as resume_ckpt

@@ -27,7 +27,7 @@ import pytest
 import torch
 
 from sbmvtrack import checkpoint as ckpt
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.synthetic import generate_synthetic
 from sbmvtrack.training.logger import LOG_KEYS, LOG_NAME, read_log
 from sbmvtrack.training.trainer import train

@@ -18,7 +18,7 @@ from _scale_worker import PerSampleObjective, RandomPairs, factory, tiny  # test
 from torch import nn
 
 from sbmvtrack import checkpoint as ckpt
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.synthetic import generate_synthetic
 from sbmvtrack.training.components import Components
 from sbmvtrack.training.distributed import DistInfo

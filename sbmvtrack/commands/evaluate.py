@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from sbmvtrack.analysis.scoring import UAV_TAG_DATASETS, convention_label, evaluate_results_dir
-from sbmvtrack.config import load_config, to_dict
+from sbmvtrack.config.coerce import to_dict
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.datasets import build_benchmark
 from sbmvtrack.data.datasets.base import DatasetChoiceError, Sequence, SequenceDataset, select_names
 from sbmvtrack.evaluation.results import folder_labels, is_finished, result_stem

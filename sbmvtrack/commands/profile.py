@@ -13,7 +13,7 @@ from pathlib import Path
 
 from sbmvtrack.analysis.energy_analysis import add_accuracy, analyze_run
 from sbmvtrack.analysis.energy_text import format_report, report_json
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.errors import UsageError
 from sbmvtrack.evaluation.results import folder_labels, write_json
 from sbmvtrack.preflight import check_device, check_output_dir, check_output_file

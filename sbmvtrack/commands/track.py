@@ -57,7 +57,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.preflight import PreflightError, check_device, check_output_file
 from sbmvtrack.runtime import ThreadPolicy, apply_policy
 from sbmvtrack.tracking.sources import FileSource, LiveSource, open_source

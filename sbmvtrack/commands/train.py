@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from sbmvtrack.checkpoint import CHECKPOINT_DIR
-from sbmvtrack.config import load_config
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.errors import Interrupted
 from sbmvtrack.preflight import check_device, check_output_dir
 from sbmvtrack.training.trainer import train as run_training

@@ -26,7 +26,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from sbmvtrack.config import ModelConfig, derive
+from sbmvtrack.config.loading import derive
+from sbmvtrack.config.schema import ModelConfig
 
 from .espikeformer import ESpikeFormer, espikeformer_5m, espikeformer_10m, load_official_checkpoint
 from .sbmvtrack import build_model
