@@ -34,6 +34,7 @@ from pathlib import Path
 
 import torch
 
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.lifetime import is_running, spawned_workers  # this checkout's, whichever --repo is swept
 
 REPO = Path(__file__).resolve().parents[1]
@@ -130,7 +131,8 @@ def build_assets(ctx: Ctx) -> None:
 
     assets = ctx.work / "assets"
     assets.mkdir(parents=True)
-    generate_synthetic(ctx.synth, n_train=1, n_test=2, seed=3, frames=10, train_frames=12, workers=1)
+    plan = BenchmarkPlan(n_train=1, n_test=2, seed=3, test_frames=10, train_frames=12)
+    generate_synthetic(ctx.synth, plan, workers=1)
     cfg = load_config(ctx.tiny)
     torch.manual_seed(0)
     save_inference_model(assets / "tiny.pt", build_model(cfg.model).eval(), cfg)

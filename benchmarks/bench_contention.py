@@ -50,6 +50,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
+
 # Only the standard library at the top: a measuring child applies its thread policy before torch loads.
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "configs" / "sbmvtrack_tiny.yaml"
@@ -383,7 +385,8 @@ def run_parent(args: argparse.Namespace) -> dict:
     with tempfile.TemporaryDirectory(prefix="bench_contention_") as name:
         tmp = Path(name)
         if "train" in args.tasks:
-            generate_synthetic(tmp / "synthetic", n_train=6, n_test=0, seed=0, train_frames=40, workers=1)
+            plan = BenchmarkPlan(n_train=6, n_test=0, seed=0, train_frames=40)
+            generate_synthetic(tmp / "synthetic", plan, workers=1)
         for task in args.tasks:
             if task == "threads":
                 result[task] = threads_task(args, cores, tmp)

@@ -17,7 +17,6 @@ Measured (synthetic data generated into a temp folder; ``--root OUT`` reuses ``s
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import os
 import statistics
@@ -27,6 +26,8 @@ from pathlib import Path
 
 import _baseline  # first: it sets the thread policy's wait settings before torch loads
 from _baseline import apply_policy
+
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 
 HERE = Path(__file__).resolve()
 
@@ -56,13 +57,10 @@ def child_single(root: str, pairs: int) -> dict:
 
 
 def child_epochs(root: str, pairs: int, workers: int, epochs: int, persistent: bool) -> dict:
-    from sbmvtrack.data.loader import build_train_loader
+    from sbmvtrack.data.loader import LoaderSettings, build_train_loader
 
     ds = _dataset(root, 128, 256, pairs)
-    kwargs = {}
-    if "persistent_workers" in inspect.signature(build_train_loader).parameters:
-        kwargs["persistent_workers"] = persistent
-    loader = build_train_loader(ds, 16, workers, 0, **kwargs)
+    loader = build_train_loader(ds, LoaderSettings(16, workers, 0, persistent_workers=persistent))
     times, n = [], 0
     start = time.perf_counter()
     for epoch in range(epochs):
@@ -73,7 +71,7 @@ def child_epochs(root: str, pairs: int, workers: int, epochs: int, persistent: b
         n += sum(len(b["x"]) for b in loader)
         times.append(time.perf_counter() - t0)
     total = time.perf_counter() - start
-    return {"persistent_workers": bool(kwargs.get("persistent_workers", False)), "pairs": n,
+    return {"persistent_workers": persistent, "pairs": n,
             "pairs_per_s": round(n / total, 1), "epoch_s": [round(t, 3) for t in times]}
 
 
@@ -145,7 +143,7 @@ def main() -> None:
 
         root = Path(args.root) if args.root else Path(tmp) / "synth"
         if args.root is None:
-            generate_synthetic(root, n_train=12, n_test=0, seed=0, workers=1)
+            generate_synthetic(root, BenchmarkPlan(n_train=12, n_test=0, seed=0), workers=1)
         long_root = write_long_sequences(Path(tmp) / "long", args.long_sequences, args.long_frames)
         here = _baseline.REPO
         epochs = (str(root), args.pairs, args.workers, args.epochs)

@@ -40,7 +40,7 @@ def cpu_flags() -> set[str]:
 
 def training_step_seconds(data: dict[str, Path], rounds: int, steps: int) -> dict[str, float]:
     cfg = training_config(default_config_path(), data, FULL)
-    from sbmvtrack.data import build_train_dataset
+    from sbmvtrack.data.loader import build_train_dataset
 
     dataset = build_train_dataset(cfg.data, cfg.model, cfg.train.seed)
     items = [dataset[i] for i in range(cfg.train.batch_size)]

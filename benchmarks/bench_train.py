@@ -27,6 +27,8 @@ from pathlib import Path
 import _baseline  # first: it sets the thread policy's wait settings before torch loads
 from _baseline import apply_policy
 
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
+
 HERE = Path(__file__).resolve()
 
 
@@ -112,7 +114,7 @@ def main() -> None:
         if data is None:
             from sbmvtrack.data.synthetic import generate_synthetic
 
-            generate_synthetic(Path(tmp) / "synthetic", n_train=8, n_test=0, seed=0, train_frames=60)
+            generate_synthetic(Path(tmp) / "synthetic", BenchmarkPlan(n_train=8, n_test=0, seed=0, train_frames=60))
             data = Path(tmp) / "synthetic" / "train"
         run_dir = Path(args.run_dir) if args.run_dir else Path(tmp) / "run"
         if not args.baseline:

@@ -30,8 +30,8 @@ part() {
 
 part data 60 "$PY" -c "
 from pathlib import Path
-from sbmvtrack.data.synthetic import generate_synthetic
-generate_synthetic(Path('$DATA'), n_train=12, n_test=0, seed=0, train_frames=80, workers=8)
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan, generate_synthetic
+generate_synthetic(Path('$DATA'), BenchmarkPlan(n_train=12, n_test=0, seed=0, train_frames=80), workers=8)
 print('{}')"
 
 TRAIN=(benchmarks/bench_train.py --config "$CONFIG" --device cuda --batch 16 --workers "$WORKERS"

@@ -29,12 +29,23 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
+
+from .analysis.energy_analysis import add_accuracy, analyze_run
+from .analysis.energy_text import format_report, report_json
+from .analysis.plots import write_energy_plots
+from .analysis.report import to_json, write_plots
+from .checkpoint import load_inference_model
 from .config.loading import derive, load_config, save_config
 from .config.schema import Config
+from .data.datasets import build_dataset
 from .energy import FORMULA
+from .evaluation.baselines import opencv_name, results_fps, run_opencv, write_static_baseline
+from .evaluation.diagnostics import bias_on_gt_crops, bias_on_training_pairs
 from .experiments import (
     CacheCheck,
     SyntheticData,
+    data_manifest,
     folder_cache,
     json_text,
     run_split,
@@ -44,6 +55,9 @@ from .experiments import (
 )
 from .fileio import write_text_atomic
 from .identity import package_version
+from .tracking.api import Tracker
+from .tracking.sources import open_source
+from .tracking.video import TrackOutputs, track_to_outputs
 
 TINY = "sbmvtrack_tiny"
 PAPER_INFERENCE = "sbmvtrack_tiny_paper_inference"  # the same weights, size_update_rate 1.0 (OSTrack, the paper)
@@ -137,11 +151,7 @@ def run_opencv_trackers(trackers: tuple[str, ...], roots: dict[str, Path], out: 
                         workers: int) -> tuple[dict[str, dict[str, float]], list[CacheCheck]]:
     """Every OpenCV tracker on every split (split -> tracker -> FPS), each results folder kept only under
     the same identity (tracker, split, data manifest, OpenCV and package versions)."""
-    import cv2
 
-    from .data.datasets import build_dataset
-    from .evaluation.baselines import opencv_name, run_opencv
-    from .experiments import data_manifest
 
     fps: dict[str, dict[str, float]] = {}
     checks = []
@@ -160,8 +170,6 @@ def run_opencv_trackers(trackers: tuple[str, ...], roots: dict[str, Path], out: 
 
 
 def evaluate(result_dirs: dict[str, Path], test_root: Path, report: Path, label: str) -> dict:
-    from .analysis.report import to_json, write_plots
-
     evals, sequences = score(result_dirs, test_root)
     report.mkdir(parents=True, exist_ok=True)
     write_plots(evals, sequences, report, label, "ostrack", attributes=False)
@@ -169,10 +177,6 @@ def evaluate(result_dirs: dict[str, Path], test_root: Path, report: Path, label:
 
 
 def energy(results: Path, test_root: Path, report: Path) -> dict:
-    from .analysis.energy_analysis import add_accuracy, analyze_run
-    from .analysis.energy_text import format_report, report_json
-    from .analysis.plots import write_energy_plots
-
     run = analyze_run(results, TINY)
     add_accuracy(run, "synthetic", str(test_root))
     blob = report_json([run])
@@ -184,10 +188,6 @@ def energy(results: Path, test_root: Path, report: Path) -> dict:
 
 def size_bias(cfg: Config, checkpoint: Path, test_roots: dict[str, Path]) -> dict:
     """Size and aspect bias: on training pairs and on each test split's ground-truth-centred crops."""
-    from .checkpoint import load_inference_model
-    from .data.datasets import build_dataset
-    from .evaluation.diagnostics import bias_on_gt_crops, bias_on_training_pairs
-
     model, cfg = load_inference_model(checkpoint, cfg)
     out = {"training_pairs": bias_on_training_pairs(model, cfg).to_dict()}
     for split, root in test_roots.items():
@@ -197,11 +197,6 @@ def size_bias(cfg: Config, checkpoint: Path, test_roots: dict[str, Path]) -> dic
 
 def annotated_video(config: Path, checkpoint: Path, test_root: Path, report: Path) -> Path:
     """The first test sequence tracked as ``sbmvtrack track`` tracks a frame folder, into an annotated mp4."""
-    from .data.datasets import build_dataset
-    from .tracking.api import Tracker
-    from .tracking.sources import open_source
-    from .tracking.video import TrackOutputs, track_to_outputs
-
     seq = build_dataset("synthetic", test_root)[0]
     out = report / f"{seq.name}_tracked.mp4"
     tracker = Tracker.from_checkpoint(checkpoint, config=load_config(config), record_rates=True)
@@ -315,8 +310,6 @@ def _test_split(cfg: Config, chosen: Config, checkpoint: Path, root: Path, resul
 def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | None = None,
              data_dir: Path | None = None) -> dict:
     """The whole demo into ``output`` (data under ``data_dir``, default ``output/data``)."""
-    from .data.datasets import build_dataset
-    from .evaluation.baselines import results_fps, write_static_baseline
 
     start = time.perf_counter()
     seconds: dict[str, float] = {}

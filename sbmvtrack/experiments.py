@@ -30,8 +30,15 @@ from typing import Any
 
 import torch
 
+from sbmvtrack.analysis.scoring import UAV_TAG_DATASETS, evaluate_results_dir
+from sbmvtrack.checkpoint import load_inference_model
 from sbmvtrack.config.coerce import to_dict
 from sbmvtrack.config.schema import Config
+from sbmvtrack.data.datasets import build_dataset
+from sbmvtrack.data.synthetic import MANIFEST, generate_synthetic
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
+from sbmvtrack.evaluation.results import is_finished
+from sbmvtrack.evaluation.runner import RunSpec, prepare_output, run_benchmark
 from sbmvtrack.fileio import write_text_atomic
 from sbmvtrack.identity import (
     as_stored,
@@ -41,6 +48,7 @@ from sbmvtrack.identity import (
     read_identity,
     write_identity,
 )
+from sbmvtrack.training.trainer import train
 
 # Training runs one torch thread (beside at most one loader worker): the same on every machine with
 # >= 2 cores, so the weights are too (a reduction's order, hence its float result, can depend on the
@@ -200,29 +208,24 @@ class SyntheticData:
 
 
 def _generate(out: Path, spec: SyntheticData, workers: int | None) -> None:
-    from sbmvtrack.data.synthetic import generate_synthetic
-
     if spec.generator == "photo":
         from sbmvtrack.data.photo import PHOTO as kind
     else:
         from sbmvtrack.data.synthetic.writer import SYNTHETIC as kind
     val_frames = spec.val_frames or spec.test_frames
     together = val_frames == spec.test_frames
-    generate_synthetic(out, spec.n_train, spec.n_test, seed=spec.seed, frames=spec.test_frames,
-                       train_frames=spec.train_frames, n_val=spec.n_val if together else 0, workers=workers,
-                       kind=kind)
+    plan = BenchmarkPlan(spec.n_train, spec.n_test, spec.seed, spec.test_frames, spec.train_frames,
+                         spec.n_val if together else 0)
+    generate_synthetic(out, plan, kind, workers)
     if not together and spec.n_val:  # the writer gives val and test one length: val is written apart
         apart = out / "val-apart"
-        generate_synthetic(apart, 0, 0, seed=spec.seed, frames=val_frames, n_val=spec.n_val, workers=workers,
-                           kind=kind)
+        generate_synthetic(apart, BenchmarkPlan(0, 0, spec.seed, val_frames, n_val=spec.n_val), kind, workers)
         shutil.move(apart / "val", out / "val")
         shutil.rmtree(apart)
 
 
 def synthetic_data(out: Path, spec: SyntheticData, workers: int | None = None) -> tuple[Path, CacheCheck]:
     """The benchmark ``spec`` under ``out``, reused when it was generated with the same ``spec``."""
-    from sbmvtrack.data.synthetic import MANIFEST
-
     out = Path(out)
     identity = {"version": package_version(), **dataclasses.asdict(spec)}
     id_path = out / IDENTITY
@@ -256,7 +259,6 @@ class Trained:
 def train_model(cfg: Config, run_dir: Path) -> Trained:
     """``cfg`` trained into ``run_dir`` at TRAIN_THREADS threads, or the finished run there of the same
     identity (an unfinished one resumes from its newest checkpoint)."""
-    from sbmvtrack.training.trainer import train
 
     run_dir = Path(run_dir)
     check = folder_cache(run_dir, training_identity(cfg), "training", lambda d: (d / FINAL_MODEL).is_file())
@@ -280,10 +282,6 @@ def run_split(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, workers:
               dataset: str = "synthetic", device: str = "cpu") -> SplitRun:
     """The online tracker of ``cfg`` with ``checkpoint`` over every sequence of the split ``root`` into
     ``out_dir`` (one torch thread per process); finished sequences of the same identity are kept."""
-    from sbmvtrack.checkpoint import load_inference_model
-    from sbmvtrack.data.datasets import build_dataset
-    from sbmvtrack.evaluation.results import is_finished
-    from sbmvtrack.evaluation.runner import RunSpec, prepare_output, run_benchmark
 
     checkpoint, root, out_dir = Path(checkpoint).resolve(), Path(root).resolve(), Path(out_dir).resolve()
     names = build_dataset(dataset, root).sequence_names()
@@ -300,8 +298,6 @@ def run_split(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, workers:
 def score(result_dirs: dict[str, Path], root: Path, dataset: str = "synthetic",
           convention: str = "ostrack") -> tuple[list, list]:
     """(one TrackerEvaluation per named results folder, the split's sequences) on the split ``root``."""
-    from sbmvtrack.analysis.scoring import UAV_TAG_DATASETS, evaluate_results_dir
-    from sbmvtrack.data.datasets import build_dataset
 
     sequences = list(build_dataset(dataset, root))
     uav_tag = dataset in UAV_TAG_DATASETS

@@ -45,11 +45,17 @@ import torch
 
 from sbmvtrack.errors import SbmvtrackError
 
+from .accounting import LayerCost, layer_table
+from .analysis.energy_analysis import analyze_run
+from .analysis.metrics import summarize
+from .analysis.plots import scatter_plot
 from .config.coerce import from_dict, to_dict
 from .config.errors import ConfigError
 from .config.loading import apply_overrides, config_from_tree, derive, load_config, merge_tree, read_yaml
 from .config.rules import above, at_least, checked, list_of, one_of
 from .config.schema import Config
+from .demo import FULL, SMOKE
+from .energy import estimate_energy
 from .experiments import (
     CacheCheck,
     json_cache,
@@ -63,6 +69,12 @@ from .experiments import (
 )
 from .fileio import write_text_atomic
 from .identity import json_sha256
+from .models import build_model
+from .training.batches import epoch_batches
+from .training.components import build_components
+from .training.distributed import DistInfo
+from .training.logger import LOG_NAME, read_log
+from .training.seeding import rank_seed, seed_everything
 
 PLAN_FILE = "study.yaml"
 RESULT = "result.json"
@@ -257,10 +269,6 @@ def gradient_norms(cfg: Config) -> dict[str, float]:
     The network, its firing-band init and the first training batch are exactly those of a training run
     of ``cfg`` (same seeds); nothing is trained.
     """
-    from .training.batches import epoch_batches
-    from .training.components import build_components
-    from .training.distributed import DistInfo
-    from .training.seeding import rank_seed, seed_everything
 
     seed_everything(cfg.train.seed)
     info = DistInfo(rank=0, world_size=1, local_rank=0, device=torch.device(cfg.train.device))
@@ -320,8 +328,6 @@ def full_model_energy(full_table: list, tiny_rates: dict[str, float], cfg: Confi
     Names match position by position, except transformer blocks, which the full model has more of: a
     block neuron takes the mean rate of that neuron over the tiny model's blocks of the same stage.
     """
-    from .accounting import LayerCost
-    from .energy import estimate_energy
 
     def role(name: str) -> str:
         parts = name.split(".")
@@ -346,8 +352,6 @@ def full_model_energy(full_table: list, tiny_rates: dict[str, float], cfg: Confi
 
 
 def _last_logged(run_dir: Path) -> dict:
-    from .training.logger import LOG_NAME, read_log
-
     records = [r for r in read_log(run_dir / LOG_NAME) if "r_ew" in r]
     last = records[-1] if records else {}
     return {k: last.get(k) for k in ("step", "r_ew", "saturation", "mvtm_spread", "loss_mvtm", "loss_track")}
@@ -369,9 +373,6 @@ def run_job(job: Job) -> dict:
 
 
 def _score_run(job: Job, cfg: Config, run_dir: Path, test_root: Path) -> dict:
-    from .analysis.energy_analysis import analyze_run
-    from .analysis.metrics import summarize
-
     results = run_dir / "results"
     (ev,), sequences = score({job.variant: results}, test_root)
     occluded = [ev.sequences[s.name] for s in sequences if any(s.attributes.get(a) for a in OCCLUSION)]
@@ -448,8 +449,6 @@ def format_tables(plan: Plan, agg: dict[str, dict], lam: dict | None, seeds: int
 
 
 def power_accuracy_plot(plan: Plan, agg: dict[str, dict], path: Path) -> None:
-    from .analysis.plots import scatter_plot
-
     points = [(key, row["energy_mj"][0], row["success_auc"][0]) for key, row in agg.items()]
     scatter_plot(points, path, "Study: accuracy vs. estimated energy (tiny model, test split)",
                  "energy per frame (mJ)", "success AUC (%)", highlight=("baseline",))
@@ -461,9 +460,6 @@ def power_accuracy_plot(plan: Plan, agg: dict[str, dict], path: Path) -> None:
 
 
 def full_layer_table(plan: Plan) -> list[dict]:
-    from .accounting import layer_table
-    from .models import build_model
-
     model = build_model(load_config(plan.full_model).model).eval()
     return [dataclasses.asdict(row) for row in layer_table(model)]
 
@@ -475,7 +471,6 @@ def study_data(output: Path, settings) -> tuple[Path, CacheCheck]:
 
 def run_study(folder: Path, output: Path, seeds: int, jobs: int = 1, only: list[str] | None = None,
               data: Path | None = None, smoke: bool = False) -> dict:
-    from .demo import FULL, SMOKE
 
     plan = read_plan(folder)
     keys = list(plan.variants) if not only else only

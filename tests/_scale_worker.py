@@ -20,7 +20,7 @@ from torch.utils.data import Dataset, default_collate
 
 from sbmvtrack import checkpoint as ckpt
 from sbmvtrack.config.loading import load_config
-from sbmvtrack.data.loader import build_train_loader
+from sbmvtrack.data.loader import LoaderSettings, build_train_loader
 from sbmvtrack.losses.objective import build_objective
 from sbmvtrack.models import build_model
 from sbmvtrack.training import distributed as ddp
@@ -89,7 +89,7 @@ def factory(objective: str = "per_sample", bn_eval: bool = False):
             keep_bn_in_eval(model)
         obj = PerSampleObjective() if objective == "per_sample" else build_objective(cfg.loss, model)
         data = RandomPairs(cfg.data.pairs_per_epoch, cfg.model.template_size, cfg.model.search_size)
-        loader = build_train_loader(data, batch_per_rank, 0, cfg.train.seed, info.rank, info.world_size)
+        loader = build_train_loader(data, LoaderSettings(batch_per_rank, 0, cfg.train.seed, info.rank, info.world_size))
         return Components(model, obj, data, loader)
 
     return make

@@ -33,6 +33,7 @@ from sbmvtrack.cli import main
 from sbmvtrack.config.loading import load_config
 from sbmvtrack.data import synthetic
 from sbmvtrack.data.datasets import build_dataset
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.lifetime import is_running, spawned_workers
 from sbmvtrack.models import build_model
 
@@ -78,7 +79,8 @@ class _Evil:
 def world(tmp_path_factory) -> World:
     base = tmp_path_factory.mktemp("bad_input")
     synth = base / "synth"
-    synthetic.generate_synthetic(synth, n_train=1, n_test=2, seed=3, frames=10, train_frames=12, workers=1)
+    plan = BenchmarkPlan(n_train=1, n_test=2, seed=3, test_frames=10, train_frames=12)
+    synthetic.generate_synthetic(synth, plan, workers=1)
     cfg = load_config(TINY)
     torch.manual_seed(0)
     ckpt = save_inference_model(base / "tiny.pt", build_model(cfg.model).eval(), cfg)

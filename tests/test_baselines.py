@@ -11,6 +11,7 @@ import pytest
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.datasets.base import Sequence
 from sbmvtrack.data.synthetic import generate_synthetic
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.evaluation import baselines
 from sbmvtrack.evaluation.baselines import run_opencv, track_opencv
 from sbmvtrack.evaluation.results import read_boxes
@@ -89,7 +90,7 @@ def test_csrt_tracks_a_slowly_drifting_textured_target(tmp_path):
 
 @pytest.mark.parametrize("tracker", ["mil"])
 def test_reruns_give_identical_boxes(tmp_path, tracker):
-    generate_synthetic(tmp_path / "data", n_train=0, n_test=2, seed=5, frames=12, workers=1)
+    generate_synthetic(tmp_path / "data", BenchmarkPlan(n_train=0, n_test=2, seed=5, test_frames=12), workers=1)
     sequences = list(build_dataset("synthetic", tmp_path / "data" / "test"))
     for run in ("a", "b"):
         fps = run_opencv(tracker, sequences, tmp_path / run, workers=1)  # in one process these would differ

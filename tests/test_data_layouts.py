@@ -17,6 +17,7 @@ from sbmvtrack.data.datasets import AnnotationError, DatasetLayoutError, build_d
 from sbmvtrack.data.datasets.got10k import read_split_positions
 from sbmvtrack.data.datasets.uav123_tables import UAV123_10FPS_TABLE
 from sbmvtrack.data.synthetic import generate_synthetic
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 
 
 def write(path: Path, text: str) -> Path:
@@ -291,7 +292,7 @@ def test_config_trains_on_got10k_vottrain():
 
 
 def test_synthetic_meta_info_follows_the_real_line_order(tmp_path):
-    generate_synthetic(tmp_path, n_train=1, n_test=0, seed=0, train_frames=2, workers=1)
+    generate_synthetic(tmp_path, BenchmarkPlan(n_train=1, n_test=0, seed=0, train_frames=2), workers=1)
     lines = (tmp_path / "train" / "GOT-10k_Train_000001" / "meta_info.ini").read_text().splitlines(True)
     keys = [line.split(":")[0] for line in lines]
     assert keys == ["[METAINFO]\n", "url", "begin", "end", "anno_fps", "object_class", "motion_class",

@@ -14,6 +14,7 @@ from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.photo import PHOTOS, SPLIT_SOURCES, PhotoSourceError, generate_photo_benchmark, sources
 from sbmvtrack.data.photo import sequence as photo_sequence
 from sbmvtrack.data.synthetic.sequence import SequenceTask, render_sequence
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.demo import FULL
 
 # sha256 of every frame's pixels, box and attribute of the demo's test splits (sbmvtrack.demo.FULL, seed 0).
@@ -99,8 +100,8 @@ def test_the_colour_check_catches_the_synthetic_shortcut():
 
 
 def test_writes_the_layouts_the_readers_read(tmp_path):
-    manifest = generate_photo_benchmark(tmp_path, n_train=2, n_test=2, n_val=1, frames=20, train_frames=10,
-                                        workers=1)
+    plan = BenchmarkPlan(n_train=2, n_test=2, test_frames=20, train_frames=10, n_val=1)
+    manifest = generate_photo_benchmark(tmp_path, plan, workers=1)
     assert manifest["generator"] == "sbmvtrack.data.photo"
     test = build_dataset("synthetic", tmp_path / "test")
     assert test.sequence_names() == ["photo_001", "photo_002"]

@@ -10,10 +10,11 @@ import pytest
 import torch
 
 from sbmvtrack.config.schema import DataConfig, DatasetSpec, ModelConfig
-from sbmvtrack.data import build_train_dataset, build_train_loader
 from sbmvtrack.data.images import BadImageRateError
+from sbmvtrack.data.loader import LoaderSettings, build_train_dataset, build_train_loader
 from sbmvtrack.data.sampler import dataset_probabilities, sample_frame_ids
 from sbmvtrack.data.synthetic import generate_synthetic
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 
 GEOMETRY = ModelConfig(template_size=64, search_size=128)  # tiny crops keep the tests fast
 
@@ -21,7 +22,7 @@ GEOMETRY = ModelConfig(template_size=64, search_size=128)  # tiny crops keep the
 @pytest.fixture(scope="module")
 def synth_root(tmp_path_factory):
     out = tmp_path_factory.mktemp("synth")
-    generate_synthetic(out, n_train=3, n_test=0, seed=5, train_frames=24, workers=1)
+    generate_synthetic(out, BenchmarkPlan(n_train=3, n_test=0, seed=5, train_frames=24), workers=1)
     return out
 
 
@@ -98,14 +99,14 @@ def test_items_depend_only_on_seed_epoch_and_index(synth_root):
 def test_loader_batches_do_not_depend_on_workers_or_ranks(synth_root):
     spec = DatasetSpec(name="synthetic_train", root=str(synth_root))
     ds = build_train_dataset(config(spec, pairs=8), GEOMETRY, seed=11)
-    serial = list(build_train_loader(ds, batch_size=4, num_workers=0, seed=11))
-    parallel = list(build_train_loader(ds, batch_size=4, num_workers=2, seed=11))
+    serial = list(build_train_loader(ds, LoaderSettings(batch_size=4, num_workers=0, seed=11)))
+    parallel = list(build_train_loader(ds, LoaderSettings(batch_size=4, num_workers=2, seed=11)))
     assert len(serial) == len(parallel) == 2
     for a, b in zip(serial, parallel, strict=True):
         assert_same(a, b)
     assert serial[0]["x"].shape == (4, 3, 128, 128) and serial[0]["x_box"].shape == (4, 4)
     # Two ranks split the epoch; each rank's items are the very same as the single-process ones.
-    ranks = [list(build_train_loader(ds, 2, 0, 11, rank=r, world_size=2)) for r in range(2)]
+    ranks = [list(build_train_loader(ds, LoaderSettings(2, 0, 11, rank=r, world_size=2))) for r in range(2)]
     assert [len(r) for r in ranks] == [2, 2]
     rank1_first = ranks[1][0]
     for k in ("z1", "x_box"):
@@ -159,7 +160,7 @@ def test_roots_from_the_paths_file_and_ratio_zero(synth_root, tmp_path):
 def test_persistent_workers_load_the_epoch_the_sampler_asks_for(synth_root):
     spec = DatasetSpec(name="synthetic_train", root=str(synth_root))
     ds = build_train_dataset(config(spec, pairs=8), GEOMETRY, seed=2)
-    loader = build_train_loader(ds, batch_size=2, num_workers=2, seed=2, rank=1, world_size=2)
+    loader = build_train_loader(ds, LoaderSettings(batch_size=2, num_workers=2, seed=2, rank=1, world_size=2))
     assert loader.persistent_workers and loader.prefetch_factor == 4
     for epoch in (0, 1, 0):  # set_epoch only in this process: the epoch travels with each key
         loader.sampler.set_epoch(epoch)

@@ -12,6 +12,7 @@ import pytest
 from sbmvtrack.cli import main
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.synthetic import UAV123_ATTRIBUTES, generate_synthetic
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 
 
 def digest(root) -> dict[str, str]:
@@ -22,16 +23,16 @@ def digest(root) -> dict[str, str]:
 @pytest.fixture(scope="module")
 def synth(tmp_path_factory):
     out = tmp_path_factory.mktemp("synth")
-    generate_synthetic(out, n_train=2, n_test=6, seed=3, frames=60, train_frames=16, workers=2)
+    generate_synthetic(out, BenchmarkPlan(n_train=2, n_test=6, seed=3, test_frames=60, train_frames=16), workers=2)
     return out
 
 
 def test_deterministic_for_a_seed(synth, tmp_path):
     again = tmp_path / "again"
-    generate_synthetic(again, n_train=2, n_test=6, seed=3, frames=60, train_frames=16, workers=1)
+    generate_synthetic(again, BenchmarkPlan(n_train=2, n_test=6, seed=3, test_frames=60, train_frames=16), workers=1)
     assert digest(synth) == digest(again)  # whatever the number of worker processes
     other = tmp_path / "other"  # another seed: one sequence is enough to see every frame change
-    generate_synthetic(other, n_train=0, n_test=1, seed=4, frames=60, workers=1)
+    generate_synthetic(other, BenchmarkPlan(n_train=0, n_test=1, seed=4, test_frames=60), workers=1)
     theirs = digest(other / "test")
     ours = {name: sha for name, sha in digest(synth / "test").items() if name in theirs}
     assert ours.keys() == theirs.keys()
@@ -59,7 +60,8 @@ def split_hash(folder) -> str:
 @pytest.fixture(scope="module")
 def small(tmp_path_factory):
     out = tmp_path_factory.mktemp("small")
-    generate_synthetic(out, n_train=2, n_test=2, seed=3, frames=8, train_frames=8, workers=1, n_val=2)
+    plan = BenchmarkPlan(n_train=2, n_test=2, seed=3, test_frames=8, train_frames=8, n_val=2)
+    generate_synthetic(out, plan, workers=1)
     return out
 
 

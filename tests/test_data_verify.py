@@ -8,11 +8,13 @@ import pytest
 
 from sbmvtrack.cli import main
 from sbmvtrack.data.synthetic import generate_synthetic
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 
 
 @pytest.fixture()
 def synth(tmp_path):
-    generate_synthetic(tmp_path / "s", n_train=1, n_test=2, seed=1, frames=20, train_frames=12, workers=1)
+    plan = BenchmarkPlan(n_train=1, n_test=2, seed=1, test_frames=20, train_frames=12)
+    generate_synthetic(tmp_path / "s", plan, workers=1)
     return tmp_path / "s"
 
 

@@ -13,6 +13,7 @@ from sbmvtrack.cli import main
 from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.synthetic import generate_synthetic
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.evaluation.results import read_boxes, read_json
 from sbmvtrack.models import build_model
 
@@ -21,7 +22,7 @@ TINY = "configs/sbmvtrack_tiny.yaml"
 
 def test_test_then_eval_on_synthetic(tmp_path, capsys):
     torch.set_num_threads(1)
-    generate_synthetic(tmp_path / "synth", n_train=0, n_test=4, seed=2, frames=8, workers=1)
+    generate_synthetic(tmp_path / "synth", BenchmarkPlan(n_train=0, n_test=4, seed=2, test_frames=8), workers=1)
     root = tmp_path / "synth" / "test"
     dataset = build_dataset("synthetic", root)
     # OPE needs a visible target in the first frame

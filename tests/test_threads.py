@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from sbmvtrack import runtime
-from sbmvtrack.data.loader import build_train_loader
+from sbmvtrack.data.loader import LoaderSettings, build_train_loader
 from sbmvtrack.evaluation.runner import worker_pool
 
 REPO = Path(__file__).resolve().parents[1]
@@ -170,7 +170,7 @@ def test_dataloader_workers_run_one_thread_and_the_main_process_makes_room():
     torch.set_num_threads(cores)
     cv2.setNumThreads(cores)  # what a forked worker would inherit without its init hook
     try:
-        loader = build_train_loader(_ThreadProbe(), batch_size=2, num_workers=2, seed=0)
+        loader = build_train_loader(_ThreadProbe(), LoaderSettings(batch_size=2, num_workers=2, seed=0))
         assert torch.get_num_threads() == max(1, cores - 2)  # workers + main <= cores
         assert cv2.getNumThreads() == 1  # what forked workers inherit (they must not reconfigure it)
         batches = list(loader)

@@ -29,6 +29,7 @@ import torch
 from sbmvtrack import checkpoint as ckpt
 from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.synthetic import generate_synthetic
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.training.logger import LOG_KEYS, LOG_NAME, read_log
 from sbmvtrack.training.trainer import train
 
@@ -41,7 +42,7 @@ LR_HEAD, LR_BACKBONE = 2.0e-3, 2.0e-4  # different, so the log shows which group
 @pytest.fixture(scope="module")
 def synthetic(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("synthetic")
-    generate_synthetic(out, n_train=2, n_test=0, seed=0, train_frames=12, workers=1)
+    generate_synthetic(out, BenchmarkPlan(n_train=2, n_test=0, seed=0, train_frames=12), workers=1)
     return out / "train"
 
 

@@ -20,6 +20,7 @@ from torch import nn
 from sbmvtrack import checkpoint as ckpt
 from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.synthetic import generate_synthetic
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.training.components import Components
 from sbmvtrack.training.distributed import DistInfo
 from sbmvtrack.training.logger import LOG_NAME, VAL_LOG_NAME, StepMeter, read_log
@@ -39,7 +40,7 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 def two_ranks(tmp_path_factory) -> dict:
     """One torchrun of tests/_scale_worker.py (2 CPU processes, ~30 s of CPU time) for the four tests below."""
     root = tmp_path_factory.mktemp("scale")
-    generate_synthetic(root / "synthetic", n_train=3, n_test=0, seed=0, train_frames=20, workers=1)
+    generate_synthetic(root / "synthetic", BenchmarkPlan(n_train=3, n_test=0, seed=0, train_frames=20), workers=1)
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(WORKER),
            str(root / "out"), str(root / "synthetic" / "train")]
     (root / "out").mkdir()
@@ -227,10 +228,10 @@ def test_validation_pass_logs_its_losses_each_epoch_and_leaves_training_unchange
 
     def with_val(cfg, paths_file, info, batch_per_rank):
         comps = factory("real")(cfg, paths_file, info, batch_per_rank)
-        from sbmvtrack.data.loader import build_train_loader
+        from sbmvtrack.data.loader import LoaderSettings, build_train_loader
 
         val = RandomPairs(4, cfg.model.template_size, cfg.model.search_size, seed=7)
-        comps.val_loader = build_train_loader(val, batch_per_rank, 0, 1, info.rank, info.world_size)
+        comps.val_loader = build_train_loader(val, LoaderSettings(batch_per_rank, 0, 1, info.rank, info.world_size))
         return comps
 
     _, plain = first_loss(tiny(*base), tmp_path, "plain", factory("real"))
@@ -246,7 +247,7 @@ def test_validation_pass_logs_its_losses_each_epoch_and_leaves_training_unchange
 
 def test_validation_from_the_config_builds_its_own_pairs(tmp_path):
     root = tmp_path / "synthetic"
-    generate_synthetic(root, n_train=2, n_test=0, seed=0, train_frames=12, workers=1)
+    generate_synthetic(root, BenchmarkPlan(n_train=2, n_test=0, seed=0, train_frames=12), workers=1)
     spec = f"[{{name: got10k, root: '{root / 'train'}', split: train}}]"
     cfg = tiny(f"data.datasets={spec}", f"data.val_datasets={spec}", "data.val_pairs=4", "train.batch_size=2",
                "data.pairs_per_epoch=4", "train.epochs=1", "loss.mvtm.mode='off'")

@@ -9,7 +9,15 @@ from pathlib import Path
 from sbmvtrack.data.datasets import BENCHMARK_NAMES, build_dataset
 from sbmvtrack.data.datasets.base import AnnotationError, DatasetLayoutError
 from sbmvtrack.data.photo import PHOTO
-from sbmvtrack.data.synthetic.writer import DEFAULT_TEST, DEFAULT_TRAIN, SYNTHETIC, Generator, generate_synthetic
+from sbmvtrack.data.synthetic.writer import (
+    DEFAULT_TEST,
+    DEFAULT_TEST_FRAMES,
+    DEFAULT_TRAIN,
+    SYNTHETIC,
+    BenchmarkPlan,
+    Generator,
+    generate_synthetic,
+)
 from sbmvtrack.data.verify import format_report, verify_dataset
 from sbmvtrack.preflight import check_output_dir
 
@@ -61,7 +69,8 @@ def _generate(opts: GenerateOptions, kind: Generator) -> int:
     n_train = DEFAULT_TRAIN if opts.train is None else opts.train
     n_test = DEFAULT_TEST if opts.test is None else opts.test
     check_output_dir(opts.out, "OUT")
-    manifest = generate_synthetic(opts.out, n_train, n_test, opts.seed, opts.frames, kind=kind)
+    plan = BenchmarkPlan(n_train, n_test, opts.seed, opts.frames or DEFAULT_TEST_FRAMES)
+    manifest = generate_synthetic(opts.out, plan, kind)
     print(f"wrote {n_train} training sequences ({manifest['train']['frames']} frames, GOT-10k layout) to "
           f"{opts.out / 'train'} and {n_test} test sequences ({manifest['test']['frames']} frames, "
           f"UAV123 layout, dataset 'synthetic') to {opts.out / 'test'} in {manifest['seconds']} s")

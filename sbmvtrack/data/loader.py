@@ -22,6 +22,7 @@ import logging
 import random
 from collections import OrderedDict
 from collections.abc import Iterator
+from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
@@ -187,33 +188,36 @@ def _worker_init(seed: int, rank: int, worker_id: int) -> None:
     torch.manual_seed(worker_seed)
 
 
-def build_train_loader(
-    dataset: TrackingPairDataset,
-    batch_size: int,
-    num_workers: int,
-    seed: int,
-    rank: int = 0,
-    world_size: int = 1,
-    *,
-    num_items: int | None = None,
-    persistent_workers: bool = True,
-    pin_memory: bool = False,
-    prefetch_factor: int = 4,
-) -> DataLoader:
-    """DataLoader over ``dataset`` with a *per-process* ``batch_size``.
+@dataclass(frozen=True)
+class LoaderSettings:
+    """How the training pairs are batched and fed: per process, per rank."""
 
-    The :class:`EpochSampler` gives this rank ``num_items`` keys per epoch (default: its share of
-    ``len(dataset)``); call ``loader.sampler.set_epoch(e, skip)`` before each epoch. Workers are
-    persistent unless asked otherwise (``num_workers > 0``); ``pin_memory`` (for CUDA) lets the copy
-    to the GPU run asynchronously; each worker prepares ``prefetch_factor`` batches ahead.
+    batch_size: int  # per process
+    num_workers: int = 0
+    seed: int = 0
+    rank: int = 0
+    world_size: int = 1
+    num_items: int | None = None  # keys per epoch on this rank (default: its share of the dataset)
+    persistent_workers: bool = True  # with num_workers > 0
+    pin_memory: bool = False  # for CUDA: the copy to the GPU runs asynchronously
+    prefetch_factor: int = 4  # batches each worker prepares ahead
+
+
+def build_train_loader(dataset: TrackingPairDataset, settings: LoaderSettings) -> DataLoader:
+    """DataLoader over ``dataset`` with a *per-process* batch.
+
+    The :class:`EpochSampler` gives this rank ``settings.num_items`` keys per epoch; call
+    ``loader.sampler.set_epoch(e, skip)`` before each epoch.
     """
-    sampler = EpochSampler(len(dataset), rank, world_size, num_items)
+    batch_size, num_workers, seed, rank = settings.batch_size, settings.num_workers, settings.seed, settings.rank
+    sampler = EpochSampler(len(dataset), rank, settings.world_size, settings.num_items)
     generator = torch.Generator()
     generator.manual_seed(seed + rank)
     if num_workers > 0:  # the main process leaves a core to each worker; workers inherit 1 OpenCV thread
         share_cores_with_workers(num_workers)
         single_thread_opencv()
-    extra = {"prefetch_factor": prefetch_factor, "persistent_workers": persistent_workers} if num_workers > 0 else {}
+    extra = ({"prefetch_factor": settings.prefetch_factor, "persistent_workers": settings.persistent_workers}
+             if num_workers > 0 else {})
     return DataLoader(
         dataset,
         batch_size=batch_size,
@@ -222,6 +226,6 @@ def build_train_loader(
         worker_init_fn=partial(_worker_init, seed, rank),
         generator=generator,
         drop_last=True,
-        pin_memory=pin_memory,
+        pin_memory=settings.pin_memory,
         **extra,
     )

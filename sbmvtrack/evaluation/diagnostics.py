@@ -66,7 +66,7 @@ def _cxcywh_to_xywh(b: np.ndarray) -> np.ndarray:
 def bias_on_training_pairs(model: nn.Module, cfg: Config, pairs: int = 64, seed: int = 1234,
                            batch: int = 16) -> SizeBias:
     """Size bias on ``pairs`` samples of the config's training sampler (network in eval mode)."""
-    from sbmvtrack.data import build_train_dataset
+    from sbmvtrack.data.loader import build_train_dataset
 
     dataset = build_train_dataset(cfg.data, cfg.model, seed)
     pairs = min(pairs, len(dataset))

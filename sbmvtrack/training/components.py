@@ -7,6 +7,7 @@ network and data set; :func:`build_components` is the real pipeline of the confi
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -40,7 +41,7 @@ ComponentsFactory = Callable[[Config, "str | None", DistInfo, int], Components]
 
 def build_components(cfg: Config, paths_file: str | None, info: DistInfo, batch_per_rank: int) -> Components:
     """The real network, objective and data pipeline of the config."""
-    from sbmvtrack.data import build_train_dataset, build_train_loader
+    from sbmvtrack.data.loader import LoaderSettings, build_train_dataset, build_train_loader
     from sbmvtrack.losses.objective import build_objective
     from sbmvtrack.models import build_model, firing_init
 
@@ -55,16 +56,16 @@ def build_components(cfg: Config, paths_file: str | None, info: DistInfo, batch_
     plan = scale.plan_batches(cfg.train, d.pairs_per_epoch, world)
     # Exactly the pairs the epoch's optimizer steps use, so the workers prepare no batch that is dropped.
     per_rank = plan.iters_per_epoch * plan.accum_steps * batch_per_rank
-    loader = build_train_loader(dataset, batch_per_rank, d.num_workers, cfg.train.seed, info.rank, world,
-                                num_items=per_rank, persistent_workers=d.persistent_workers, pin_memory=pin,
-                                prefetch_factor=d.prefetch_factor)
+    feed = LoaderSettings(batch_per_rank, d.num_workers, cfg.train.seed, info.rank, world, num_items=per_rank,
+                          persistent_workers=d.persistent_workers, pin_memory=pin, prefetch_factor=d.prefetch_factor)
+    loader = build_train_loader(dataset, feed)
     val_loader = None
     if d.val_datasets:
         val_cfg = derive(d, {"datasets": d.val_datasets, "pairs_per_epoch": d.val_pairs}, "data")
         val_set = build_train_dataset(val_cfg, cfg.model, cfg.train.seed + 1, paths_file)
         # Validation runs once per epoch: its workers are started for the pass and not kept.
-        val_loader = build_train_loader(val_set, batch_per_rank, d.num_workers, cfg.train.seed + 1, info.rank, world,
-                                        persistent_workers=False, pin_memory=pin, prefetch_factor=d.prefetch_factor)
+        val_feed = dataclasses.replace(feed, seed=cfg.train.seed + 1, num_items=None, persistent_workers=False)
+        val_loader = build_train_loader(val_set, val_feed)
     return Components(model, objective, dataset, loader, val_loader)
 
 

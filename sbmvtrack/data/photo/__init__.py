@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from sbmvtrack.data.synthetic.writer import Generator, generate_synthetic
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan, Generator, generate_synthetic
 
 from .sequence import render_photo_sequence
 from .sources import PHOTOS, SPLIT_SOURCES, PhotoSourceError, load_photo, split_photos
@@ -23,11 +23,9 @@ from .sources import PHOTOS, SPLIT_SOURCES, PhotoSourceError, load_photo, split_
 PHOTO = Generator("sbmvtrack.data.photo", render_photo_sequence, "photo")
 
 
-def generate_photo_benchmark(out: Path, n_train: int, n_test: int, seed: int = 0, frames: int | None = None,
-                             train_frames: int = 100, workers: int | None = None, n_val: int = 0) -> dict:
+def generate_photo_benchmark(out: Path, plan: BenchmarkPlan, workers: int | None = None) -> dict:
     """Write the photo benchmark under ``out``; return its manifest (see the synthetic writer)."""
-    return generate_synthetic(out, n_train, n_test, seed=seed, frames=frames, train_frames=train_frames,
-                              workers=workers, n_val=n_val, kind=PHOTO)
+    return generate_synthetic(out, plan, PHOTO, workers)
 
 
 __all__ = ["PHOTO", "PHOTOS", "SPLIT_SOURCES", "PhotoSourceError", "generate_photo_benchmark",

@@ -134,19 +134,30 @@ def _prepare_out(out: Path) -> None:
         shutil.rmtree(p)
 
 
-def generate_synthetic(out: Path, n_train: int = DEFAULT_TRAIN, n_test: int = DEFAULT_TEST, seed: int = 0,
-                       frames: int | None = None, train_frames: int = TRAIN_FRAMES,
-                       workers: int | None = None, n_val: int = 0, kind: Generator = SYNTHETIC) -> dict:
-    """Write the synthetic benchmark under ``out`` (layout in the module docstring); return its manifest.
+@dataclass(frozen=True)
+class BenchmarkPlan:
+    """How many sequences of how many frames each split gets, and the seed they are drawn from."""
 
-    ``frames`` is the length of each test sequence (default 250); training sequences have
-    ``train_frames`` frames. ``n_val`` validation sequences (``OUT/val``, UAV123 layout) are drawn with
-    the test split's settings from a random stream of their own, for choosing tracker settings.
-    ``workers`` processes render sequences in parallel (default: up to 2). ``kind`` is the generator
-    (this package's by default; :mod:`sbmvtrack.data.photo` writes the same layouts from real photos).
+    n_train: int = DEFAULT_TRAIN
+    n_test: int = DEFAULT_TEST
+    seed: int = 0
+    test_frames: int = DEFAULT_TEST_FRAMES  # also the length of a validation sequence
+    train_frames: int = TRAIN_FRAMES
+    n_val: int = 0
+
+
+def generate_synthetic(out: Path, plan: BenchmarkPlan, kind: Generator = SYNTHETIC,
+                       workers: int | None = None) -> dict:
+    """Write ``kind``'s benchmark under ``out`` (layout in the module docstring); return its manifest.
+
+    ``plan.n_val`` validation sequences (``OUT/val``, UAV123 layout) are drawn with the test split's
+    settings from a random stream of their own, for choosing tracker settings. ``workers`` processes
+    render sequences in parallel (default: up to 2). ``kind`` is the generator (this package's by
+    default; :mod:`sbmvtrack.data.photo` writes the same layouts from real photos).
     """
     out = Path(out)
-    test_frames = frames or DEFAULT_TEST_FRAMES
+    n_train, n_test, n_val, seed = plan.n_train, plan.n_test, plan.n_val, plan.seed
+    test_frames, train_frames = plan.test_frames, plan.train_frames
     if min(n_train, n_test, n_val) < 0 or test_frames < 2 or train_frames < 2:
         raise ValueError("need n_train, n_val, n_test >= 0 and at least 2 frames per sequence")
     _prepare_out(out)
