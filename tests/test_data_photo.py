@@ -4,7 +4,10 @@ are those of their surroundings; and the demo's two test splits pinned by a stor
 from __future__ import annotations
 
 import hashlib
+import json
+import sys
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -17,12 +20,14 @@ from sbmvtrack.data.synthetic.sequence import SequenceTask, render_sequence
 from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.demo import FULL
 
-# sha256 of every frame's pixels, box and attribute of the demo's test splits (sbmvtrack.demo.FULL, seed 0).
-# A change to a test split must fail here until these are updated on purpose (and said so in the change).
-TEST_SPLIT_SHA256 = {
-    "photo": "41d3b3ed84db7efbf9f10f3b90d942f7df7e180c33ffe708dda7f4c4ddc8fc34",
-    "synthetic": "c1f84069ee618f2a126d75bfc088b12ebb748856659d99bf2e6c1b4b2fe3d1db",
-}
+# The demo's test splits (sbmvtrack.demo.FULL, seed 0), pinned: per sequence the sha256 of its ground truth
+# (boxes to 1e-3 px, UAV123 attributes), which must match exactly, and the mean of each colour channel of
+# every frame, which must match within FRAME_MEAN_TOLERANCE grey levels. Pixels are not hashed: with the
+# same pinned packages, the photo split's bytes differed between an AVX2 and an AVX-512 host (last-bit
+# floating-point differences); a real change to a split (seed, photo, generator setting) moves the means
+# by whole grey levels. Regenerate on purpose with `python tests/test_data_photo.py --pin`, and say so.
+PINNED_SPLITS = Path(__file__).resolve().parent / "fixtures" / "demo_test_splits.json"
+FRAME_MEAN_TOLERANCE = 0.05
 SATURATION_TOLERANCE = 0.10  # |mean over sequences of (target - background)| on the 0..1 saturation scale
 HUE_SPREAD_TOLERANCE = 0.10  # the same for the hue spread (1 - resultant length of the hue angles)
 
@@ -132,25 +137,54 @@ def test_a_missing_photo_package_names_it(monkeypatch):
         sources.photo_path(PHOTOS[0])
 
 
-def _split_digest(job: tuple[str, int]) -> str:
+def _sequence_fingerprint(job: tuple[str, int]) -> dict:
     benchmark, index = job
     render = photo_sequence.render_photo_sequence if benchmark == "photo" else render_sequence
     frames = FULL.split(benchmark).test_frames
-    h = hashlib.sha256()
+    means: list[np.ndarray] = []
     task = SequenceTask("test", index, 0, frames, [str(t) for t in range(frames)])
-    result = render(task, lambda path, frame: h.update(frame.tobytes()))
-    h.update(np.nan_to_num(result["truth"].box, nan=-1.0).tobytes())
-    h.update(repr(sorted(result["attributes"].items())).encode())
-    return h.hexdigest()
+    result = render(task, lambda path, frame: means.append(frame.reshape(-1, frame.shape[-1]).mean(axis=0)))
+    truth = np.round(np.nan_to_num(result["truth"].box, nan=-1.0), 3)
+    digest = hashlib.sha256(truth.tobytes() + repr(sorted(result["attributes"].items())).encode()).hexdigest()
+    return {"truth_sha256": digest, "frame_means": np.round(np.asarray(means), 3).tolist()}
 
 
-def split_digest(benchmark: str) -> str:
+def split_fingerprints(benchmark: str) -> list[dict]:
     jobs = [(benchmark, i) for i in range(FULL.split(benchmark).n_test)]
     with ProcessPoolExecutor(max_workers=2) as pool:
-        parts = list(pool.map(_split_digest, jobs))
-    return hashlib.sha256("".join(parts).encode()).hexdigest()
+        return list(pool.map(_sequence_fingerprint, jobs))
+
+
+def pinned_difference(found: list[dict], pinned: list[dict]) -> str | None:
+    """Why ``found`` is not the pinned split, or None."""
+    if len(found) != len(pinned):
+        return f"{len(found)} sequences, pinned {len(pinned)}"
+    for i, (got, want) in enumerate(zip(found, pinned, strict=True)):
+        if got["truth_sha256"] != want["truth_sha256"]:
+            return f"sequence {i}: ground truth differs"
+        gap = np.abs(np.asarray(got["frame_means"]) - np.asarray(want["frame_means"])).max()
+        if not gap <= FRAME_MEAN_TOLERANCE:
+            return f"sequence {i}: frame means differ by up to {gap:.3f} grey levels"
+    return None
 
 
 @pytest.mark.parametrize("benchmark", ["photo", "synthetic"])
 def test_the_demo_test_splits_are_pinned(benchmark):
-    assert split_digest(benchmark) == TEST_SPLIT_SHA256[benchmark]
+    pinned = json.loads(PINNED_SPLITS.read_text())[benchmark]
+    assert pinned_difference(split_fingerprints(benchmark), pinned) is None
+
+
+def test_the_pin_sees_a_changed_sequence():
+    pinned = json.loads(PINNED_SPLITS.read_text())["photo"]
+    shifted = [dict(s, frame_means=(np.asarray(s["frame_means"]) + 0.5).tolist()) for s in pinned]
+    assert "frame means differ by up to 0.500" in pinned_difference(shifted, pinned)
+    reordered = [pinned[1], pinned[0], *pinned[2:]]
+    assert pinned_difference(reordered, pinned) == "sequence 0: ground truth differs"
+    other = _sequence_fingerprint(("photo", FULL.split("photo").n_test))  # the next sequence of the stream
+    assert pinned_difference([other], pinned[:1]) == "sequence 0: ground truth differs"
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["--pin"]:
+    PINNED_SPLITS.parent.mkdir(exist_ok=True)
+    PINNED_SPLITS.write_text(json.dumps({b: split_fingerprints(b) for b in ("photo", "synthetic")}) + "\n")
+    print(f"wrote {PINNED_SPLITS}")
