@@ -8,7 +8,7 @@ runs) and of the whole clean step without the optimizer. Settings are timed in i
 that drift on a shared machine hits every setting alike; the minimum and the median over rounds are
 reported (on a loaded machine the minimum is the more stable one).
 
-Targets (issue 3): the EWSB recorder adds <= 10 % (``ewsb_overhead``), and MVTM costs <= 1.2x one extra
+Targets: the EWSB recorder adds <= 10 % (``ewsb_overhead``), and MVTM costs <= 1.2x one extra
 forward + backward (``mvtm_vs_extra_fb_backbone``; ``mvtm_vs_extra_fb_full`` uses the full network).
 
     python benchmarks/bench_objective.py [--config configs/sbmvtrack_tiny.yaml] [--batch 16] [--rounds 10]

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU check of issue 12, sized for one 8-minute device call (each part has its own time cap, ~7.5 min
+# The GPU check (multi-GPU training, compile, AMP), sized for one 8-minute device call (each part has its own time cap, ~7.5 min
 # in all at worst). Run from the repository root on a CUDA machine:
 #
 #     bash benchmarks/gpu_check.sh [OUT_DIR]

@@ -1,4 +1,4 @@
-"""Every bad input gets a clear message (issue 14): each case of the hostile-user sweep, in-process
+"""Every bad input gets a clear message: each case of the hostile-user sweep, in-process
 through ``sbmvtrack.cli.main``. A clear answer is: the expected exit status, exactly one ``error:``
 line naming the file, key or path, no Python traceback, and no lost or partial file.
 

@@ -105,7 +105,7 @@ def test_boolean_keys_stay_booleans():
 # SBMVTrack-S through `base:`, and configs stored before the crop factors moved to model.*
 # ----------------------------------------------------------------------------------------------
 
-# to_dict(load_config("configs/sbmvtrack_s.yaml")) before issue 15, when the file repeated all of
+# to_dict(load_config("configs/sbmvtrack_s.yaml")) from before `base:` inheritance, when the file repeated all of
 # sbmvtrack.yaml and the crop factors were kept on both data and tracker (the layout of the configs
 # stored in checkpoints and run_info.json files of that time).
 S_CONFIG_BEFORE = {

@@ -1,5 +1,5 @@
 """Every bad config value fails when the config is loaded, naming the key and where it came from: the
-file it is in, or the ``--set`` that gave it (issue 15's examples first)."""
+file it is in, or the ``--set`` that gave it."""
 
 from __future__ import annotations
 

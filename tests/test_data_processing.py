@@ -183,7 +183,7 @@ def test_sample_is_a_function_of_the_generator_state():
 
 
 def test_both_normalisations_give_the_bytes_they_gave_before_they_shared_one_function():
-    # sha256 of the float32 outputs, taken from the two separate implementations before issue 15: the
+    # sha256 of the float32 outputs, taken from the two separate implementations before they were merged: the
     # tracker's input and the training crops, hence every trained weight, must not move by one ulp.
     image = (np.arange(5 * 7 * 3, dtype=np.uint32).reshape(5, 7, 3) * 37 % 256).astype(np.uint8)
     outputs = {
