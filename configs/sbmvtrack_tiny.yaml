@@ -14,7 +14,7 @@
 #   the predicted peak, which early in training sits on wrong cells and inflates the size;
 # - data.view_flip_prob 0: templates and search are flipped together only;
 # - MVTM off: at this budget its loss collapses to ~0 within ~50 steps and it costs 1.7x per step, so the
-#   same minutes buy more tracking steps (issue 16 studies EWSB and MVTM at CPU scale). EWSB stays on.
+#   same minutes buy more tracking steps (`sbmvtrack study` measures EWSB and MVTM at CPU scale). EWSB stays on.
 # Data: `sbmvtrack data synth data/synthetic` writes data/synthetic/train (GOT-10k layout, read as
 # dataset `synthetic_train` with root data/synthetic) and data/synthetic/test (UAV123 layout, dataset
 # `synthetic`); the demo also writes a val split.
