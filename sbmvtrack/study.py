@@ -469,9 +469,21 @@ def study_data(output: Path, settings) -> tuple[Path, CacheCheck]:
     return synthetic_data(output / "data", settings.synthetic)
 
 
-def run_study(folder: Path, output: Path, seeds: int, jobs: int = 1, only: list[str] | None = None,
-              data: Path | None = None, smoke: bool = False) -> dict:
+@dataclass(frozen=True)
+class StudySettings:
+    """How much of a study plan runs, and how."""
 
+    seeds: int = 2  # training seeds per variant (0 .. N-1; a variant may ask for more)
+    jobs: int = 1  # (variant, seed) runs in parallel, 1 thread each
+    only: tuple[str, ...] | None = None  # these variant keys (default: all)
+    data: Path | None = None  # an existing synthetic benchmark folder (default: generate one)
+    smoke: bool = False  # a seconds-long run at a tiny setting (tests)
+
+
+def run_study(folder: Path, output: Path, run: StudySettings) -> dict:
+    """The plan in ``folder`` trained, tested and tabulated into ``output``; every finished output of an
+    unchanged identity is reused."""
+    seeds, jobs, only, data, smoke = run.seeds, run.jobs, run.only, run.data, run.smoke
     plan = read_plan(folder)
     keys = list(plan.variants) if not only else only
     unknown = [k for k in keys if k not in plan.variants]

@@ -10,6 +10,7 @@ import pytest
 
 from sbmvtrack.study import (
     StudyError,
+    StudySettings,
     aggregate,
     format_tables,
     mean_sd,
@@ -48,7 +49,7 @@ def study(tmp_path_factory):
     root = tmp_path_factory.mktemp("study")
     plan = _small_plan(root / "plan")
     out = root / "out"
-    blob = run_study(plan, out, seeds=1, smoke=True)
+    blob = run_study(plan, out, StudySettings(seeds=1, smoke=True))
     return plan, out, blob
 
 
@@ -107,7 +108,7 @@ def test_study_resumes_without_retraining(study):
     assert set(_statuses(blob).values()) == {"new"}
     before = _mtimes(out)
     assert len(before) == 2 * 3
-    again = run_study(plan, out, seeds=1, smoke=True)
+    again = run_study(plan, out, StudySettings(seeds=1, smoke=True))
     assert _mtimes(out) == before and again["variants"] == blob["variants"]
     assert set(_statuses(again).values()) == {"reused"} and len(_statuses(again)) == 2 + 3 * 3
     # a run interrupted after training (no result yet) is tested again, not retrained
@@ -117,7 +118,7 @@ def test_study_resumes_without_retraining(study):
     shutil.rmtree(run / "results")
     model = run / "train" / "model_final.pt"
     trained = model.stat().st_mtime_ns
-    third = run_study(plan, out, seeds=1, smoke=True)
+    third = run_study(plan, out, StudySettings(seeds=1, smoke=True))
     assert model.stat().st_mtime_ns == trained
     assert json.loads((run / "result.json").read_text()) == first
     assert third["reuse"]["runs"]["ewsb/seed0"] == {"training": "reused", "results": "new", "result": "new"}
@@ -144,7 +145,7 @@ def _changed(blob: dict, changed: dict[str, str]) -> None:
 def test_a_changed_tracker_setting_retests_without_retraining(copied, tmp_path, capsys):
     out, data = copied
     before = _mtimes(out)
-    blob = run_study(_small_plan(tmp_path / "plan", rate=0.25), out, seeds=1, smoke=True, data=data)
+    blob = run_study(_small_plan(tmp_path / "plan", rate=0.25), out, StudySettings(seeds=1, smoke=True, data=data))
     runs = ("baseline/seed0", "baseline/seed1", "ewsb/seed0")
     rate = "config.tracker.size_update_rate"
     _changed(blob, {f"runs/{r}/{step}": rate for r in runs for step in ("results", "result")})
@@ -156,7 +157,7 @@ def test_a_changed_tracker_setting_retests_without_retraining(copied, tmp_path, 
 
 def test_a_changed_gradient_fraction_recalibrates_and_retrains_only_the_scaled_rows(copied, tmp_path, capsys):
     out, data = copied
-    blob = run_study(_small_plan(tmp_path / "plan", fraction=0.2), out, seeds=1, smoke=True, data=data)
+    blob = run_study(_small_plan(tmp_path / "plan", fraction=0.2), out, StudySettings(seeds=1, smoke=True, data=data))
     weight = "config.loss.ewsb.weight"
     _changed(blob, {"ewsb_lambda": "fraction", "runs/ewsb/seed0/training": weight,
                     "runs/ewsb/seed0/results": weight, "runs/ewsb/seed0/result": weight})
@@ -171,8 +172,8 @@ def test_a_changed_recipe_retrains(copied, tmp_path):
     text = RECIPE.read_text()
     assert "  lr_head: 2.0e-3\n" in text
     recipe.write_text(text.replace("  lr_head: 2.0e-3\n", "  lr_head: 1.0e-3\n"))
-    blob = run_study(_small_plan(tmp_path / "plan", recipe=recipe), out, seeds=1, smoke=True, data=data,
-                     only=["baseline"])
+    run = StudySettings(seeds=1, smoke=True, data=data, only=("baseline",))
+    blob = run_study(_small_plan(tmp_path / "plan", recipe=recipe), out, run)
     lr = "config.train.lr_head"
     _changed(blob, {f"runs/baseline/seed{k}/{step}": lr for k in (0, 1) for step in ("training", "results", "result")})
 

@@ -6,6 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from sbmvtrack.study import StudySettings, run_study
+
 
 @dataclass(frozen=True)
 class StudyOptions:
@@ -20,8 +22,6 @@ class StudyOptions:
 
 
 def study(opts: StudyOptions) -> int:
-    from sbmvtrack.study import run_study  # torch
-
-    only = [k for k in opts.only.split(",") if k] if opts.only else None
-    run_study(opts.config_dir, opts.output, opts.seeds, opts.jobs, only, opts.data, opts.smoke)
+    only = tuple(k for k in opts.only.split(",") if k) if opts.only else None
+    run_study(opts.config_dir, opts.output, StudySettings(opts.seeds, opts.jobs, only, opts.data, opts.smoke))
     return 0
