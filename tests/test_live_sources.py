@@ -22,7 +22,7 @@ from sbmvtrack.tracking.api import Tracker
 from sbmvtrack.tracking.backends import build_backend
 from sbmvtrack.tracking.online import OnlineTracker
 from sbmvtrack.tracking.sources import Capture, LiveSource, open_source
-from sbmvtrack.tracking.video import track_source
+from sbmvtrack.tracking.video import LoopIO, frame_energy, track_source
 
 W, H = 160, 120
 INIT = np.array([34.0, 42.0, 20.0, 20.0])
@@ -73,8 +73,8 @@ def _tracker(cfg, model) -> Tracker:
 
 
 def _run(cfg, model, source, frames: int):
-    energy_args = (cfg.energy.e_mac_pj, cfg.energy.e_ac_pj, cfg.model.neuron_levels, cfg.model.timesteps)
-    return track_source(_tracker(cfg, model), source, INIT, layer_table(model), energy_args, max_frames=frames)
+    return track_source(_tracker(cfg, model), source, INIT, frame_energy(layer_table(model), cfg),
+                        LoopIO(max_frames=frames))
 
 
 def test_latest_frame_policy_bounds_latency_and_counts_dropped_frames(world):

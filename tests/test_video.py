@@ -14,7 +14,7 @@ from sbmvtrack.runtime import available_cores
 from sbmvtrack.tracking.api import Tracker
 from sbmvtrack.tracking.online import OnlineTracker
 from sbmvtrack.tracking.sources import open_source
-from sbmvtrack.tracking.video import annotate, track_source
+from sbmvtrack.tracking.video import annotate, frame_energy, track_source
 
 W, H, N = 160, 120, 12
 INIT = np.array([34.0, 42.0, 20.0, 20.0])
@@ -116,7 +116,7 @@ def test_per_frame_energy_comes_from_that_frames_rates(setup):
     table = layer_table(model)
     args = (cfg.energy.e_mac_pj, cfg.energy.e_ac_pj, cfg.model.neuron_levels, cfg.model.timesteps)
     tracker = Tracker(OnlineTracker(model, cfg.tracker, cfg.model))
-    result = track_source(tracker, open_source(frames), INIT, table, args)
+    result = track_source(tracker, open_source(frames), INIT, frame_energy(table, cfg))
     assert result.energy_mj[0] == 0.0 and np.isnan(result.scores[0])  # the init frame has no forward pass
     replay = OnlineTracker(model, cfg.tracker, cfg.model)
     source = [cv2.cvtColor(_frame(i), cv2.COLOR_BGR2RGB) for i in range(N)]

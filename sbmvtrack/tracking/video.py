@@ -13,7 +13,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -26,6 +26,7 @@ from sbmvtrack.fileio import default_file_mode
 from sbmvtrack.tracking.sources import FileSource, Frame, LiveSource, TrackSourceError
 
 if TYPE_CHECKING:  # the API module loads torch; this one is imported before the thread policy is set
+    from sbmvtrack.config.schema import Config
     from sbmvtrack.tracking.api import Tracker
 
 JSONL_SUFFIXES = (".jsonl", ".ndjson")
@@ -251,17 +252,31 @@ def _label(i: int, frame: Frame, score: float, mj: float) -> str:
     return f"#{frame.index}  score {score:.2f}  {mj:.3f} mJ"
 
 
-def track_source(tracker: Tracker, source: FileSource | LiveSource, init_box: np.ndarray, table, energy_args: tuple,
-                 sink: VideoSink | None = None, stream: BoxStream | None = None,
-                 stop: threading.Event | None = None, max_frames: int | None = None) -> TrackResult:
-    """Run ``tracker`` (a :class:`sbmvtrack.tracking.api.Tracker`) over ``source`` until it ends, ``stop``
-    is set or ``max_frames`` frames are done; draws each frame into ``sink`` and writes each frame's record
-    to ``stream`` when given. A frame the source could not decode (image None) keeps the previous box."""
+@dataclass(frozen=True)
+class LoopIO:
+    """What the tracking loop writes to, and when it stops besides the end of the source."""
+
+    sink: VideoSink | None = None  # annotated video
+    stream: BoxStream | None = None  # one record per frame
+    stop: threading.Event | None = None  # set: end after the current frame
+    max_frames: int | None = None
+
+
+def frame_energy(table: list, cfg: Config) -> Callable[[dict], float]:
+    """Firing rates of one forward pass -> its estimated energy (mJ), by the config's energy convention."""
     from sbmvtrack.energy import estimate_energy
 
-    def energy(rates: dict) -> float:
-        return estimate_energy(table, rates, *energy_args).energy_mj
+    args = (cfg.energy.e_mac_pj, cfg.energy.e_ac_pj, cfg.model.neuron_levels, cfg.model.timesteps)
+    return lambda rates: estimate_energy(table, rates, *args).energy_mj
 
+
+def track_source(tracker: Tracker, source: FileSource | LiveSource, init_box: np.ndarray,
+                 energy: Callable[[dict], float], io: LoopIO = LoopIO()) -> TrackResult:
+    """Run ``tracker`` (a :class:`sbmvtrack.tracking.api.Tracker`) over ``source`` until it ends, ``io.stop``
+    is set or ``io.max_frames`` frames are done; draws each frame into ``io.sink`` and writes each frame's
+    record to ``io.stream`` when given. A frame the source could not decode (image None) keeps the previous
+    box. ``energy`` turns a frame's firing rates into mJ (:func:`frame_energy`)."""
+    sink, stream, stop, max_frames = io.sink, io.stream, io.stop, io.max_frames
     run, began = _Run([], [], [], [], []), None
     for i, frame in enumerate(source.read(stop)):
         began = frame.read_time if began is None else began
@@ -336,14 +351,12 @@ def track_to_outputs(tracker: Tracker, source: FileSource | LiveSource, init_box
     a failure keeps the boxes tracked so far (``.partial``) and never leaves a half-written video."""
     from sbmvtrack.accounting import layer_table  # torch
 
-    cfg = tracker.config
-    energy_args = (cfg.energy.e_mac_pj, cfg.energy.e_ac_pj, cfg.model.neuron_levels, cfg.model.timesteps)
+    energy = frame_energy(layer_table(tracker.network), tracker.config)
     sink = VideoSink(outputs.video, outputs.fps or source.fps, size) if outputs.video else None
     stream = BoxStream(outputs.results)
     try:
         with stop_on_signals() as stop:
-            result = track_source(tracker, source, init_box, layer_table(tracker.network), energy_args, sink,
-                                  stream, stop, outputs.max_frames)
+            result = track_source(tracker, source, init_box, energy, LoopIO(sink, stream, stop, outputs.max_frames))
         stream.commit()
         if sink is not None:
             sink.commit()
