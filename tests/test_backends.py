@@ -36,7 +36,8 @@ def _assert_maps_equal_eager(backend, model, cfg):
     inputs = _inputs(cfg)
     with torch.no_grad():
         ref = model(*inputs)
-    got = backend(*inputs)
+    with torch.inference_mode():  # as the tracker calls it (a compiled backend would recompile for grad mode)
+        got = backend(*inputs)
     for key in MAPS:
         assert torch.allclose(got[key], ref[key], atol=1e-5), key
 
@@ -117,8 +118,11 @@ def test_compile_backend_tracks_like_eager(calibrated, clip_and_reference):
     backend = build_backend(model, "compile")
     print(f"compile backend built in {time.perf_counter() - start:.1f} s (setup_s {backend.setup_s:.1f})")
     assert not backend.records_rates and backend.setup_s > 0
+    graphs = torch._dynamo.utils.counters["stats"]["unique_graphs"]
     _assert_maps_equal_eager(backend, model, cfg)
     _assert_boxes_close(_track(backend, cfg, frames, box), reference)
+    # compiled at build for the tracker's shapes and mode: neither the check nor tracking compiles again
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == graphs
 
 
 def test_bf16_refused_without_bf16_hardware(calibrated, monkeypatch):
