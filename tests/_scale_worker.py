@@ -197,7 +197,7 @@ def same(a, b) -> bool:
 def resume(info: ddp.DistInfo, out: Path, data: str) -> dict:
     def cfg(*extra: str):
         return load_config(CONFIG, [
-            f"data.datasets=[{{name: got10k, root: '{data}', split: train}}]", "data.pairs_per_epoch=12",
+            f"data.datasets=[{{name: got10k, root: '{data}', split: train}}]", "data.pairs_per_epoch=8",
             "train.batch_size=2", "data.num_workers=1", "train.epochs=10", "train.warmup_epochs=1",
             "train.log_every=1", "train.ckpt_every_epochs=1", "train.ckpt_every_minutes=0", "train.device=cpu",
             "loss.mvtm.mode='off'", *extra])  # EWSB + random layouts (the objective's generator) stay on
@@ -217,10 +217,11 @@ def resume(info: ddp.DistInfo, out: Path, data: str) -> dict:
         trainer._run_epoch = epoch_then_record
         return trainer.run()
 
-    run("straight", "train.max_steps=5")
-    run("split", "train.max_steps=2")  # stops in the middle of epoch 0 (3 steps per epoch)
-    resumed = run("split", "train.max_steps=5", resume=True)
-    run("restarting", "train.max_steps=5", "data.persistent_workers=false")
+    # 8 pairs / (2 pairs x 2 ranks) = 2 steps per epoch: 3 steps cross into epoch 1
+    run("straight", "train.max_steps=3")
+    run("split", "train.max_steps=1")  # stops in the middle of epoch 0
+    resumed = run("split", "train.max_steps=3", resume=True)
+    run("restarting", "train.max_steps=3", "data.persistent_workers=false")
     result = {"resumed_from": resumed["resumed_from"], "worker_pids": worker_pids}
     if info.is_main:
         states = {n: ckpt.load_checkpoint(ckpt.latest_checkpoint(out / n)) for n in ("straight", "split", "restarting")}

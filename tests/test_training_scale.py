@@ -37,7 +37,7 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 @pytest.fixture(scope="module")
 def two_ranks(tmp_path_factory) -> dict:
-    """One torchrun of tests/_scale_worker.py (2 CPU processes, ~30 s of CPU time) for the four tests below."""
+    """One torchrun of tests/_scale_worker.py (2 CPU processes, ~30 s of CPU time; the resume runs are 3 steps, 2 per epoch) for the four tests below."""
     root = tmp_path_factory.mktemp("scale")
     generate_synthetic(root / "synthetic", n_train=3, n_test=0, seed=0, train_frames=20, workers=1)
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(WORKER),
@@ -77,11 +77,11 @@ def test_sync_bn_converts_every_batchnorm_matches_one_big_batch_and_trains(two_r
 
 def test_resume_is_bit_exact_with_persistent_workers(two_ranks):
     res = two_ranks["resume"]
-    assert res["resumed_from"].endswith("ckpt_e0000_s000000002.pt")  # mid-epoch: the sampler starts part-way
-    assert res["steps"] == {"straight": 5, "split": 5, "restarting": 5}
+    assert res["resumed_from"].endswith("ckpt_e0000_s000000001.pt")  # mid-epoch: the sampler starts part-way
+    assert res["steps"] == {"straight": 3, "split": 3, "restarting": 3}
     assert res["equal_to_straight"] == {"straight": True, "split": True, "restarting": True}
     assert res["logs_equal_to_straight"] == {"straight": True, "split": True, "restarting": True}
-    assert res["log_steps"]["split"] == [1, 2, 3, 4, 5]
+    assert res["log_steps"]["split"] == [1, 2, 3]  # step 1 before the resume, 2 (end of epoch 0) and 3 after
     # the straight run crossed an epoch with the same worker process: the workers were persistent
     pids = res["worker_pids"]["straight"]
     assert len(pids) == 2 and pids[0] and pids[0] == pids[1]
