@@ -37,7 +37,7 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 @pytest.fixture(scope="module")
 def two_ranks(tmp_path_factory) -> dict:
-    """One torchrun of tests/_scale_worker.py (2 CPU processes, ~30 s of CPU time; the resume runs are 3 steps, 2 per epoch) for the four tests below."""
+    """One torchrun of tests/_scale_worker.py (2 CPU processes, ~30 s of CPU time) for the four tests below."""
     root = tmp_path_factory.mktemp("scale")
     generate_synthetic(root / "synthetic", n_train=3, n_test=0, seed=0, train_frames=20, workers=1)
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(WORKER),
