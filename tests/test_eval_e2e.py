@@ -1,5 +1,6 @@
-"""End to end: `sbmvtrack test` (two worker processes, and int boxes) + `sbmvtrack eval` on a tiny
-synthetic benchmark with a tiny checkpoint, compared with an oracle tracker whose scores are known."""
+"""End to end: `sbmvtrack test` (two worker processes, their result names and resume; and int boxes) +
+`sbmvtrack eval` on a tiny synthetic benchmark with a tiny checkpoint, compared with an oracle tracker whose
+scores are known."""
 
 import json
 import shutil
@@ -35,7 +36,16 @@ def test_test_then_eval_on_synthetic(tmp_path, capsys):
     results = tmp_path / "results"
     common = ["--checkpoint", str(ckpt), "--dataset", "synthetic", "--root", str(root), "--threads", "1",
               "--device", "cpu", "--sequences", *names]
-    assert main(["test", TINY, *common, "--output", str(results / "tiny"), "--workers", "2"]) == 0
+    parallel = ["test", TINY, *common, "--output", str(results / "tiny"), "--workers", "2"]
+    assert main(parallel) == 0
+    assert f"{len(names)} sequences tracked, 0 already finished" in capsys.readouterr().out
+    # the workers wrote the plain result names, and a rerun finds every sequence finished and keeps it
+    expected = sorted(f"{n}{suffix}" for n in names for suffix in (".txt", "_rates.json", "_time.txt"))
+    assert sorted(p.name for p in (results / "tiny").iterdir()) == ["run_info.json", *expected]
+    written = {p.name: p.stat().st_mtime_ns for p in (results / "tiny").iterdir()}
+    assert main(parallel) == 0
+    assert f"0 sequences tracked, {len(names)} already finished" in capsys.readouterr().out
+    assert {p.name: p.stat().st_mtime_ns for p in (results / "tiny").iterdir()} == written
     assert main(["test", TINY, *common, "--output", str(results / "tiny_int"), "--int-boxes"]) == 0
     oracle = results / "oracle"
     oracle.mkdir()

@@ -145,8 +145,10 @@ def test_test_writes_pytracking_names_and_eval_and_energy_read_them(tmp_path, ca
     assert run.success_auc == pytest.approx(doc["trackers"]["tiny"]["success_auc"] / 100, abs=1e-4)
 
 
-@pytest.mark.parametrize("style", ["plain", "pytracking"])
-def test_parallel_workers_write_the_asked_for_names_and_resume_finds_them(tmp_path, capsys, style):
+def test_parallel_workers_write_the_asked_for_names_and_resume_finds_them(tmp_path, capsys):
+    # pytracking names: a worker that ignored the asked-for style would write the plain ones and fail here
+    # (plain names from two workers, and their resume: test_eval_e2e.py, which pays for the same pool)
+    style = "pytracking"
     root = tmp_path / "uav10"
     lengths = {"uav6": 37, "uav2": 45}  # the two shortest UAV123@10fps sequences
     for name, n in lengths.items():
