@@ -42,14 +42,17 @@ def profile_command(*extra: str, cpu: int | None = None) -> list[str]:
 
 @pytest.fixture(scope="module")
 def profiles() -> dict[str, tuple[dict, str]]:
-    """Every CLI run of this module, started together (each pays a torch import): name -> (report, stderr)."""
+    """Every CLI run of this module, started together (each pays a torch import): name -> (report, stderr).
+
+    The wait policy does not depend on the thread count or the mask (runtime.apply_policy), so the user's
+    ACTIVE policy and the one-core mask with --threads 4 share one run."""
     cpu = min(os.sched_getaffinity(0))
     runs = {
         "unset": (profile_command(), env_with(OMP_DISPLAY_ENV="VERBOSE")),
-        "user_active": (profile_command(), env_with(OMP_WAIT_POLICY="ACTIVE", OMP_DISPLAY_ENV="VERBOSE")),
+        "user_active_one_core_threads_4": (profile_command("--threads", "4", cpu=cpu),
+                                           env_with(OMP_WAIT_POLICY="ACTIVE", OMP_DISPLAY_ENV="VERBOSE")),
         "user_spin_and_threads": (profile_command(),
                                   env_with(GOMP_SPINCOUNT="1234", OMP_NUM_THREADS="1", OMP_DISPLAY_ENV="VERBOSE")),
-        "one_core_threads_4": (profile_command("--threads", "4", cpu=cpu), env_with()),
     }
     procs = {name: subprocess.Popen(cmd, env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for name, (cmd, env) in runs.items()}
@@ -87,7 +90,7 @@ def test_cli_sets_passive_wait_when_unset(profiles):
 
 @needs_libgomp
 def test_cli_keeps_the_users_wait_policy(profiles):
-    report, stderr = profiles["user_active"]
+    report, stderr = profiles["user_active_one_core_threads_4"]
     assert libgomp_spin_count(stderr) == "30000000000"  # ACTIVE as asked, no GOMP_SPINCOUNT=0 added
     policy = report["hardware"]["thread_policy"]
     assert policy["wait"] == {"OMP_WAIT_POLICY": "ACTIVE"} and policy["wait_from"] == "user"
@@ -126,7 +129,7 @@ def test_detected_openmp_runtime_is_the_one_torch_loaded():
 
 
 def test_threads_never_exceed_a_one_core_affinity_mask(profiles):
-    hw = profiles["one_core_threads_4"][0]["hardware"]
+    hw = profiles["user_active_one_core_threads_4"][0]["hardware"]
     assert hw["threads"] == 1 and hw["thread_policy"]["cores"] == 1, hw
     assert hw["thread_policy"]["threads_measured"] is False
 
