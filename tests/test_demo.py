@@ -153,10 +153,11 @@ def _weights_hash(path):
     return h.hexdigest()
 
 
-def test_demo_training_is_a_function_of_the_seed(tmp_path):
+def test_demo_training_is_a_function_of_the_seed(demo, tmp_path):
     """A fixed step count, not a clock, on the demo's loader path (one worker process): the same seed gives
     bit-identical weights (BN buffers included), another seed others; a changed recipe retrains."""
-    data, _ = make_data(tmp_path / "data", SMOKE)
+    data, checks = make_data(demo[0] / "out" / "data", SMOKE)  # the demo's own data (read only here)
+    assert [c.status for c in checks] == ["reused", "reused"]
     base = training_config(default_config_path(), data, SMOKE)
     hashes = []
     for run, seed in (("a", 42), ("b", 42), ("c", 7)):
