@@ -1,6 +1,7 @@
 """The real trainer on the real tiny network, objective and data pipeline (synthetic data): SIGKILL +
-``--resume`` equivalence and a 2-process ``torchrun`` gloo run as ``sbmvtrack train`` subprocesses;
-the JSONL log keys, off terms and bf16 autocast in this process.
+``--resume`` equivalence (the killed and resumed runs as ``sbmvtrack train`` subprocesses, the straight
+run they must equal in this process) and a 2-process ``torchrun`` gloo run of ``sbmvtrack train``; the
+JSONL log keys, off terms and bf16 autocast in this process.
 
 Bit-exact resume on CPU holds because (1) every random draw of a step comes from state that the
 checkpoint holds (global python / numpy / torch RNGs and the objective's own generator, per rank),
@@ -92,9 +93,17 @@ def assert_same_tensors(a: dict, b: dict, what: str) -> None:
 
 @pytest.fixture(scope="module")
 def straight(synthetic, tmp_path_factory) -> Path:
-    """A run of STEPS steps that nothing stopped (read-only for the tests that share it)."""
+    """A run of STEPS steps that nothing stopped (read-only for the tests that share it). It runs in this
+    process at the subprocesses' one thread (OMP_NUM_THREADS=1): the killed and resumed runs below are
+    `sbmvtrack train` subprocesses, so the comparison still spans two interpreters, one interpreter start
+    fewer."""
     run_dir = tmp_path_factory.mktemp("straight") / "run"
-    sbmvtrack(*train_args(synthetic, run_dir, f"train.max_steps={STEPS}"))
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        train_here(synthetic, run_dir, f"train.max_steps={STEPS}")
+    finally:
+        torch.set_num_threads(before)
     return run_dir
 
 
