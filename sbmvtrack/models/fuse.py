@@ -25,7 +25,7 @@ module path is unchanged.
 
 Exactness: folding changes float rounding at the ulp level, so a pre-activation that lies within a
 few ulps of a rounding boundary (x.5) can round the other way; the tests bound how many do and check
-that they all lie that close to a boundary (see tests/test_fuse.py). Folding BN into a preceding layer
+that they all lie that close to a boundary (see tests/models/test_fuse.py). Folding BN into a preceding layer
 is the standard inference transform (e.g. Jacob et al., CVPR 2018, "batch normalization folding").
 """
 

@@ -20,7 +20,7 @@ fp16 training), and the output goes back in the input's dtype. k / D is exact in
 D = 4, so the cast loses nothing; what fp32 buys is a membrane that does not round off across
 timesteps (T > 1) and a quantizer decision that does not depend on the autocast dtype. For T = 1 a
 bf16 input rounds to the same integer in either dtype: the spikes that still differ between bf16 and
-fp32 evaluation come from the bf16 convolutions before the neuron (tests/test_neuron.py measures
+fp32 evaluation come from the bf16 convolutions before the neuron (tests/models/test_neuron.py measures
 the flip rate).
 """
 

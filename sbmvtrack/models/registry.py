@@ -6,7 +6,7 @@ needs ``strict=False`` (the return then carries the :class:`~sbmvtrack.models.we
 ``model.load_report``). Two kinds of entries:
 
 - *trackers* (``sbmvtrack``, ``sbmvtrack_s``, ``sbmvtrack_tiny``): a :class:`ModelConfig` factory, equal to
-  the ``model:`` section of ``configs/<name>.yaml`` (tests/test_registry.py keeps the two from drifting),
+  the ``model:`` section of ``configs/<name>.yaml`` (tests/models/test_registry.py keeps the two from drifting),
   built by :func:`build_model`; ``pretrained`` is a tracker checkpoint (training or inference format, the
   network's state under ``model``, see sbmvtrack/checkpoint.py);
 - *backbones* (``espikeformer_10m``, ``espikeformer_5m``): the E-SpikeFormer feature extractor;
@@ -117,7 +117,7 @@ def read_tracker_state(path: str | os.PathLike) -> dict[str, torch.Tensor]:
 register_model(espikeformer_10m)
 register_model(espikeformer_5m)
 
-# The trackers. Each equals the model section of configs/<name>.yaml (tests/test_registry.py checks it).
+# The trackers. Each equals the model section of configs/<name>.yaml (tests/models/test_registry.py checks it).
 
 
 @register_config("sbmvtrack", backbone="espikeformer_10m")

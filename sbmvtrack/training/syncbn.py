@@ -5,7 +5,7 @@ device the BatchNorm layers become :class:`AllReduceBatchNorm`: per channel, the
 squares and the count of the local batch are summed over all processes with one (differentiable)
 all-reduce, in float64 so that ``E[x^2] - E[x]^2`` does not cancel. Its backward all-reduces the
 gradients of those sums, so the gradient equals that of one process holding the whole global batch
-(tests/test_training_scale.py checks it on 2 CPU processes under gloo). Running statistics are updated
+(tests/training/test_scale.py checks it on 2 CPU processes under gloo). Running statistics are updated
 from the global statistics and so stay equal on every rank.
 
 Both make one collective per BatchNorm call; the caller must make every rank run the same sub-batches

@@ -14,7 +14,7 @@ from sbmvtrack.models import build_model
 from sbmvtrack.training.optim import build_optimizer, build_param_groups
 from sbmvtrack.training.schedule import WarmupStepSchedule, lr_factor, step_factor
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 @pytest.mark.parametrize(("epoch", "head", "backbone"), [

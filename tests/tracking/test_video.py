@@ -154,7 +154,7 @@ def test_unreadable_source_is_a_clear_error(setup, tmp_path, capsys, kind):
         source, expect = tmp_path / "empty", "no .jpg/.jpeg/.png/.bmp frames"
         source.mkdir()
     else:
-        source = tmp_path / "broken"  # a broken later frame is a warning (tests/test_bad_input.py)
+        source = tmp_path / "broken"  # a broken later frame is a warning (tests/commands/test_bad_input.py)
         source.mkdir()
         (source / "1.png").write_bytes(b"not a png")
         cv2.imwrite(str(source / "2.png"), _frame(1))

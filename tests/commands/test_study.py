@@ -20,7 +20,7 @@ from sbmvtrack.study import (
 )
 from sbmvtrack.training.logger import LOG_NAME, read_log
 
-ABLATIONS = Path(__file__).resolve().parent.parent / "configs" / "ablations"
+ABLATIONS = Path(__file__).resolve().parents[2] / "configs" / "ablations"
 DOCS = ABLATIONS.parent.parent / "docs" / "study"
 FULL_MODEL = ABLATIONS.parent / "sbmvtrack.yaml"
 RECIPE = ABLATIONS.parent / "sbmvtrack_tiny.yaml"

@@ -14,7 +14,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from _scale_worker import PerSampleObjective, RandomPairs, factory, tiny  # tests/ is on pytest's import path
 from torch import nn
 
 from sbmvtrack import checkpoint as ckpt
@@ -25,6 +24,7 @@ from sbmvtrack.training.components import Components
 from sbmvtrack.training.distributed import DistInfo
 from sbmvtrack.training.logger import LOG_NAME, VAL_LOG_NAME, StepMeter, read_log
 from sbmvtrack.training.trainer import Trainer
+from tests.training._scale_worker import PerSampleObjective, RandomPairs, factory, tiny
 
 WORKER = Path(__file__).resolve().parent / "_scale_worker.py"
 CPU = DistInfo(rank=0, world_size=1, local_rank=0, device=torch.device("cpu"))
@@ -38,7 +38,7 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 @pytest.fixture(scope="module")
 def two_ranks(tmp_path_factory) -> dict:
-    """One torchrun of tests/_scale_worker.py (2 CPU processes, ~30 s of CPU time) for the four tests below."""
+    """One torchrun of tests/training/_scale_worker.py (2 CPU processes, ~30 s of CPU time) for the four tests below."""
     root = tmp_path_factory.mktemp("scale")
     generate_synthetic(root / "synthetic", BenchmarkPlan(n_train=3, n_test=0, seed=0, train_frames=20), workers=1)
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(WORKER),

@@ -21,7 +21,7 @@ from sbmvtrack.fileio import remove_stale_temp_files
 from sbmvtrack.models import build_model
 from sbmvtrack.training import checkpoint as resume_ckpt
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 class Unpicklable:

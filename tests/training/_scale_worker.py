@@ -1,4 +1,4 @@
-"""Run by tests/test_training_scale.py under ``torchrun --nproc_per_node 2`` (gloo, CPU).
+"""Run by tests/training/test_scale.py under ``torchrun --nproc_per_node 2`` (gloo, CPU).
 
 Each rank runs three scenarios through the real Trainer and rank 0 writes what the test asserts to
 ``<out>/results.json``: per-process batch and gradient accumulation, SyncBN, and bit-exact resume with
@@ -30,7 +30,7 @@ from sbmvtrack.training.logger import LOG_NAME, read_log
 from sbmvtrack.training.syncbn import count_batchnorms
 from sbmvtrack.training.trainer import Trainer
 
-CONFIG = str(Path(__file__).resolve().parents[1] / "configs" / "sbmvtrack_tiny.yaml")
+CONFIG = str(Path(__file__).resolve().parents[2] / "configs" / "sbmvtrack_tiny.yaml")
 TIMINGS = ("pairs_per_s", "data_s", "step_s")
 
 

@@ -34,7 +34,7 @@ from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.training.logger import LOG_KEYS, LOG_NAME, read_log
 from sbmvtrack.training.trainer import train
 
-CONFIG = str(Path(__file__).resolve().parents[1] / "configs" / "sbmvtrack_tiny.yaml")
+CONFIG = str(Path(__file__).resolve().parents[2] / "configs" / "sbmvtrack_tiny.yaml")
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 STEPS = 4  # the shared run: two epochs of two steps
 LR_HEAD, LR_BACKBONE = 2.0e-3, 2.0e-4  # different, so the log shows which group is which

@@ -1,4 +1,4 @@
-"""EWSB math on given rates and weights (the model-level checks are in test_losses_objective.py)."""
+"""EWSB math on given rates and weights (the model-level checks are in tests/losses/test_objective.py)."""
 
 import math
 

@@ -79,7 +79,7 @@ def test_test_then_eval_on_synthetic(tmp_path, capsys):
     assert oracle_doc["success_auc"] == pytest.approx(100 * np.mean(valid) * 20 / 21, abs=1e-3)
     assert oracle_doc["precision"] == pytest.approx(100 * np.mean(valid), abs=1e-3)
     assert oracle_doc["success_auc"] >= doc["trackers"]["tiny"]["success_auc"]
-    # the OPE plots (per-attribute plots: test_eval_report.py)
+    # the OPE plots (per-attribute plots: tests/analysis/test_report.py)
     assert main([*argv, "--plots", str(plots)]) == 0
     assert (plots / "success.png").read_bytes()[:4] == b"\x89PNG"
     assert (plots / "precision.png").is_file()

@@ -147,7 +147,7 @@ def test_test_writes_pytracking_names_and_eval_and_energy_read_them(tmp_path, ca
 
 def test_parallel_workers_write_the_asked_for_names_and_resume_finds_them(tmp_path, capsys):
     # pytracking names: a worker that ignored the asked-for style would write the plain ones and fail here
-    # (plain names from two workers, and their resume: test_eval_e2e.py, which pays for the same pool)
+    # (plain names from two workers and their resume: test_test_then_eval.py, which pays for the same pool)
     style = "pytracking"
     root = tmp_path / "uav10"
     lengths = {"uav6": 37, "uav2": 45}  # the two shortest UAV123@10fps sequences

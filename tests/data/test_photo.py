@@ -25,8 +25,8 @@ from sbmvtrack.demo import FULL
 # every frame, which must match within FRAME_MEAN_TOLERANCE grey levels. Pixels are not hashed: with the
 # same pinned packages, the photo split's bytes differed between an AVX2 and an AVX-512 host (last-bit
 # floating-point differences); a real change to a split (seed, photo, generator setting) moves the means
-# by whole grey levels. Regenerate on purpose with `python tests/test_data_photo.py --pin`, and say so.
-PINNED_SPLITS = Path(__file__).resolve().parent / "fixtures" / "demo_test_splits.json"
+# by whole grey levels. Regenerate on purpose with `python -m tests.data.test_photo --pin`, and say so.
+PINNED_SPLITS = Path(__file__).resolve().parents[1] / "fixtures" / "demo_test_splits.json"
 FRAME_MEAN_TOLERANCE = 0.05
 SATURATION_TOLERANCE = 0.10  # |mean over sequences of (target - background)| on the 0..1 saturation scale
 HUE_SPREAD_TOLERANCE = 0.10  # the same for the hue spread (1 - resultant length of the hue angles)

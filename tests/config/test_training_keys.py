@@ -12,7 +12,7 @@ from sbmvtrack.config.coerce import to_dict
 from sbmvtrack.config.errors import ConfigError
 from sbmvtrack.config.loading import load_config
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 def write(path: Path, text: str) -> Path:

@@ -1,6 +1,6 @@
 """Blocks declare their inference form (models/layers.py: InferenceForm); fuse.py applies the declarations.
 
-The fused network's outputs are tests/test_fuse.py's; these check that a declaration the blocks do not
+The fused network's outputs are tests/models/test_fuse.py's; these check that a declaration the blocks do not
 keep up with fails loudly, and that no module has its class swapped.
 """
 

@@ -38,7 +38,7 @@ from sbmvtrack.lifetime import is_running, spawned_workers
 from sbmvtrack.models import build_model
 
 TINY = "configs/sbmvtrack_tiny.yaml"
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SEQ = "synth_001"
 
 
