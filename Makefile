@@ -32,8 +32,9 @@ publish-study:
 	test -f runs/study/study.json || { echo "no finished study in runs/study: run 'make study' first"; exit 2; }
 	cp runs/study/tables.md runs/study/study.json runs/study/power_accuracy.png runs/study/ewsb_lambda.json docs/study/
 
+# Two pytest workers, one per core; a file's tests stay on one worker so that its module fixtures run once.
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadfile
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check sbmvtrack tests benchmarks
