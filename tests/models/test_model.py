@@ -117,6 +117,9 @@ def test_search_tokens_reach_the_head_whatever_the_layout(tiny_cfg, layout):
 
 
 def test_training_mixes_layouts_per_sample_and_keeps_sample_order(tiny_cfg):
+    # Seeded: a batch of 3 and a batch of 1 run different conv kernels, and with some random weights
+    # (whatever earlier tests left in the global RNG) a pre-activation rounds the other way in one cell.
+    torch.manual_seed(0)
     model = build_model(tiny_cfg.model).eval()
     _activate(model)
     z1, z2, x = _inputs(tiny_cfg.model, batch=3)
