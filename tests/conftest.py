@@ -1,3 +1,6 @@
+import random
+
+import numpy as np
 import pytest
 import torch
 
@@ -6,9 +9,14 @@ from sbmvtrack.models import build_model
 
 
 @pytest.fixture(autouse=True)
-def _single_thread():
+def _single_thread_and_seeded():
     # The suite runs on 2 cores, often beside other work: one intra-op thread keeps timings sane.
     torch.set_num_threads(1)
+    # Every test starts from the same global random state, whichever tests ran before it on its
+    # worker (`make test` runs two workers, and which files share one varies from run to run).
+    random.seed(0)
+    np.random.seed(0)
+    torch.manual_seed(0)
     yield
 
 
