@@ -122,11 +122,15 @@ class NILIF(nn.Module):
         return SpikeTrain((k.unsqueeze(0) >= slots).to(k.dtype), self.levels)
 
 
-@torch.compiler.disable
 def _report(recorder: Callable[[NILIF, Tensor], None], neuron: NILIF, s: Tensor) -> None:
     # Left out of torch.compile graphs: a recorder is a new Python object per forward pass, and
-    # tracing into it would recompile every step.
-    recorder(neuron, s)
+    # tracing into it would recompile every step. The disabled wrapper is made while a graph is traced
+    # (dynamo runs it eagerly, as it would a decorated function), not at import: a decorator would load
+    # torch._dynamo (about 1.4 s) in every process, most of which never compile.
+    if torch.compiler.is_compiling():
+        torch.compiler.disable(recorder)(neuron, s)
+    else:
+        recorder(neuron, s)
 
 
 def set_spike_mode(module: nn.Module, enabled: bool) -> None:
