@@ -28,10 +28,14 @@ import traceback
 import warnings
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sbmvtrack.data.datasets import TESTABLE_NAMES
 from sbmvtrack.errors import SbmvtrackError
 from sbmvtrack.tracking.backend_options import add_backend_arguments
+
+if TYPE_CHECKING:
+    from sbmvtrack.runtime import ThreadPolicy
 
 # command -> (module, function, options class); the function takes the options dataclass (built from the
 # parsed values by field name) and returns the exit status.
@@ -274,7 +278,7 @@ def _join_negative_values(argv: list[str]) -> list[str]:
     return out
 
 
-def apply_thread_policy(args: argparse.Namespace) -> object | None:
+def apply_thread_policy(args: argparse.Namespace) -> ThreadPolicy | None:
     """Wait and thread policy of this process (sbmvtrack.runtime), before a command imports torch; the
     policy of a torch command, None for the others."""
     from sbmvtrack import runtime
@@ -285,7 +289,7 @@ def apply_thread_policy(args: argparse.Namespace) -> object | None:
     return None
 
 
-def _command(args: argparse.Namespace, policy: object | None) -> tuple[Callable[[object], int], object]:
+def _command(args: argparse.Namespace, policy: ThreadPolicy | None) -> tuple[Callable[[object], int], object]:
     """The command's function and its options, built from the parsed values by field name (and the
     thread policy in force, for a command whose options have a ``thread_policy``)."""
     key = args.command if args.command != "data" else f"data {args.data_command}"

@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from .accounting import LayerCost
-from .config.schema import EnergyConfig
+from .config.schema import Config, EnergyConfig
 
 PJ_TO_MJ = 1e-9
 _PAPER = EnergyConfig()  # the paper's 45 nm constants (E_MAC, E_AC in pJ): defined once, in the config
@@ -67,6 +67,12 @@ def estimate_energy(table: list[LayerCost], rates: dict[str, float], e_mac_pj: f
     macs = sum(row.macs for row in table)
     return EnergyEstimate(mac_mj + ac_mj, mac_mj, ac_mj, e_mac_pj * macs * PJ_TO_MJ, macs, e_mac_pj, e_ac_pj,
                           levels, timesteps, layers)
+
+
+def estimate_for_config(table: list[LayerCost], rates: dict[str, float], cfg: Config) -> EnergyEstimate:
+    """:func:`estimate_energy` with ``cfg``'s energy constants, neuron levels and timesteps."""
+    return estimate_energy(table, rates, cfg.energy.e_mac_pj, cfg.energy.e_ac_pj, cfg.model.neuron_levels,
+                           cfg.model.timesteps)
 
 
 def average_firing_rate(rates: dict[str, float]) -> float:

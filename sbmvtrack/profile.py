@@ -12,7 +12,7 @@ from torch import nn
 
 from .accounting import SpikeRecorder, layer_table, stage_of
 from .config.schema import Config
-from .energy import average_firing_rate, estimate_energy
+from .energy import average_firing_rate, estimate_for_config
 from .runtime import ThreadPolicy
 from .timing import hardware_stamp, measure_latency, probe_inputs
 from .tracking.speed import format_threads_choice
@@ -39,8 +39,7 @@ def profile_model(cfg: Config, model: nn.Module, runs: int = 10, device: str = "
     with torch.no_grad(), SpikeRecorder(model) as rec:
         model(z1, z2, x)
     rates = rec.rates()
-    est = estimate_energy(table, rates, cfg.energy.e_mac_pj, cfg.energy.e_ac_pj, cfg.model.neuron_levels,
-                          cfg.model.timesteps)
+    est = estimate_for_config(table, rates, cfg)
     by_stage: dict[str, int] = {}
     for row in table:
         by_stage[stage_of(row.name)] = by_stage.get(stage_of(row.name), 0) + row.macs

@@ -55,7 +55,7 @@ from .config.loading import apply_overrides, config_from_tree, derive, load_conf
 from .config.rules import above, at_least, checked, list_of, one_of
 from .config.schema import Config
 from .demo import FULL, SMOKE
-from .energy import estimate_energy
+from .energy import estimate_for_config
 from .experiments import (
     CacheCheck,
     json_cache,
@@ -346,8 +346,7 @@ def full_model_energy(full_table: list, tiny_rates: dict[str, float], cfg: Confi
             if not found:
                 raise StudyError(f"no tiny-model rate for the full model's neuron '{row.fed_by}'")
             rates[row.fed_by] = sum(found) / len(found)
-    est = estimate_energy(table, rates, cfg.energy.e_mac_pj, cfg.energy.e_ac_pj, cfg.model.neuron_levels,
-                          cfg.model.timesteps)
+    est = estimate_for_config(table, rates, cfg)
     return est.energy_mj
 
 

@@ -224,15 +224,18 @@ def test_no_import_cycle_between_modules():
     assert not found, "import cycles between modules:\n" + report
 
 
-def test_the_module_cycle_check_sees_a_cycle_hidden_in_a_function(tmp_path):
-    package = tmp_path / "pkg"
+def _package(folder: Path, sources: dict[str, str]) -> dict[str, Path]:
+    """A package ``pkg`` of the given module sources under ``folder``: module name -> path."""
+    package = folder / "pkg"
     package.mkdir()
-    (package / "__init__.py").write_text("")
-    (package / "a.py").write_text("from pkg import b\n")
-    (package / "b.py").write_text("def f():\n    from .c import g\n")
-    (package / "c.py").write_text("import pkg.a\n")
-    (package / "d.py").write_text("from pkg.a import x\n")
-    modules = {f"pkg.{p.stem}" if p.stem != "__init__" else "pkg": p for p in package.glob("*.py")}
+    for stem, text in sources.items():
+        (package / f"{stem}.py").write_text(text)
+    return {f"pkg.{p.stem}" if p.stem != "__init__" else "pkg": p for p in package.glob("*.py")}
+
+
+def test_the_module_cycle_check_sees_a_cycle_hidden_in_a_function(tmp_path):
+    modules = _package(tmp_path, {"__init__": "", "a": "from pkg import b\n", "b": "def f():\n    from .c import g\n",
+                                  "c": "import pkg.a\n", "d": "from pkg.a import x\n"})
     groups = cycle_groups(module_edges(modules))
     assert groups == [({"pkg.a", "pkg.b", "pkg.c"}, ["pkg.a", "pkg.b", "pkg.c", "pkg.a"])]
 
@@ -297,12 +300,8 @@ def test_every_name_is_imported_from_its_home():
 
 
 def test_the_reexport_check_sees_a_name_passed_on(tmp_path):
-    package = tmp_path / "pkg"
-    package.mkdir()
-    (package / "__init__.py").write_text("from .home import thing\n")
-    (package / "home.py").write_text("def thing():\n    pass\n")
-    (package / "relay.py").write_text("from pkg.home import thing\n")
-    (package / "user.py").write_text("from pkg.relay import thing\nfrom pkg import thing as t\n"
-                                     "from .home import thing\n")
-    modules = {f"pkg.{p.stem}" if p.stem != "__init__" else "pkg": p for p in package.glob("*.py")}
+    modules = _package(tmp_path, {"__init__": "from .home import thing\n", "home": "def thing():\n    pass\n",
+                                  "relay": "from pkg.home import thing\n",
+                                  "user": "from pkg.relay import thing\nfrom pkg import thing as t\n"
+                                          "from .home import thing\n"})
     assert [line.rpartition(":")[2] for line in reexported_imports(modules)] == ["1 imports thing from pkg.relay"]

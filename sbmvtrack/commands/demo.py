@@ -6,6 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from sbmvtrack.demo import FULL, SMOKE, default_config_path, run_demo
+
 
 @dataclass(frozen=True)
 class DemoOptions:
@@ -17,7 +19,5 @@ class DemoOptions:
 
 
 def demo(opts: DemoOptions) -> int:
-    from sbmvtrack.demo import FULL, SMOKE, default_config_path, run_demo  # torch
-
     run_demo(opts.output, SMOKE if opts.smoke else FULL, opts.config or default_config_path(), opts.readme)
     return 0

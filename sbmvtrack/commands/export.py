@@ -11,8 +11,11 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from sbmvtrack.checkpoint import load_inference_model
 from sbmvtrack.config.loading import load_config
+from sbmvtrack.models.fuse import fuse_for_inference
 from sbmvtrack.preflight import check_output_file
+from sbmvtrack.tracking.onnx_graph import check_onnx, export_onnx
 
 
 @dataclass(frozen=True)
@@ -23,10 +26,6 @@ class ExportOptions:
 
 
 def export(opts: ExportOptions) -> int:
-    from sbmvtrack.checkpoint import load_inference_model  # torch
-    from sbmvtrack.models.fuse import fuse_for_inference
-    from sbmvtrack.tracking.onnx_graph import check_onnx, export_onnx
-
     check_output_file(opts.onnx, "--onnx")  # before the load and the export
     cfg = load_config(opts.config) if opts.config else None
     model, cfg = load_inference_model(opts.checkpoint, cfg)

@@ -264,10 +264,9 @@ class LoopIO:
 
 def frame_energy(table: list, cfg: Config) -> Callable[[dict], float]:
     """Firing rates of one forward pass -> its estimated energy (mJ), by the config's energy convention."""
-    from sbmvtrack.energy import estimate_energy
+    from sbmvtrack.energy import estimate_for_config  # loads torch (through sbmvtrack.accounting)
 
-    args = (cfg.energy.e_mac_pj, cfg.energy.e_ac_pj, cfg.model.neuron_levels, cfg.model.timesteps)
-    return lambda rates: estimate_energy(table, rates, *args).energy_mj
+    return lambda rates: estimate_for_config(table, rates, cfg).energy_mj
 
 
 def track_source(tracker: Tracker, source: FileSource | LiveSource, init_box: np.ndarray,
