@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.config.loading import load_config
 from sbmvtrack.models import build_model
 
@@ -49,3 +50,11 @@ def _calibrated_tiny_model(cfg):
 def calibrated_tiny_model():
     """Factory: cfg -> a seeded tiny network with BN statistics fitted to random inputs."""
     return _calibrated_tiny_model
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory, calibrated_tiny_model):
+    """(tiny config, its calibrated network, that network's inference checkpoint), one per test module."""
+    cfg = load_config("configs/sbmvtrack_tiny.yaml")
+    model = calibrated_tiny_model(cfg)
+    return cfg, model, save_inference_model(tmp_path_factory.mktemp("tiny") / "tiny.pt", model, cfg)

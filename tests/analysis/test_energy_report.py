@@ -10,7 +10,6 @@ from sbmvtrack.accounting import layer_table
 from sbmvtrack.analysis.energy_analysis import analyze_run, paper_points
 from sbmvtrack.analysis.plots import power_accuracy_plot, write_energy_plots
 from sbmvtrack.analysis.scoring import evaluate_results_dir
-from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
 from sbmvtrack.config.coerce import to_dict
 from sbmvtrack.config.loading import load_config
@@ -155,11 +154,9 @@ def _benchmark(root, lengths=(6, 4)):
 
 
 @pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory, calibrated_tiny_model):
+def tiny_run(tmp_path_factory, tiny_checkpoint):
     tmp = tmp_path_factory.mktemp("energy_run")
-    cfg = load_config("configs/sbmvtrack_tiny.yaml")
-    model = calibrated_tiny_model(cfg)
-    ckpt = save_inference_model(tmp / "tiny.pt", model, cfg)
+    cfg, model, ckpt = tiny_checkpoint
     _benchmark(tmp / "bench")
     out = tmp / "results" / "tiny"
     assert main(["test", "configs/sbmvtrack_tiny.yaml", "--checkpoint", str(ckpt), "--dataset", "synthetic",

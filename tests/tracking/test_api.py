@@ -9,9 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
-from sbmvtrack.config.loading import load_config
 from sbmvtrack.evaluation.results import read_boxes
 
 W, H, N = 160, 120, 8
@@ -28,10 +26,9 @@ def _frame(i: int) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def clip(tmp_path_factory, calibrated_tiny_model):
+def clip(tmp_path_factory, tiny_checkpoint):
     tmp = tmp_path_factory.mktemp("api")
-    cfg = load_config("configs/sbmvtrack_tiny.yaml")
-    ckpt = save_inference_model(tmp / "tiny.pt", calibrated_tiny_model(cfg), cfg)
+    cfg, _, ckpt = tiny_checkpoint
     folder = tmp / "frames"
     folder.mkdir()
     for i in range(N):

@@ -15,9 +15,7 @@ import numpy as np
 import pytest
 
 from sbmvtrack.accounting import layer_table
-from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
-from sbmvtrack.config.loading import load_config
 from sbmvtrack.tracking.api import Tracker
 from sbmvtrack.tracking.backends import build_backend
 from sbmvtrack.tracking.online import OnlineTracker
@@ -60,11 +58,9 @@ class FakeCamera:
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory, calibrated_tiny_model):
+def world(tmp_path_factory, tiny_checkpoint):
     tmp = tmp_path_factory.mktemp("live")
-    cfg = load_config("configs/sbmvtrack_tiny.yaml")
-    model = calibrated_tiny_model(cfg)
-    ckpt = save_inference_model(tmp / "tiny.pt", model, cfg)
+    cfg, model, ckpt = tiny_checkpoint
     return tmp, ckpt, cfg, model
 
 

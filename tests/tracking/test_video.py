@@ -5,9 +5,7 @@ import numpy as np
 import pytest
 
 from sbmvtrack.accounting import layer_table
-from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
-from sbmvtrack.config.loading import load_config
 from sbmvtrack.energy import estimate_energy
 from sbmvtrack.evaluation.results import read_boxes
 from sbmvtrack.runtime import available_cores
@@ -30,11 +28,9 @@ def _frame(i: int) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory, calibrated_tiny_model):
+def setup(tmp_path_factory, tiny_checkpoint):
     tmp = tmp_path_factory.mktemp("track")
-    cfg = load_config("configs/sbmvtrack_tiny.yaml")
-    model = calibrated_tiny_model(cfg)
-    ckpt = save_inference_model(tmp / "tiny.pt", model, cfg)
+    cfg, model, ckpt = tiny_checkpoint
     frames = tmp / "frames"
     frames.mkdir()
     for i in range(N):  # 1.png ... 12.png: a lexical sort would put 10.png after 1.png
