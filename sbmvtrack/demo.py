@@ -41,7 +41,7 @@ from .config.schema import Config
 from .data.datasets import build_dataset
 from .energy import FORMULA
 from .evaluation.baselines import opencv_name, results_fps, run_opencv, write_static_baseline
-from .evaluation.diagnostics import bias_on_gt_crops, bias_on_training_pairs
+from .evaluation.diagnostics import bias_on_gt_crops, bias_on_training_pairs, one_step_tracking
 from .experiments import (
     CacheCheck,
     SyntheticData,
@@ -186,13 +186,17 @@ def energy(results: Path, test_root: Path, report: Path) -> dict:
     return blob["datasets"][run.dataset]["runs"][run.name]
 
 
-def size_bias(cfg: Config, checkpoint: Path, test_roots: dict[str, Path]) -> dict:
-    """Size and aspect bias: on training pairs and on each test split's ground-truth-centred crops."""
+def one_step_diagnostics(cfg: Config, checkpoint: Path, test_roots: dict[str, Path]) -> tuple[dict, dict]:
+    """Size and aspect bias (on training pairs and on each test split's ground-truth-centred crops) and the
+    one-step tracking check of each test split (search around the previous frame's ground truth)."""
     model, cfg = load_inference_model(checkpoint, cfg)
-    out = {"training_pairs": bias_on_training_pairs(model, cfg).to_dict()}
+    bias = {"training_pairs": bias_on_training_pairs(model, cfg).to_dict()}
+    steps = {}
     for split, root in test_roots.items():
-        out[f"gt_crops_{split}"] = bias_on_gt_crops(model, cfg, list(build_dataset("synthetic", root))).to_dict()
-    return out
+        sequences = list(build_dataset("synthetic", root))
+        bias[f"gt_crops_{split}"] = bias_on_gt_crops(model, cfg, sequences).to_dict()
+        steps[split] = one_step_tracking(model, cfg, sequences, stride=10).to_dict()
+    return bias, steps
 
 
 def annotated_video(config: Path, checkpoint: Path, test_root: Path, report: Path) -> Path:
@@ -260,6 +264,11 @@ def summary_table(metrics: dict, energy_runs: dict, fps: dict[str, dict[str, flo
         f"chosen {info['size_rate']:g}.",
         "Size bias, mean log(pred/GT) of w / h / aspect w:h: "
         + "; ".join(f"{k.replace('_', ' ')} {_bias_text(v)}" for k, v in bias.items()) + ".",
+        "One step from the ground truth (each search centred on the previous frame's true box; mean IoU / "
+        "share of centres within half a box), tracker against the box staying where it was: "
+        + "; ".join(f"{k.replace('_', ' ')} {v['iou']:.2f} / {100 * v['centre_hits']:.0f} % against "
+                    f"{v['stay_iou']:.2f} / {100 * v['stay_centre_hits']:.0f} %" for k, v in info["one_step"].items())
+        + ".",
         f"Training: {info['train'].get('steps', '?')} steps (fixed), batch {info['batch']}, {info['precision']}, "
         f"{info['seconds']['train']:.0f} s; whole demo {info['seconds']['total']:.0f} s (data "
         f"{info['seconds']['data']:.0f} s, validation {info['seconds']['val']:.0f} s, test "
@@ -360,7 +369,7 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
         metrics[split] = evaluate({name: results / name for name in names}, root, report / split, split)
         energy_runs[split] = energy(results / TINY, root, report / split)
     write_text_atomic(report / "metrics.json", json_text(metrics))
-    bias = size_bias(chosen, checkpoint, tests)
+    bias, one_step = one_step_diagnostics(chosen, checkpoint, tests)
     annotated_video(report / "chosen_config.yaml", checkpoint, tests["photo_test"], report)
     seconds["total"] = time.perf_counter() - start
     if reused:
@@ -368,7 +377,8 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     n_val = ", ".join(f"{settings.split(b).n_val} x {settings.split(b).val_frames or settings.split(b).test_frames} "
                       f"{b}" for b in BENCHMARKS)
     info = {"checkpoint": str(checkpoint), "times_reused": bool(reused), "seed": cfg.train.seed,
-            "size_rate": rate, "val_sweep": sweep, "size_bias": bias, "train": trained.summary, "seconds": seconds,
+            "size_rate": rate, "val_sweep": sweep, "size_bias": bias, "one_step": one_step,
+            "train": trained.summary, "seconds": seconds,
             "n_val": f"validation sequences {n_val}", "reuse": {c.path: c.status for c in checks},
             "frames": {f"{b}_test": settings.split(b).test_frames for b in BENCHMARKS}, "batch": cfg.train.batch_size,
             "precision": "fp32" if cfg.train.amp == "off" else f"{cfg.train.amp} autocast",

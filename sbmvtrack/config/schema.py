@@ -69,6 +69,10 @@ class ModelConfig:
     # RPM canvas layout: 'random' draws one per sample; any fixed name pins it (see models/rpm.py).
     train_layout: str = checked("random", one_of("random", *RPM_LAYOUTS))
     eval_layout: str = checked("column_left", one_of(*RPM_LAYOUTS))
+    # s.d. of the RPM position and type embeddings at init (OSTrack: 0.02). The tokens they are added to
+    # are BatchNorm outputs of unit scale, so at 0.02 the canvas regions look alike until the optimizer
+    # has grown the embeddings (AdamW moves a weight by about lr per step).
+    embedding_init_std: float = checked(0.02, above(0))
     # Optional official E-SpikeFormer ImageNet checkpoint for backbone init (.pth, state dict in 'model').
     pretrained: str | None = checked(None, optional(non_empty))
     # From-scratch training only: calibrate every BatchNorm on one batch so that each NI-LIF neuron fires
@@ -174,6 +178,13 @@ class DataConfig:
     scale_jitter: float = checked(0.25, at_least(0))  # search box w, h *= exp(N(0, 1) * scale_jitter), per axis
     center_jitter: float = checked(3.0, at_least(0))  # offset = sqrt(w' h') * center_jitter * (U(0,1) - 0.5)
     gray_prob: float = checked(0.05, between(0, 1))  # shared by the three views
+    # a random order of the colour channels, shared by the three views (0: never drawn); the target's
+    # colours then say nothing about which object it is, only its match with the template does
+    channel_shuffle_prob: float = checked(0.0, between(0, 1))
+    # Negative pairs (DaSiamRPN): the templates come from another sequence, the search crop is this one's,
+    # and the score map must stay low everywhere (no box loss). A crop's most salient object then scores
+    # only when it matches the template. 0: never drawn, and batches carry no `negative` key.
+    negative_prob: float = checked(0.0, between(0, 1))
     flip_prob: float = checked(0.5, between(0, 1))  # one horizontal flip drawn for all three views
     # then one more flip per view (OSTrack: 0.5), so templates and search are mirrored independently
     view_flip_prob: float = checked(0.5, between(0, 1))

@@ -103,19 +103,34 @@ class TrackingPairDataset(Dataset):
         return seq
 
     def _draw(self, rng: np.random.Generator) -> dict[str, np.ndarray] | None:
+        """A training pair; with ``data.negative_prob``, a share of them with another sequence's templates."""
+        key, sample = self._pair(rng)
+        if sample is None or self.data_cfg.negative_prob <= 0:
+            return sample
+        negative = rng.random() < self.data_cfg.negative_prob
+        if negative:
+            other_key, other = self._pair(rng)
+            if other is None or other_key == key:  # the same sequence would be a positive pair
+                return None
+            sample.update({k: v for k, v in other.items() if k.startswith(("z1", "z2"))})
+        sample["negative"] = np.array(negative)
+        return sample
+
+    def _pair(self, rng: np.random.Generator) -> tuple[tuple[int, int], dict[str, np.ndarray] | None]:
+        """(dataset, sequence) drawn and its pair (None when rejected)."""
         d = int(rng.choice(len(self.datasets), p=self.probabilities))
         s = int(rng.integers(len(self.names[d])))
         seq = self._sequence(d, s)
         if seq is None:
-            return None
+            return (d, s), None
         ids = sample_frame_ids(seq.visible, self.max_gap, rng, self.datasets[d].is_video)
         if ids is None:
-            return None
+            return (d, s), None
         loaded = {i: self.images.read(seq.frames[i]) for i in sorted(set(ids))}
         if any(img is None for img in loaded.values()):
-            return None
-        return build_training_sample([loaded[i] for i in ids], [seq.boxes[i] for i in ids], self.data_cfg,
-                                     self.model_cfg, rng)
+            return (d, s), None
+        return (d, s), build_training_sample([loaded[i] for i in ids], [seq.boxes[i] for i in ids],
+                                             self.data_cfg, self.model_cfg, rng)
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, torch.Tensor]:
         """Item ``index`` of ``epoch`` for a key ``(epoch, index)``; a bare index uses ``self.epoch``."""

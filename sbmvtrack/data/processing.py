@@ -131,8 +131,11 @@ def flip_box_in_crop(box: np.ndarray, out_size: int) -> np.ndarray:
     return box
 
 
-def finish_crop(image: np.ndarray, gray: bool, flip: bool, brightness: float) -> np.ndarray:
-    """BGR uint8 crop -> RGB float32 CHW: gray, flip, brightness, then ImageNet normalization."""
+def finish_crop(image: np.ndarray, gray: bool, flip: bool, brightness: float,
+                channels: np.ndarray | None = None) -> np.ndarray:
+    """BGR uint8 crop -> RGB float32 CHW: channel order, gray, flip, brightness, ImageNet normalization."""
+    if channels is not None:
+        image = image[:, :, channels]
     if gray:
         g = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         image = cv2.merge([g, g, g])
@@ -167,6 +170,9 @@ def build_training_sample(
     s, m = data_cfg, model_cfg
     shared_gray = rng.random() < s.gray_prob
     shared_flip = rng.random() < s.flip_prob
+    channels = None
+    if s.channel_shuffle_prob > 0 and rng.random() < s.channel_shuffle_prob:  # no draw when off
+        channels = rng.permutation(3)
     sample: dict[str, np.ndarray] = {}
     for view, image, box in zip(VIEWS, images, boxes, strict=True):
         box = np.asarray(box, dtype=np.float64)
@@ -187,7 +193,7 @@ def build_training_sample(
         if flip:
             crop_box = flip_box_in_crop(crop_box, size)
             pad = pad[:, ::-1]
-        sample[view] = finish_crop(crop.image, shared_gray, flip, brightness)
+        sample[view] = finish_crop(crop.image, shared_gray, flip, brightness, channels)
         sample[f"{view}_box"] = (crop_box / size).astype(np.float32)
         sample[f"{view}_pad"] = np.ascontiguousarray(pad)
     return sample

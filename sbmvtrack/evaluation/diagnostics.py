@@ -25,7 +25,7 @@ from sbmvtrack.data.datasets.base import Sequence
 from sbmvtrack.data.images import read_image_rgb
 from sbmvtrack.data.processing import Crop, crop_square, normalize_image
 from sbmvtrack.models.head import decode_boxes
-from sbmvtrack.tracking.online import crop_box_to_image, hann_window
+from sbmvtrack.tracking.online import OnlineTracker, crop_box_to_image, hann_window
 
 
 @dataclass(frozen=True)
@@ -116,3 +116,48 @@ def bias_on_gt_crops(model: nn.Module, cfg: Config, sequences: list[Sequence], s
     if not preds:
         raise ValueError("no visible frames to measure the size bias on")
     return _summarize(np.stack(preds), np.stack(gts))
+
+
+@dataclass(frozen=True)
+class OneStep:
+    """The online tracker one frame at a time, each search centred on the previous frame's ground truth."""
+
+    iou: float  # mean IoU of the tracker's box
+    centre_hits: float  # share of frames whose centre is within half the GT box of the GT centre (per axis)
+    stay_iou: float  # the same two for "the box stays where it was" (the previous frame's GT box)
+    stay_centre_hits: float
+    frames: int
+
+    def to_dict(self) -> dict[str, float | int]:
+        return {k: round(v, 4) if isinstance(v, float) else v for k, v in self.__dict__.items()}
+
+
+def _centre_hits(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    return np.all(np.abs(pred[:, :2] + 0.5 * pred[:, 2:] - gt[:, :2] - 0.5 * gt[:, 2:]) <= 0.5 * gt[:, 2:], axis=1)
+
+
+def _valid(box: np.ndarray) -> bool:
+    return bool(np.isfinite(box).all() and box[2] > 0 and box[3] > 0)
+
+
+def one_step_tracking(model: nn.Module, cfg: Config, sequences: list[Sequence], stride: int = 5) -> OneStep:
+    """Every ``stride``-th frame tracked from the previous frame's ground truth (templates from frame 0).
+
+    Free of the feedback loop, this says whether the network moves the box towards the target or away
+    from it: a tracker that does worse than ``stay_*`` loses a target that it had in view."""
+    preds, gts, previous = [], [], []
+    for seq in sequences:
+        tracker = OnlineTracker(model, cfg.tracker, cfg.model, record_rates=False)
+        tracker.init(read_image_rgb(seq.frames[0]), seq.boxes[0])
+        for k in range(1, len(seq), stride):
+            if not (_valid(seq.boxes[k]) and _valid(seq.boxes[k - 1])):
+                continue
+            tracker.state = np.asarray(seq.boxes[k - 1], dtype=np.float64).copy()
+            preds.append(tracker.track(read_image_rgb(seq.frames[k]))[0])
+            gts.append(seq.boxes[k])
+            previous.append(seq.boxes[k - 1])
+    if not preds:
+        raise ValueError("no pair of visible frames to track one step on")
+    pred, gt, stay = (np.asarray(a, dtype=np.float64) for a in (preds, gts, previous))
+    return OneStep(float(_iou_xywh(pred, gt).mean()), float(_centre_hits(pred, gt).mean()),
+                   float(_iou_xywh(stay, gt).mean()), float(_centre_hits(stay, gt).mean()), len(pred))

@@ -172,8 +172,9 @@ class SBMVTrackObjective(nn.Module):
         else:
             layouts = net.sample_layouts(b, generator, self.orientation_generator)
         out, rates, sat = self._clean_branch(model, net, batch, layouts)
+        positive = ~batch["negative"].bool() if "negative" in batch else None  # data.negative_prob
         track = tracking_loss(out["score_map"], self._regressed_boxes(out, batch["x_box"]), batch["x_box"],
-                              **self._tracking_kwargs())
+                              **self._tracking_kwargs(), positive=positive)
         zero = torch.zeros((), device=track.total.device)
         ew = self.ewsb(rates, sat)
         mv = self._mvtm(net, batch, out["features"], layouts, generator, zero)

@@ -164,15 +164,27 @@ def tracking_loss(
     focal_alpha: float = 2.0,
     focal_beta: float = 4.0,
     min_overlap: float = 0.7,
+    positive: Tensor | None = None,
 ) -> TrackingTerms:
-    """L_track of one batch: ``score_map`` (B, 1, g, g), predicted (cx, cy, w, h), GT (x, y, w, h)."""
+    """L_track of one batch: ``score_map`` (B, 1, g, g), predicted (cx, cy, w, h), GT (x, y, w, h).
+
+    ``positive`` (B,) bool marks the pairs whose templates show the search crop's target; the others
+    (negative pairs) get an all-zero heatmap and no GIoU / L1 term, which average over the positives.
+    """
     if gt_boxes_xywh.device.type == "cpu":
         _check_host_boxes(gt_boxes_xywh)
     grid = score_map.shape[-1]
     heat = target_heatmap(gt_boxes_xywh, grid, min_overlap).to(score_map.dtype)
+    if positive is not None:
+        heat = heat * positive.view(-1, 1, 1, 1).to(heat.dtype)
     cls = focal_loss(score_map, heat, focal_alpha, focal_beta)
     pred_xyxy = box_cxcywh_to_xyxy(pred_boxes_cxcywh.float())
     gt_xyxy = box_xywh_to_xyxy(gt_boxes_xywh.float()).clamp(0.0, 1.0)
-    lg = giou_loss(pred_xyxy, gt_xyxy)
-    ll1 = l1_loss(pred_xyxy, gt_xyxy)
+    if positive is None:
+        lg, ll1 = giou_loss(pred_xyxy, gt_xyxy), l1_loss(pred_xyxy, gt_xyxy)
+    else:
+        keep = positive.to(pred_xyxy.dtype)
+        count = keep.sum().clamp(min=1.0)
+        lg = ((1.0 - giou(pred_xyxy, gt_xyxy)[0]) * keep).sum() / count
+        ll1 = ((pred_xyxy - gt_xyxy).abs().mean(-1) * keep).sum() / count
     return TrackingTerms(cls + giou_weight * lg + l1_weight * ll1, cls, lg, ll1)

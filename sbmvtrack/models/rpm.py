@@ -58,7 +58,7 @@ class RandomizedPatchModule(nn.Module):
     """Canvas assembly, token cut-out, and the position / type embeddings."""
 
     def __init__(self, template_size: int, search_size: int, dim: int, train_layout: str = "random",
-                 eval_layout: str = "column_left") -> None:
+                 eval_layout: str = "column_left", init_std: float = 0.02) -> None:
         super().__init__()
         if template_size % STRIDE or search_size % STRIDE:
             raise ValueError(f"RPM: template {template_size} and search {search_size} must be multiples of 16")
@@ -76,7 +76,7 @@ class RandomizedPatchModule(nn.Module):
         self.pos_template = nn.Parameter(torch.zeros(1, dim, self.t, self.t))
         self.type_embed = nn.Parameter(torch.zeros(3, dim, 1, 1))  # order: search, z1, z2
         for p in (self.pos_search, self.pos_template, self.type_embed):
-            nn.init.trunc_normal_(p, std=0.02)
+            nn.init.trunc_normal_(p, std=init_std)
 
     def sample_layouts(self, batch: int, generator: torch.Generator | None = None,
                        orientation_generator: torch.Generator | None = None) -> list[str]:

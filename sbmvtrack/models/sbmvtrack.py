@@ -32,7 +32,8 @@ class SBMVTrack(nn.Module):
         neuron = NeuronSpec(cfg.neuron_levels, cfg.timesteps, cfg.neuron_leak)
         self.backbone = ESpikeFormer(cfg.embed_dims, cfg.num_heads, cfg.mlp_ratio, cfg.depths, neuron)
         self.rpm = RandomizedPatchModule(cfg.template_size, cfg.search_size, self.backbone.token_dim,
-                                         cfg.train_layout, cfg.eval_layout)
+                                         cfg.train_layout, cfg.eval_layout,
+                                         cfg.embedding_init_std)
         self.head = SpikingCenterHead(self.backbone.out_dim, cfg.head_channels, neuron)
 
     @property

@@ -61,8 +61,11 @@ def test_the_report_has_one_block_per_test_split(demo):
         assert 0 < run["energy_mj"] < run["dense_ann_mj"]
     assert list(report.glob("photo_*_tracked.mp4")), "annotated video of a photo test sequence missing"
     assert {"log_w", "log_h", "log_aspect"} <= set(_json(report / "demo.json")["size_bias"]["gt_crops_photo_test"])
+    one_step = _json(report / "demo.json")["one_step"]
+    assert set(one_step) == set(SPLITS) and all(0 <= v["iou"] <= 1 and v["frames"] > 0 for v in one_step.values())
     summary = (report / "summary.md").read_text()
     assert "One training seed" in summary and "Validation sweep" in summary and "OpenCV KCF" in summary
+    assert "One step from the ground truth" in summary
     assert result["success_auc"]["photo_test"] == pytest.approx(metrics["photo_test"]["trackers"][TINY]["success_auc"])
     text = (root / "README.md").read_text()
     assert "old" not in text and "Validation sweep" in text and text.endswith("rest\n")

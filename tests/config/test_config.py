@@ -142,13 +142,20 @@ S_CONFIG_BEFORE = {
 }
 
 
+# Options added since, at the defaults that keep what a config trained before (no new draw, same init).
+ADDED_SINCE = {"model": {"embedding_init_std": 0.02}, "data": {"channel_shuffle_prob": 0.0, "negative_prob": 0.0}}
+
+
 def _factors_moved_to_model(tree: dict) -> dict:
-    """``tree`` (the old layout) with its crop factors taken from data and tracker into model, by hand."""
+    """``tree`` (the old layout) in today's, by hand: its crop factors taken from data and tracker into
+    model, and the options added since at their defaults."""
     out = copy.deepcopy(tree)
     for key in ("template_factor", "search_factor"):
         value = out["data"].pop(key)
         assert out["tracker"].pop(key) == value
         out["model"][key] = value
+    for section, values in ADDED_SINCE.items():
+        out[section].update(values)
     return out
 
 

@@ -162,6 +162,30 @@ def test_gray_is_shared_by_the_three_views_and_brightness_is_bounded():
             assert grey * 0.8 - 1 <= level <= grey * 1.2 + 1
 
 
+def test_channel_shuffle_is_shared_by_the_three_views_and_off_draws_nothing():
+    settings = DataConfig(gray_prob=0.0, brightness=0.0, channel_shuffle_prob=1.0)
+    orders = set()
+    for seed in range(12):
+        s = sample(settings, seed)
+        # the target's left half is pure red, its right half pure blue (BGR in, RGB out): the brightest
+        # channel of each half says where red and blue went; all three views must agree
+        per_view = set()
+        for view, size in (("z1", 64), ("z2", 64), ("x", 128)):
+            b = s[f"{view}_box"].astype(float) * size
+            core = denormalize(s[view])[int(b[1] + 2) : int(b[1] + b[3] - 2), int(b[0] + 2) : int(b[0] + b[2] - 2)]
+            halves = core[:, : core.shape[1] // 3], core[:, -(core.shape[1] // 3) :]
+            per_view.add(tuple(sorted(int(h.mean(axis=(0, 1)).argmax()) for h in halves)))
+        assert len(per_view) == 1
+        orders |= per_view
+    assert len(orders) > 1  # the channels did move
+    # Off (the default), the generator makes the draws it made before the option existed, so every
+    # earlier recipe keeps its training pairs: the value it yields next was read off the code before.
+    image, box = target_image()
+    rng = np.random.default_rng(5)
+    build_training_sample([image, image, image], [box, box, box], DataConfig(), GEOMETRY, rng)
+    assert int(rng.integers(2**62)) == 2005841545345903983
+
+
 def test_rejection_of_degenerate_and_mostly_padded_views():
     settings = DataConfig()
     _, box = target_image()

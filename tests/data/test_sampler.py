@@ -183,3 +183,22 @@ def test_epoch_sampler_checks_its_share():
     assert len(EpochSampler(12, rank=1, world_size=3, num_items=2)) == 2
     with pytest.raises(ValueError, match="3 items per rank x 2 ranks > 5 items"):
         EpochSampler(5, rank=0, world_size=2, num_items=3)
+
+
+def test_negative_pairs_take_their_templates_from_another_sequence(synth_root):
+    spec = DatasetSpec(name="synthetic_train", root=str(synth_root))
+    plain = build_train_dataset(config(spec), GEOMETRY, seed=3)
+    everyone = DataConfig(datasets=[spec], pairs_per_epoch=16, negative_prob=1.0)
+    negatives = build_train_dataset(everyone, GEOMETRY, seed=3)
+    assert "negative" not in plain[0]  # off: batches are what they were
+    compared = 0
+    for i in range(16):
+        pos, neg = plain[i], negatives[i]
+        assert bool(neg["negative"])
+        if torch.equal(pos["x"], neg["x"]):  # the first draw was kept: same search crop, other templates
+            compared += 1
+            assert not torch.equal(pos["z1"], neg["z1"]) and not torch.equal(pos["z2"], neg["z2"])
+    assert compared >= 4
+    mixed = build_train_dataset(DataConfig(datasets=[spec], pairs_per_epoch=64, negative_prob=0.25), GEOMETRY, seed=3)
+    share = np.mean([bool(mixed[i]["negative"]) for i in range(64)])
+    assert 0.1 < share < 0.45

@@ -130,3 +130,22 @@ def test_tracking_loss_rejects_non_finite_ground_truth():
     with pytest.raises(ValueError, match="x_box"):
         tracking_loss(torch.full((1, 1, 4, 4), 0.5), torch.full((1, 4), 0.5),
                       torch.tensor([[float("nan"), 0.1, 0.2, 0.2]]))
+
+
+def test_negative_pairs_get_no_positive_cell_and_no_box_term():
+    torch.manual_seed(0)
+    score = torch.rand(3, 1, 8, 8).clamp(1e-4, 1 - 1e-4)
+    pred = torch.tensor([[0.5, 0.5, 0.2, 0.3], [0.4, 0.6, 0.1, 0.1], [0.3, 0.3, 0.5, 0.2]])
+    gt = torch.tensor([[0.4, 0.35, 0.2, 0.3], [0.5, 0.5, 0.2, 0.2], [0.1, 0.1, 0.3, 0.3]])
+    positive = torch.tensor([True, False, True])
+    terms = tracking_loss(score, pred, gt, positive=positive)
+    keep = positive.nonzero().flatten()
+    subset = tracking_loss(score[keep], pred[keep], gt[keep])
+    assert terms.giou.item() == pytest.approx(subset.giou.item(), rel=1e-6)
+    assert terms.l1.item() == pytest.approx(subset.l1.item(), rel=1e-6)
+    # the negative's cells all count as background: its heatmap is zero, so only its negative term adds
+    heat = target_heatmap(gt, 8)
+    heat[1] = 0.0
+    assert terms.cls.item() == pytest.approx(focal_loss(score, heat).item(), rel=1e-6)
+    everyone = tracking_loss(score, pred, gt, positive=torch.ones(3, dtype=torch.bool))
+    assert everyone.total.item() == pytest.approx(tracking_loss(score, pred, gt).total.item(), rel=1e-6)

@@ -192,3 +192,13 @@ def test_rpm_geometry_covers_exactly_the_config_layout_names():
     from sbmvtrack.models.rpm import _placements
 
     assert tuple(_placements(1, 2)) == RPM_LAYOUTS
+
+
+@pytest.mark.parametrize("std", [0.02, 1.0])
+def test_rpm_embeddings_start_at_the_configured_scale(tiny_cfg, std):
+    import dataclasses
+
+    torch.manual_seed(0)
+    rpm = build_model(dataclasses.replace(tiny_cfg.model, embedding_init_std=std)).rpm
+    values = torch.cat([p.flatten() for p in (rpm.pos_search, rpm.pos_template, rpm.type_embed)])
+    assert 0.8 * std < float(values.std()) < 1.05 * std  # truncated at +-2 (absolute): under std at 1.0
