@@ -200,5 +200,5 @@ def test_rpm_embeddings_start_at_the_configured_scale(tiny_cfg, std):
 
     torch.manual_seed(0)
     rpm = build_model(dataclasses.replace(tiny_cfg.model, embedding_init_std=std)).rpm
-    values = torch.cat([p.flatten() for p in (rpm.pos_search, rpm.pos_template, rpm.type_embed)])
+    values = torch.cat([p.detach().flatten() for p in (rpm.pos_search, rpm.pos_template, rpm.type_embed)])
     assert 0.8 * std < float(values.std()) < 1.05 * std  # truncated at +-2 (absolute): under std at 1.0
