@@ -183,7 +183,8 @@ class DataConfig:
     channel_shuffle_prob: float = checked(0.0, between(0, 1))
     # Negative pairs (DaSiamRPN): the templates come from another sequence, the search crop is this one's,
     # and the score map must stay low everywhere (no box loss). A crop's most salient object then scores
-    # only when it matches the template. 0: never drawn, and batches carry no `negative` key.
+    # only when it matches the template. 0: never drawn, and batches carry no `negative` key. Needs
+    # loss.mvtm.mode off (its cross-view terms would tie the templates to an unrelated target).
     negative_prob: float = checked(0.0, between(0, 1))
     flip_prob: float = checked(0.5, between(0, 1))  # one horizontal flip drawn for all three views
     # then one more flip per view (OSTrack: 0.5), so templates and search are mirrored independently

@@ -172,7 +172,12 @@ class SBMVTrackObjective(nn.Module):
         else:
             layouts = net.sample_layouts(b, generator, self.orientation_generator)
         out, rates, sat = self._clean_branch(model, net, batch, layouts)
-        positive = ~batch["negative"].bool() if "negative" in batch else None  # data.negative_prob
+        positive = None
+        if "negative" in batch:  # data.negative_prob > 0
+            if self.mvtm_mode != "off":
+                raise ValueError("data.negative_prob needs loss.mvtm.mode off: MVTM's cross-view terms would tie a "
+                                 "negative pair's templates to an unrelated search target")
+            positive = ~batch["negative"].bool()
         track = tracking_loss(out["score_map"], self._regressed_boxes(out, batch["x_box"]), batch["x_box"],
                               **self._tracking_kwargs(), positive=positive)
         zero = torch.zeros((), device=track.total.device)

@@ -262,3 +262,14 @@ def test_mvtm_stop_gradient_keeps_the_loss_and_changes_the_gradient(tiny):
     assert stats["anchor"]["loss"] == pytest.approx(stats["none"]["loss"], rel=1e-6)
     assert stats["none"]["mvtm_spread"] > 0
     assert not torch.allclose(grads["anchor"], grads["none"])
+
+
+def test_negative_pairs_train_only_the_score_map_and_refuse_mvtm(tiny):
+    cfg, model = tiny
+    batch = make_batch(cfg, batch=2)
+    _, plain = _run(_objective(cfg, model, "off", "off"), model, batch)
+    batch["negative"] = torch.tensor([False, True])
+    _, mixed = _run(_objective(cfg, model, "off", "off"), model, batch)
+    assert mixed["loss_cls"] != pytest.approx(plain["loss_cls"])  # the negative's target cells are background
+    with pytest.raises(ValueError, match="loss.mvtm.mode off"):
+        _objective(cfg, model, "off", "both")(model, batch)
