@@ -81,6 +81,11 @@ def bias_on_training_pairs(model: nn.Module, cfg: Config, pairs: int = 64, seed:
     return _summarize(np.concatenate(preds), np.concatenate(gts))
 
 
+def _valid(box: np.ndarray) -> bool:
+    """A box to measure against: finite, with a positive width and height."""
+    return bool(np.isfinite(box).all() and box[2] > 0 and box[3] > 0)
+
+
 GtCrop = tuple[Tensor, Tensor, Crop, np.ndarray]
 
 
@@ -93,7 +98,7 @@ def gt_crops(cfg: Config, sequences: list[Sequence], stride: int = 10) -> Iterat
         z1 = torch.from_numpy(normalize_image(z.image)).unsqueeze(0)
         for k in range(stride, len(seq), stride):
             gt = seq.boxes[k]
-            if not np.isfinite(gt).all() or gt[2] <= 0 or gt[3] <= 0:
+            if not _valid(gt):
                 continue
             crop = crop_square(read_image_rgb(seq.frames[k]), gt, m_cfg.search_factor, m_cfg.search_size)
             yield z1, torch.from_numpy(normalize_image(crop.image)).unsqueeze(0), crop, gt
@@ -134,10 +139,6 @@ class OneStep:
 
 def _centre_hits(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
     return np.all(np.abs(pred[:, :2] + 0.5 * pred[:, 2:] - gt[:, :2] - 0.5 * gt[:, 2:]) <= 0.5 * gt[:, 2:], axis=1)
-
-
-def _valid(box: np.ndarray) -> bool:
-    return bool(np.isfinite(box).all() and box[2] > 0 and box[3] > 0)
 
 
 def one_step_tracking(model: nn.Module, cfg: Config, sequences: list[Sequence], stride: int = 5) -> OneStep:

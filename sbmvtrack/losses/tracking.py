@@ -126,13 +126,23 @@ def giou(boxes1: Tensor, boxes2: Tensor) -> tuple[Tensor, Tensor]:
     return iou - (enclose - union) / (enclose + _EPS), iou
 
 
-def giou_loss(pred_xyxy: Tensor, gt_xyxy: Tensor) -> Tensor:
+def _mean_over(values: Tensor, keep: Tensor) -> Tensor:
+    """Mean of per-box ``values`` over the boxes where ``keep`` (B,) bool is set (0 when none is)."""
+    weight = keep.to(values.dtype)
+    return (values * weight).sum() / weight.sum().clamp(min=1.0)
+
+
+def giou_loss(pred_xyxy: Tensor, gt_xyxy: Tensor, keep: Tensor | None = None) -> Tensor:
+    """Mean of (1 - GIoU), over every box or over those where ``keep`` is set."""
     g, _ = giou(pred_xyxy, gt_xyxy)
-    return (1.0 - g).mean()
+    return (1.0 - g).mean() if keep is None else _mean_over(1.0 - g, keep)
 
 
-def l1_loss(pred_xyxy: Tensor, gt_xyxy: Tensor) -> Tensor:
-    return F.l1_loss(pred_xyxy, gt_xyxy, reduction="mean")
+def l1_loss(pred_xyxy: Tensor, gt_xyxy: Tensor, keep: Tensor | None = None) -> Tensor:
+    """Mean absolute error of the 4 coordinates, over every box or over those where ``keep`` is set."""
+    if keep is None:
+        return F.l1_loss(pred_xyxy, gt_xyxy, reduction="mean")
+    return _mean_over((pred_xyxy - gt_xyxy).abs().mean(-1), keep)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -180,11 +190,6 @@ def tracking_loss(
     cls = focal_loss(score_map, heat, focal_alpha, focal_beta)
     pred_xyxy = box_cxcywh_to_xyxy(pred_boxes_cxcywh.float())
     gt_xyxy = box_xywh_to_xyxy(gt_boxes_xywh.float()).clamp(0.0, 1.0)
-    if positive is None:
-        lg, ll1 = giou_loss(pred_xyxy, gt_xyxy), l1_loss(pred_xyxy, gt_xyxy)
-    else:
-        keep = positive.to(pred_xyxy.dtype)
-        count = keep.sum().clamp(min=1.0)
-        lg = ((1.0 - giou(pred_xyxy, gt_xyxy)[0]) * keep).sum() / count
-        ll1 = ((pred_xyxy - gt_xyxy).abs().mean(-1) * keep).sum() / count
+    lg = giou_loss(pred_xyxy, gt_xyxy, positive)
+    ll1 = l1_loss(pred_xyxy, gt_xyxy, positive)
     return TrackingTerms(cls + giou_weight * lg + l1_weight * ll1, cls, lg, ll1)
