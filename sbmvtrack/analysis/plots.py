@@ -70,12 +70,17 @@ def success_plot(curves: dict[str, np.ndarray], path: str | os.PathLike, title: 
     _curve_plot(curves, IOU_THRESHOLDS, auc, path, title, "Overlap threshold", "Success rate (%)")
 
 
+def _percent_at(curves: dict[str, np.ndarray], thresholds: np.ndarray, threshold: float) -> dict[str, float]:
+    """Each tracker's curve value at ``threshold`` (one of ``thresholds``), in percent: the legend's figure."""
+    at = int(np.flatnonzero(thresholds == threshold)[0])
+    return {n: 100.0 * float(c[at]) for n, c in curves.items()}
+
+
 def precision_plot(
     curves: dict[str, np.ndarray], path: str | os.PathLike, title: str = "Precision plot"
 ) -> None:
     """``curves``: tracker -> precision curve over PRECISION_THRESHOLDS; legend shows precision at 20 px."""
-    at = int(np.flatnonzero(PRECISION_THRESHOLDS == 20.0)[0])
-    head = {n: 100.0 * float(c[at]) for n, c in curves.items()}
+    head = _percent_at(curves, PRECISION_THRESHOLDS, 20.0)
     _curve_plot(curves, PRECISION_THRESHOLDS, head, path, title, "Location error threshold (px)",
                 "Precision (%)")
 
@@ -83,8 +88,7 @@ def precision_plot(
 def norm_precision_plot(
     curves: dict[str, np.ndarray], path: str | os.PathLike, title: str = "Normalized precision plot"
 ) -> None:
-    at = int(np.flatnonzero(NORM_PRECISION_THRESHOLDS == 0.2)[0])
-    head = {n: 100.0 * float(c[at]) for n, c in curves.items()}
+    head = _percent_at(curves, NORM_PRECISION_THRESHOLDS, 0.2)
     _curve_plot(curves, NORM_PRECISION_THRESHOLDS, head, path, title, "Normalized location error threshold",
                 "Normalized precision (%)")
 
