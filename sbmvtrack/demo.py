@@ -42,6 +42,7 @@ from .data.datasets import build_dataset
 from .energy import FORMULA
 from .evaluation.baselines import opencv_name, results_fps, run_opencv, write_static_baseline
 from .evaluation.diagnostics import bias_on_gt_crops, bias_on_training_pairs, one_step_tracking
+from .evaluation.runner import tracking_pool
 from .experiments import (
     CacheCheck,
     SyntheticData,
@@ -126,8 +127,8 @@ def with_size_rate(cfg: Config, rate: float) -> Config:
     return derive(cfg, {"tracker.size_update_rate": rate})
 
 
-def choose_size_rate(cfg: Config, checkpoint: Path, val_roots: dict[str, Path], out: Path, workers: int,
-                     checks: list[CacheCheck]) -> tuple[float, dict]:
+def choose_size_rate(cfg: Config, checkpoint: Path, val_roots: dict[str, Path], out: Path,
+                     pool: ProcessPoolExecutor | None, checks: list[CacheCheck]) -> tuple[float, dict]:
     """The candidate of SIZE_RATES with the best mean validation success AUC over the benchmarks (each
     benchmark counts once; ties go to the larger rate). Returns it and the sweep, rate -> split -> AUC."""
     sweep: dict[float, dict[str, float]] = {}
@@ -135,7 +136,7 @@ def choose_size_rate(cfg: Config, checkpoint: Path, val_roots: dict[str, Path], 
         sweep[rate] = {}
         for bench, root in val_roots.items():
             d = out / bench / f"size_rate_{rate:g}"
-            checks.append(run_split(with_size_rate(cfg, rate), checkpoint, root, d, workers).check)
+            checks.append(run_split(with_size_rate(cfg, rate), checkpoint, root, d, pool=pool).check)
             (ev,), _ = score({f"{rate:g}": d}, root)
             sweep[rate][f"{bench}_val"] = 100.0 * ev.summary.success_auc
         sweep[rate]["mean"] = sum(sweep[rate].values()) / len(val_roots)
@@ -303,16 +304,16 @@ def earlier_seconds(report: Path, checkpoint: Path) -> dict[str, float]:
 
 
 def _test_split(cfg: Config, chosen: Config, checkpoint: Path, root: Path, results: Path,
-                workers: int) -> list[CacheCheck]:
+                pool: ProcessPoolExecutor | None) -> list[CacheCheck]:
     """The chosen and the paper-inference rows of the spiking tracker on one test split."""
-    checks = [run_split(chosen, checkpoint, root, results / TINY, workers).check]
+    checks = [run_split(chosen, checkpoint, root, results / TINY, pool=pool).check]
     paper = with_size_rate(cfg, 1.0)
     if chosen.tracker.size_update_rate == 1.0:  # the chosen setting is the paper's: one run serves both rows
         if (results / PAPER_INFERENCE).exists():
             shutil.rmtree(results / PAPER_INFERENCE)
         shutil.copytree(results / TINY, results / PAPER_INFERENCE)
     else:
-        checks.append(run_split(paper, checkpoint, root, results / PAPER_INFERENCE, workers).check)
+        checks.append(run_split(paper, checkpoint, root, results / PAPER_INFERENCE, pool=pool).check)
     return checks
 
 
@@ -343,16 +344,18 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     checkpoint = trained.checkpoint
     checks.append(trained.check)
     seconds["train"] = time.perf_counter() - t
-    t = _step(f"3/5 choosing tracker.size_update_rate among {SIZE_RATES} on the validation splits")
-    rate, sweep = choose_size_rate(cfg, checkpoint, {b: data[b] / "val" for b in BENCHMARKS}, output / "val",
-                                   settings.workers, checks)
-    chosen = with_size_rate(cfg, rate)
-    save_config(chosen, report / "chosen_config.yaml")
-    seconds["val"] = time.perf_counter() - t
-    t = _step("4/5 the test splits: spiking tracker (chosen and paper inference), OpenCV trackers, static box")
-    for split, root in tests.items():
-        checks += _test_split(cfg, chosen, checkpoint, root, output / "results" / split, settings.workers)
-    seconds["test"] = time.perf_counter() - t
+    # one pool of tracking workers for the validation sweep and the test runs: its workers import torch once
+    with tracking_pool(settings.workers) as pool:
+        t = _step(f"3/5 choosing tracker.size_update_rate among {SIZE_RATES} on the validation splits")
+        rate, sweep = choose_size_rate(cfg, checkpoint, {b: data[b] / "val" for b in BENCHMARKS}, output / "val",
+                                       pool, checks)
+        chosen = with_size_rate(cfg, rate)
+        save_config(chosen, report / "chosen_config.yaml")
+        seconds["val"] = time.perf_counter() - t
+        t = _step("4/5 the test splits: spiking tracker (chosen and paper inference), OpenCV trackers, static box")
+        for split, root in tests.items():
+            checks += _test_split(cfg, chosen, checkpoint, root, output / "results" / split, pool)
+        seconds["test"] = time.perf_counter() - t
     t = time.perf_counter()
     fps, opencv_checks = opencv_job.result()
     opencv_pool.shutdown()

@@ -23,6 +23,7 @@ import os
 import shutil
 import sys
 from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -279,9 +280,10 @@ class SplitRun:
 
 
 def run_split(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, workers: int = 1,
-              dataset: str = "synthetic", device: str = "cpu") -> SplitRun:
+              dataset: str = "synthetic", device: str = "cpu", pool: ProcessPoolExecutor | None = None) -> SplitRun:
     """The online tracker of ``cfg`` with ``checkpoint`` over every sequence of the split ``root`` into
-    ``out_dir`` (one torch thread per process); finished sequences of the same identity are kept."""
+    ``out_dir`` (one torch thread per process); finished sequences of the same identity are kept. ``pool``:
+    the workers of :func:`~sbmvtrack.evaluation.runner.tracking_pool`, shared by several runs."""
 
     checkpoint, root, out_dir = Path(checkpoint).resolve(), Path(root).resolve(), Path(out_dir).resolve()
     names = build_dataset(dataset, root).sequence_names()
@@ -292,7 +294,7 @@ def run_split(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, workers:
         return SplitRun({}, identity, check)
     model, _ = load_inference_model(checkpoint, cfg, map_location=device)
     prepare_output(spec, model)
-    return SplitRun(run_benchmark(spec, names, workers=workers), identity, check)
+    return SplitRun(run_benchmark(spec, names, workers=workers, pool=pool), identity, check)
 
 
 def score(result_dirs: dict[str, Path], root: Path, dataset: str = "synthetic",

@@ -45,9 +45,10 @@ from __future__ import annotations
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -213,9 +214,37 @@ def worker_pool(workers: int, threads: int | None) -> ProcessPoolExecutor:
                                initargs=(os.getpid(), init_worker, threads or 1))
 
 
+@contextmanager
+def tracking_pool(workers: int, threads: int | None = 1) -> Iterator[ProcessPoolExecutor | None]:
+    """One worker pool that several :func:`run_benchmark` calls share (``pool=``), or None for
+    ``workers`` <= 1. A spawned worker spends seconds importing torch; a pool kept for a whole sweep pays
+    that once, not once per run. This process's torch threads are lowered while the pool lives."""
+    if workers <= 1:
+        yield None
+        return
+    with cores_shared_with(workers), worker_pool(workers, threads) as pool:
+        yield pool
+
+
+def _run_in_pool(pool: ProcessPoolExecutor, spec: RunSpec, pending: list[str],
+                 progress: Callable[[str, float], None]) -> None:
+    futures = [pool.submit(_worker, spec, n) for n in pending]
+    try:
+        for fut in as_completed(futures):
+            progress(*fut.result())
+    except BrokenProcessPool as err:
+        raise RunnerError(f"a worker process died (killed, or out of memory?) while tracking; the "
+                          f"finished sequences in {spec.out_dir} are kept and a rerun resumes") from err
+    except BaseException:
+        for fut in futures:  # a shared pool outlives this run: stop only this run's work
+            fut.cancel()
+        raise
+
+
 def run_benchmark(spec: RunSpec, names: list[str], workers: int = 1, on_frame: FrameHook | None = None,
-                  show_progress: bool = True) -> dict[str, float]:
-    """Run every unfinished sequence of ``names``; returns sequence -> FPS of those run now."""
+                  show_progress: bool = True, pool: ProcessPoolExecutor | None = None) -> dict[str, float]:
+    """Run every unfinished sequence of ``names``; returns sequence -> FPS of those run now. With
+    ``pool`` (see :func:`tracking_pool`) the sequences run in its workers and ``workers`` is not read."""
     remove_stale_temp_files(spec.out_dir)
     pending = [n for n in names if not is_finished(spec.out_dir, spec.stem(n))]
     fps: dict[str, float] = {}
@@ -228,20 +257,13 @@ def run_benchmark(spec: RunSpec, names: list[str], workers: int = 1, on_frame: F
         bar.update(1)
 
     try:
-        if workers <= 1 or len(pending) <= 1:
+        if pool is not None:
+            _run_in_pool(pool, spec, pending, progress)
+        elif workers <= 1 or len(pending) <= 1:
             run_sequences(spec, pending, on_frame, progress)
         else:
-            with cores_shared_with(workers), worker_pool(workers, spec.threads) as pool:
-                futures = [pool.submit(_worker, spec, n) for n in pending]
-                try:
-                    for fut in as_completed(futures):
-                        progress(*fut.result())
-                except BrokenProcessPool as err:
-                    raise RunnerError(f"a worker process died (killed, or out of memory?) while tracking; the "
-                                      f"finished sequences in {spec.out_dir} are kept and a rerun resumes") from err
-                except BaseException:
-                    pool.shutdown(wait=True, cancel_futures=True)
-                    raise
+            with tracking_pool(workers, spec.threads) as own:
+                _run_in_pool(own, spec, pending, progress)
     finally:
         bar.close()
     return fps

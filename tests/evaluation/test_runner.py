@@ -18,7 +18,7 @@ from sbmvtrack.cli import main
 from sbmvtrack.config.coerce import to_dict
 from sbmvtrack.config.loading import load_config
 from sbmvtrack.evaluation.results import read_boxes, read_json, read_times
-from sbmvtrack.evaluation.runner import RunSpec, is_finished, run_benchmark, sequence_files
+from sbmvtrack.evaluation.runner import RunSpec, is_finished, run_benchmark, sequence_files, tracking_pool
 from sbmvtrack.models import build_model
 
 SEQS = {"seq_a": 6, "seq_b": 7, "seq_c": 5}
@@ -122,6 +122,24 @@ def test_resume_after_interruption_leaves_no_partial_files(bench, tmp_path):
     for name in SEQS:
         np.testing.assert_array_equal(read_boxes(out / f"{name}.txt"), read_boxes(clean / f"{name}.txt"))
         assert read_json(out / f"{name}_rates.json") == read_json(clean / f"{name}_rates.json")
+
+
+def test_runs_share_one_pool_of_workers(bench, tmp_path):
+    """Two runs through one tracking pool: the same worker processes serve both (none started anew), the
+    pool outlives each run, and the boxes equal those of a serial run."""
+    serial = tmp_path / "serial"
+    run_benchmark(_spec(bench, serial), list(SEQS), show_progress=False)
+    with tracking_pool(2) as pool:
+        ran = run_benchmark(_spec(bench, tmp_path / "first"), list(SEQS), workers=1, show_progress=False, pool=pool)
+        workers = set(pool._processes)  # pid -> process of the pool's live workers
+        again = run_benchmark(_spec(bench, tmp_path / "second"), list(SEQS), show_progress=False, pool=pool)
+        assert workers and set(pool._processes) == workers
+        assert pool.submit(os.getpid).result(timeout=60) in workers  # still open after both runs
+    assert sorted(ran) == sorted(again) == sorted(SEQS)
+    for name in SEQS:
+        for run in ("first", "second"):
+            np.testing.assert_array_equal(read_boxes(tmp_path / run / f"{name}.txt"),
+                                          read_boxes(serial / f"{name}.txt"))
 
 
 def test_killed_process_resumes(bench, tmp_path, capsys):
