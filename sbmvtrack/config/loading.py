@@ -22,8 +22,8 @@ from typing import Any
 import yaml
 
 from sbmvtrack.config.coerce import from_dict, to_dict
-from sbmvtrack.config.errors import ConfigError
-from sbmvtrack.config.schema import Config
+from sbmvtrack.config.errors import ConfigError, bad_value
+from sbmvtrack.config.schema import CROSS_SECTION_RULES, Config
 from sbmvtrack.fileio import write_text_atomic
 
 
@@ -82,8 +82,15 @@ def _move_keys(tree: dict, source: str = "<dict>") -> dict:
 def config_from_tree(tree: Any, source: str = "<dict>", validate: bool = True) -> Config:
     """The config of a plain tree from any source (a merged YAML file, a checkpoint's or run_info.json's
     stored config): its moved keys at their new homes, missing keys at their defaults, every key and,
-    with ``validate``, every value checked."""
-    return from_dict(Config, _move_keys(tree, source) if isinstance(tree, dict) else tree, source, validate=validate)
+    with ``validate``, every value checked (also against other sections: CROSS_SECTION_RULES)."""
+    cfg = from_dict(Config, _move_keys(tree, source) if isinstance(tree, dict) else tree, source, validate=validate)
+    if validate:
+        for key, rule in CROSS_SECTION_RULES:
+            why = rule(cfg)
+            if why:
+                section, name = key.split(".")
+                raise bad_value(source, key, f"{why}, got {getattr(getattr(cfg, section), name)!r}")
+    return cfg
 
 
 # ----------------------------------------------------------------------------------------------

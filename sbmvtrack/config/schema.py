@@ -8,6 +8,7 @@ are keyed by these names, and their tests check that the keys match).
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -296,3 +297,16 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     energy: EnergyConfig = field(default_factory=EnergyConfig)
+
+
+def _negatives_without_mvtm(cfg: Config) -> str | None:
+    if cfg.data.negative_prob > 0 and cfg.loss.mvtm.mode != "off":
+        return (f"needs loss.mvtm.mode off, not '{cfg.loss.mvtm.mode}' (MVTM's cross-view terms would tie a "
+                f"negative pair's templates to an unrelated target)")
+    return None
+
+
+# Rules that read more than one section: (the key an error names, rule(config) -> why it is bad, or None).
+CROSS_SECTION_RULES: tuple[tuple[str, Callable[[Config], str | None]], ...] = (
+    ("data.negative_prob", _negatives_without_mvtm),
+)

@@ -94,6 +94,20 @@ def test_a_bare_off_in_a_file_is_the_choice_off_as_is_a_quoted_one(tmp_path):
         assert load_config(None, [text]).loss.mvtm.mode == "off"
 
 
+def test_negative_pairs_with_mvtm_fail_at_load_naming_the_key(tmp_path):
+    """A rule across sections: negative pairs need MVTM off; the error names the file and the key at load,
+    not at the first training step."""
+    both = tmp_path / "both.yaml"
+    both.write_text("loss:\n  mvtm: {mode: both}\ndata: {negative_prob: 0.25}\n")
+    with pytest.raises(ConfigError, match=r"both\.yaml: key 'data\.negative_prob' needs loss\.mvtm\.mode off, "
+                                          r"not 'both' .*, got 0\.25"):
+        load_config(both)
+    with pytest.raises(ConfigError, match=r"--set data\.negative_prob=0\.5: key 'data\.negative_prob' needs"):
+        load_config(None, ["loss.mvtm.mode=rec", "data.negative_prob=0.5"])
+    assert load_config(both, ["loss.mvtm.mode=off"]).data.negative_prob == 0.25
+    assert load_config(None, ["data.negative_prob=0"]).loss.mvtm.mode == "both"  # no negatives: MVTM stays
+
+
 def test_boolean_keys_stay_booleans():
     cfg = load_config(None, ["train.tensorboard=yes", "tracker.hann_window=off", "model.firing_init=false"])
     assert cfg.train.tensorboard is True and cfg.tracker.hann_window is False and cfg.model.firing_init is False
