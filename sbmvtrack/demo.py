@@ -39,6 +39,7 @@ from .checkpoint import load_inference_model
 from .config.loading import derive, load_config, save_config
 from .config.schema import Config
 from .data.datasets import build_dataset
+from .data.synthetic.writer import BenchmarkPlan
 from .energy import FORMULA
 from .evaluation.baselines import opencv_name, results_fps, run_opencv, write_static_baseline
 from .evaluation.diagnostics import bias_on_gt_crops, bias_on_training_pairs, one_step_tracking
@@ -80,14 +81,22 @@ class DemoSettings:
     def split(self, benchmark: str) -> SyntheticData:
         return getattr(self, benchmark)
 
+    def plan(self, benchmark: str) -> BenchmarkPlan:
+        return self.split(benchmark).plan
+
 
 # The training budget is the demo config's schedule (epochs x pairs_per_epoch / batch optimizer steps), a
 # count, never a wall-clock time (benchmarks/bench_demo.py prints the phase times). The synthetic test split
 # is the one the demo always reported (8 x 250 frames, seed 0).
-FULL = DemoSettings(photo=SyntheticData(200, 16, 8, 50, 250, val_frames=150, generator="photo"),
-                    synthetic=SyntheticData(200, 8, 8, 50, 250),
+FULL = DemoSettings(photo=SyntheticData(BenchmarkPlan(n_train=200, n_val=16, n_test=8, train_frames=50,
+                                                     test_frames=250, val_frames=150), "photo"),
+                    synthetic=SyntheticData(BenchmarkPlan(n_train=200, n_val=8, n_test=8, train_frames=50,
+                                                          test_frames=250)),
                     opencv=("csrt", "kcf", "mil"), workers=2, overrides=())
-SMOKE = DemoSettings(photo=SyntheticData(3, 2, 2, 12, 16, generator="photo"), synthetic=SyntheticData(3, 1, 2, 12, 16),
+SMOKE = DemoSettings(photo=SyntheticData(BenchmarkPlan(n_train=3, n_val=2, n_test=2, train_frames=12, test_frames=16),
+                                         "photo"),
+                     synthetic=SyntheticData(BenchmarkPlan(n_train=3, n_val=1, n_test=2, train_frames=12,
+                                                           test_frames=16)),
                      opencv=("kcf",), workers=1,
                      overrides=("train.max_steps=2", "train.batch_size=4", "data.pairs_per_epoch=8",
                                 "data.num_workers=0", "data.max_gap=8", "train.log_every=1"))
@@ -377,13 +386,13 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     seconds["total"] = time.perf_counter() - start
     if reused:
         seconds = {k: reused.get(k, v) for k, v in seconds.items()}
-    n_val = ", ".join(f"{settings.split(b).n_val} x {settings.split(b).val_frames or settings.split(b).test_frames} "
+    n_val = ", ".join(f"{settings.plan(b).n_val} x {settings.plan(b).val_frames or settings.plan(b).test_frames} "
                       f"{b}" for b in BENCHMARKS)
     info = {"checkpoint": str(checkpoint), "times_reused": bool(reused), "seed": cfg.train.seed,
             "size_rate": rate, "val_sweep": sweep, "size_bias": bias, "one_step": one_step,
             "train": trained.summary, "seconds": seconds,
             "n_val": f"validation sequences {n_val}", "reuse": {c.path: c.status for c in checks},
-            "frames": {f"{b}_test": settings.split(b).test_frames for b in BENCHMARKS}, "batch": cfg.train.batch_size,
+            "frames": {f"{b}_test": settings.plan(b).test_frames for b in BENCHMARKS}, "batch": cfg.train.batch_size,
             "precision": "fp32" if cfg.train.amp == "off" else f"{cfg.train.amp} autocast",
             "e_mac_pj": cfg.energy.e_mac_pj, "e_ac_pj": cfg.energy.e_ac_pj}
     write_text_atomic(report / "demo.json", json_text(info))

@@ -195,16 +195,10 @@ def results_identity(cfg: Config, checkpoint: Path, root: Path, dataset: str) ->
 
 @dataclass(frozen=True)
 class SyntheticData:
-    """A generated benchmark: its generator ('synthetic', or 'photo' for the real-photo benchmark of
-    :mod:`sbmvtrack.data.photo`), sequence counts and lengths, and the seed."""
+    """A generated benchmark: its plan (sequence counts and lengths, seed) and its generator ('synthetic',
+    or 'photo' for the real-photo benchmark of :mod:`sbmvtrack.data.photo`)."""
 
-    n_train: int
-    n_val: int
-    n_test: int
-    train_frames: int
-    test_frames: int
-    seed: int = 0
-    val_frames: int | None = None  # None: as long as the test sequences
+    plan: BenchmarkPlan
     generator: str = "synthetic"
 
 
@@ -213,16 +207,7 @@ def _generate(out: Path, spec: SyntheticData, workers: int | None) -> None:
         from sbmvtrack.data.photo import PHOTO as kind
     else:
         from sbmvtrack.data.synthetic.writer import SYNTHETIC as kind
-    val_frames = spec.val_frames or spec.test_frames
-    together = val_frames == spec.test_frames
-    plan = BenchmarkPlan(spec.n_train, spec.n_test, spec.seed, spec.test_frames, spec.train_frames,
-                         spec.n_val if together else 0)
-    generate_synthetic(out, plan, kind, workers)
-    if not together and spec.n_val:  # the writer gives val and test one length: val is written apart
-        apart = out / "val-apart"
-        generate_synthetic(apart, BenchmarkPlan(0, 0, spec.seed, val_frames, n_val=spec.n_val), kind, workers)
-        shutil.move(apart / "val", out / "val")
-        shutil.rmtree(apart)
+    generate_synthetic(out, spec.plan, kind, workers)
 
 
 def synthetic_data(out: Path, spec: SyntheticData, workers: int | None = None) -> tuple[Path, CacheCheck]:

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from sbmvtrack.config.loading import load_config
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.experiments import (
     IDENTITY,
     SyntheticData,
@@ -87,13 +88,13 @@ def test_the_thread_count_is_restored_after_training_also_on_an_error():
 
 
 def test_synthetic_data_is_reused_only_for_the_same_generation(tmp_path, capsys):
-    spec = SyntheticData(n_train=1, n_val=0, n_test=1, train_frames=4, test_frames=4)
+    spec = SyntheticData(BenchmarkPlan(n_train=1, n_val=0, n_test=1, train_frames=4, test_frames=4))
     out, check = synthetic_data(tmp_path / "data", spec, workers=1)
     assert check.status == "new"
     frame = next((out / "test").rglob("*.jpg"))
     stamp = frame.stat().st_mtime_ns
     assert synthetic_data(out, spec, workers=1)[1].reused and frame.stat().st_mtime_ns == stamp
-    longer = SyntheticData(n_train=1, n_val=0, n_test=1, train_frames=4, test_frames=5)
-    assert synthetic_data(out, longer, workers=1)[1].status == "rebuilt: test_frames changed"
+    longer = SyntheticData(BenchmarkPlan(n_train=1, n_val=0, n_test=1, train_frames=4, test_frames=5))
+    assert synthetic_data(out, longer, workers=1)[1].status == "rebuilt: plan.test_frames changed"
     assert len(list(next((out / "test" / "data_seq").rglob("synth_001")).glob("*.jpg"))) == 5
-    assert "[cache] synthetic data: rebuilt: test_frames changed" in capsys.readouterr().err
+    assert "[cache] synthetic data: rebuilt: plan.test_frames changed" in capsys.readouterr().err

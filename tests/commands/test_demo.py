@@ -137,9 +137,9 @@ def test_the_data_cache_follows_its_settings(tmp_path):
     assert [c.status for c in checks] == ["new", "new"]
     _, checks = make_data(tmp_path, SMOKE)
     assert [c.status for c in checks] == ["reused", "reused"]
-    fewer = dataclasses.replace(SMOKE, photo=dataclasses.replace(SMOKE.photo, n_test=1))
-    _, checks = make_data(tmp_path, fewer)
-    assert checks[0].status.startswith("rebuilt") and "n_test" in checks[0].status and checks[1].reused
+    fewer = dataclasses.replace(SMOKE.photo, plan=dataclasses.replace(SMOKE.plan("photo"), n_test=1))
+    _, checks = make_data(tmp_path, dataclasses.replace(SMOKE, photo=fewer))
+    assert checks[0].status == "rebuilt: plan.n_test changed" and checks[1].reused
     assert build_dataset("synthetic", data["photo"] / "test").sequence_names() == ["photo_001"]
 
 

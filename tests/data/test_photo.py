@@ -140,7 +140,7 @@ def test_a_missing_photo_package_names_it(monkeypatch):
 def _sequence_fingerprint(job: tuple[str, int]) -> dict:
     benchmark, index = job
     render = photo_sequence.render_photo_sequence if benchmark == "photo" else render_sequence
-    frames = FULL.split(benchmark).test_frames
+    frames = FULL.plan(benchmark).test_frames
     means: list[np.ndarray] = []
     task = SequenceTask("test", index, 0, frames, [str(t) for t in range(frames)])
     result = render(task, lambda path, frame: means.append(frame.reshape(-1, frame.shape[-1]).mean(axis=0)))
@@ -150,7 +150,7 @@ def _sequence_fingerprint(job: tuple[str, int]) -> dict:
 
 
 def split_fingerprints(benchmark: str) -> list[dict]:
-    jobs = [(benchmark, i) for i in range(FULL.split(benchmark).n_test)]
+    jobs = [(benchmark, i) for i in range(FULL.plan(benchmark).n_test)]
     with ProcessPoolExecutor(max_workers=2) as pool:
         return list(pool.map(_sequence_fingerprint, jobs))
 
@@ -180,7 +180,7 @@ def test_the_pin_sees_a_changed_sequence():
     assert "frame means differ by up to 0.500" in pinned_difference(shifted, pinned)
     reordered = [pinned[1], pinned[0], *pinned[2:]]
     assert pinned_difference(reordered, pinned) == "sequence 0: ground truth differs"
-    other = _sequence_fingerprint(("photo", FULL.split("photo").n_test))  # the next sequence of the stream
+    other = _sequence_fingerprint(("photo", FULL.plan("photo").n_test))  # the next sequence of the stream
     assert pinned_difference([other], pinned[:1]) == "sequence 0: ground truth differs"
 
 

@@ -4,6 +4,7 @@ and made of moving, visible, textured targets."""
 from __future__ import annotations
 
 import hashlib
+import json
 
 import cv2
 import numpy as np
@@ -12,7 +13,7 @@ import pytest
 from sbmvtrack.cli import main
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.synthetic import UAV123_ATTRIBUTES, generate_synthetic
-from sbmvtrack.data.synthetic.writer import BenchmarkPlan
+from sbmvtrack.data.synthetic.writer import MANIFEST, BenchmarkPlan
 
 
 def digest(root) -> dict[str, str]:
@@ -78,6 +79,23 @@ def test_train_validation_and_test_sequences_are_disjoint(small):
     boxes = {split: {p.read_text() for p in (small / split).rglob("*.txt") if p.parent.name == "UAV123"}
              for split in ("val", "test")}
     assert len(boxes["val"]) == len(boxes["test"]) == 2 and not boxes["val"] & boxes["test"]
+
+
+def test_validation_sequences_have_their_own_length_and_the_manifest_says_so(tmp_path):
+    """plan.val_frames: validation sequences of another length than the test ones, written in one pass,
+    equal those of a plan whose test length is that length (each sequence's stream is its own), the test
+    split is the pinned one, and the manifest describes every split as written."""
+    out = tmp_path / "val_shorter"
+    plan = BenchmarkPlan(n_train=0, n_test=2, seed=3, test_frames=8, train_frames=8, n_val=2, val_frames=5)
+    manifest = generate_synthetic(out, plan, workers=1)
+    assert (manifest["val"]["sequences"], manifest["val"]["frames"]) == (2, 5)
+    assert (manifest["test"]["sequences"], manifest["test"]["frames"]) == (2, 8)
+    assert json.loads((out / MANIFEST).read_text())["val"] == manifest["val"]
+    assert split_hash(out / "test") == PINNED["test"]
+    assert all(len(seq) == 5 for seq in build_dataset("synthetic", out / "val"))
+    alone = tmp_path / "val_alone"
+    generate_synthetic(alone, BenchmarkPlan(n_train=0, n_test=0, seed=3, test_frames=5, n_val=2), workers=1)
+    assert split_hash(out / "val") == split_hash(alone / "val")
 
 
 def test_uav123_layout_reader_reads_the_test_set(synth):

@@ -141,28 +141,30 @@ class BenchmarkPlan:
     n_train: int = DEFAULT_TRAIN
     n_test: int = DEFAULT_TEST
     seed: int = 0
-    test_frames: int = DEFAULT_TEST_FRAMES  # also the length of a validation sequence
+    test_frames: int = DEFAULT_TEST_FRAMES
     train_frames: int = TRAIN_FRAMES
     n_val: int = 0
+    val_frames: int | None = None  # None: as long as a test sequence
 
 
 def generate_synthetic(out: Path, plan: BenchmarkPlan, kind: Generator = SYNTHETIC,
                        workers: int | None = None) -> dict:
     """Write ``kind``'s benchmark under ``out`` (layout in the module docstring); return its manifest.
 
-    ``plan.n_val`` validation sequences (``OUT/val``, UAV123 layout) are drawn with the test split's
-    settings from a random stream of their own, for choosing tracker settings. ``workers`` processes
-    render sequences in parallel (default: up to 2). ``kind`` is the generator (this package's by
-    default; :mod:`sbmvtrack.data.photo` writes the same layouts from real photos).
+    ``plan.n_val`` validation sequences (``OUT/val``, UAV123 layout, ``plan.val_frames`` long) are drawn
+    with the test split's settings from a random stream of their own, for choosing tracker settings.
+    ``workers`` processes render sequences in parallel (default: up to 2). ``kind`` is the generator
+    (this package's by default; :mod:`sbmvtrack.data.photo` writes the same layouts from real photos).
     """
     out = Path(out)
     n_train, n_test, n_val, seed = plan.n_train, plan.n_test, plan.n_val, plan.seed
     test_frames, train_frames = plan.test_frames, plan.train_frames
-    if min(n_train, n_test, n_val) < 0 or test_frames < 2 or train_frames < 2:
+    val_frames = plan.val_frames or test_frames
+    if min(n_train, n_test, n_val) < 0 or min(test_frames, train_frames, val_frames) < 2:
         raise ValueError("need n_train, n_val, n_test >= 0 and at least 2 frames per sequence")
     _prepare_out(out)
     tasks = [_make_task(out, "train", i, seed, train_frames, kind.prefix) for i in range(n_train)]
-    tasks += [_make_task(out, "val", i, seed, test_frames, kind.prefix) for i in range(n_val)]
+    tasks += [_make_task(out, "val", i, seed, val_frames, kind.prefix) for i in range(n_val)]
     tasks += [_make_task(out, "test", i, seed, test_frames, kind.prefix) for i in range(n_test)]
     workers = workers or min(2, os.cpu_count() or 1)
     start = time.perf_counter()
@@ -181,7 +183,7 @@ def generate_synthetic(out: Path, plan: BenchmarkPlan, kind: Generator = SYNTHET
         "test": {"layout": "UAV123", "dataset": "synthetic", "root": str(out / "test"), "sequences": n_test,
                  "frames": test_frames},
         "val": {"layout": "UAV123", "dataset": "synthetic", "root": str(out / "val"), "sequences": n_val,
-                "frames": test_frames},
+                "frames": val_frames},
         "sequences": {f"{split}/{train_name(i) if split == 'train' else test_name(i, kind.prefix)}": info
                       for split, i, info in results},
     }
