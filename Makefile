@@ -3,7 +3,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sbmvtrack-installed
 
-.PHONY: demo readme-demo study publish-study test lint bench clean
+.PHONY: demo demo-long readme-demo study publish-study test lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -17,6 +17,11 @@ $(STAMP): pyproject.toml
 # Writes only under runs/demo/ (the report is runs/demo/report/summary.md).
 demo: $(STAMP)
 	$(VENV)/bin/sbmvtrack demo --output runs/demo
+
+# The demo recipe trained 8x its steps (4000, seed 42; about 50 minutes of training on 2 cores), with the same
+# data, sweep and report; writes only under runs/demo_long/ (report: runs/demo_long/x8/seed42/report/).
+demo-long: $(STAMP)
+	$(PY) benchmarks/bench_demo_seeds.py --seeds 42 --scale 8 --output runs/demo_long
 
 # Maintainers: publish the measured table of the demo into README.md (and docs/demo/success.png). It reuses
 # a finished runs/demo (keeping that run's phase times), else runs the demo first.
