@@ -386,7 +386,7 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     seconds["total"] = time.perf_counter() - start
     if reused:
         seconds = {k: reused.get(k, v) for k, v in seconds.items()}
-    n_val = ", ".join(f"{settings.plan(b).n_val} x {settings.plan(b).val_frames or settings.plan(b).test_frames} "
+    n_val = ", ".join(f"{settings.plan(b).n_val} x {settings.plan(b).val_length} "
                       f"{b}" for b in BENCHMARKS)
     info = {"checkpoint": str(checkpoint), "times_reused": bool(reused), "seed": cfg.train.seed,
             "size_rate": rate, "val_sweep": sweep, "size_bias": bias, "one_step": one_step,

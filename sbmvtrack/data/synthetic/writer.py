@@ -146,6 +146,11 @@ class BenchmarkPlan:
     n_val: int = 0
     val_frames: int | None = None  # None: as long as a test sequence
 
+    @property
+    def val_length(self) -> int:
+        """Frames of a validation sequence."""
+        return self.val_frames or self.test_frames
+
 
 def generate_synthetic(out: Path, plan: BenchmarkPlan, kind: Generator = SYNTHETIC,
                        workers: int | None = None) -> dict:
@@ -159,7 +164,7 @@ def generate_synthetic(out: Path, plan: BenchmarkPlan, kind: Generator = SYNTHET
     out = Path(out)
     n_train, n_test, n_val, seed = plan.n_train, plan.n_test, plan.n_val, plan.seed
     test_frames, train_frames = plan.test_frames, plan.train_frames
-    val_frames = plan.val_frames or test_frames
+    val_frames = plan.val_length
     if min(n_train, n_test, n_val) < 0 or min(test_frames, train_frames, val_frames) < 2:
         raise ValueError("need n_train, n_val, n_test >= 0 and at least 2 frames per sequence")
     _prepare_out(out)
