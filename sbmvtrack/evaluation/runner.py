@@ -60,7 +60,7 @@ from tqdm import tqdm
 from sbmvtrack.config.coerce import to_dict
 from sbmvtrack.config.loading import config_from_tree
 from sbmvtrack.config.schema import Config
-from sbmvtrack.data.datasets.base import Sequence
+from sbmvtrack.data.datasets.base import Sequence, SequenceDataset
 from sbmvtrack.data.images import read_image_rgb
 from sbmvtrack.errors import SbmvtrackError
 from sbmvtrack.evaluation.results import (
@@ -166,13 +166,19 @@ def _load(spec: RunSpec) -> tuple[Tracker, Config]:
     return tracker, tracker.config
 
 
-def run_sequences(spec: RunSpec, names: list[str], on_frame: FrameHook | None = None,
-                  progress: Callable[[str, float], None] | None = None) -> None:
-    """Run ``names`` in this process, writing each sequence's files as soon as it finishes."""
+def open_run(spec: RunSpec) -> tuple[Tracker, SequenceDataset]:
+    """The tracker and the benchmark (its test split, see ``build_benchmark``) of ``spec``: the one place
+    where the serial path and every pool worker open them, so both run the same sequences."""
     from sbmvtrack.data.datasets import build_benchmark
 
     tracker, _ = _load(spec)
-    dataset = build_benchmark(spec.dataset, spec.root)
+    return tracker, build_benchmark(spec.dataset, spec.root)
+
+
+def run_sequences(spec: RunSpec, names: list[str], on_frame: FrameHook | None = None,
+                  progress: Callable[[str, float], None] | None = None) -> None:
+    """Run ``names`` in this process, writing each sequence's files as soon as it finishes."""
+    tracker, dataset = open_run(spec)
     for name in names:
         seq = dataset.get_sequence(name)
         boxes, times, rates = track_sequence(tracker, seq, on_frame)
@@ -183,16 +189,13 @@ def run_sequences(spec: RunSpec, names: list[str], on_frame: FrameHook | None = 
 
 # What a pool worker loaded for its run: (spec, tracker, dataset), so that its every sequence reuses
 # one model (a process-local cache; each worker process has its own).
-_LOADED: tuple[RunSpec, Tracker, object] | None = None
+_LOADED: tuple[RunSpec, Tracker, SequenceDataset] | None = None
 
 
-def _worker_state(spec: RunSpec) -> tuple[Tracker, object]:
+def _worker_state(spec: RunSpec) -> tuple[Tracker, SequenceDataset]:
     global _LOADED
     if _LOADED is None or _LOADED[0] != spec:
-        from sbmvtrack.data.datasets import build_dataset
-
-        tracker, _ = _load(spec)
-        _LOADED = (spec, tracker, build_dataset(spec.dataset, spec.root))
+        _LOADED = (spec, *open_run(spec))
     return _LOADED[1], _LOADED[2]
 
 
