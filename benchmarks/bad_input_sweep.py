@@ -36,6 +36,7 @@ import torch
 
 from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.lifetime import is_running, spawned_workers  # this checkout's, whichever --repo is swept
+from sbmvtrack.timing import host_stamp
 
 REPO = Path(__file__).resolve().parents[1]
 TIMEOUT = 180
@@ -743,7 +744,7 @@ def main() -> int:
             entry["clear"] += r["status"] == "clear"
     losses = sum(bool(r.get("lost")) for r in records) + len(changed)
     print(json.dumps({
-        "repo": str(repo), "cases": len(records), "tried": len(records) - counts["not_run"],
+        "repo": str(repo), "host": host_stamp(), "cases": len(records), "tried": len(records) - counts["not_run"],
         "clear": counts["clear"], "tracebacks": counts["traceback"], "unclear": counts["unclear"],
         "losses": losses, "not_run": counts["not_run"], "shared_assets_changed": changed,
         "by_command": by_command, "seconds": round(time.perf_counter() - start, 1),

@@ -170,7 +170,7 @@ def main() -> None:
     load = {"before": load_before, "after": os.getloadavg()[0]}
     print(json.dumps({"benchmark": "anchor", "anchor_macs": macs(anchor),
                       "anchor_params": sum(p.numel() for p in anchor.parameters()),
-                      "hardware": hardware_stamp(torch.device("cpu")), "load_average_1min": load, "rows": rows},
+                      "hardware": hardware_stamp(torch.device("cpu"), seed=0), "load_average_1min": load, "rows": rows},
                      indent=1))
 
 

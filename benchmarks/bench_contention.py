@@ -374,6 +374,7 @@ def threads_task(args: argparse.Namespace, cores: int, tmp: Path) -> dict:
 def run_parent(args: argparse.Namespace) -> dict:
     from sbmvtrack.data.synthetic import generate_synthetic
     from sbmvtrack.runtime import available_cores, openmp_runtime
+    from sbmvtrack.timing import host_stamp
 
     cores = available_cores()
     result = {"benchmark": "contention", "cores": cores, "openmp": openmp_runtime(), "config": "sbmvtrack_tiny",
@@ -381,7 +382,7 @@ def run_parent(args: argparse.Namespace) -> dict:
                       f"{args.load_seconds:.0f} s; paused / resumed in alternation during each measurement",
               "frame_size": list(FRAME_SIZE), "train_batch": BATCH,
               "kept": "loaded speed / quiet speed (FPS, or 1 / median seconds per step)",
-              "loadavg_at_start": [round(x, 2) for x in os.getloadavg()]}
+              "loadavg_at_start": [round(x, 2) for x in os.getloadavg()], "host": host_stamp(0)}
     with tempfile.TemporaryDirectory(prefix="bench_contention_") as name:
         tmp = Path(name)
         if "train" in args.tasks:

@@ -140,6 +140,7 @@ def main() -> None:
         return
     with tempfile.TemporaryDirectory(prefix="bench_data_") as tmp:
         from sbmvtrack.data.synthetic import generate_synthetic
+        from sbmvtrack.timing import host_stamp
 
         root = Path(args.root) if args.root else Path(tmp) / "synth"
         if args.root is None:
@@ -148,7 +149,7 @@ def main() -> None:
         here = _baseline.REPO
         epochs = (str(root), args.pairs, args.workers, args.epochs)
         result = {
-            "benchmark": "data_pipeline", "cpu_count": os.cpu_count(), "torch_threads": 1,
+            "benchmark": "data_pipeline", "host": host_stamp(0), "cpu_count": os.cpu_count(), "torch_threads": 1,
             "revision": _baseline.revision(), "baseline": None,
             "single_process": run(here, "single", root, args.pairs),
             "epochs": {"persistent": run(here, "epochs", *epochs, 1), "restarted": run(here, "epochs", *epochs, 0)},

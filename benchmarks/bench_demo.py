@@ -25,17 +25,11 @@ set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, w
 
 import torch
 
+from sbmvtrack.config.loading import load_config
 from sbmvtrack.demo import FULL, default_config_path, make_data, run_demo, training_config
 from sbmvtrack.losses.objective import build_objective
 from sbmvtrack.models import build_model
-
-
-def cpu_flags() -> set[str]:
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            return next((set(line.split(":", 1)[1].split()) for line in f if line.startswith("flags")), set())
-    except OSError:
-        return set()
+from sbmvtrack.timing import cpu_flags, host_stamp
 
 
 def training_step_seconds(data: dict[str, Path], rounds: int, steps: int) -> dict[str, float]:
@@ -81,7 +75,8 @@ def main() -> None:
     args = p.parse_args()
     apply_policy()
     flags = cpu_flags()
-    result = {"benchmark": "demo", "torch": torch.__version__, "threads": torch.get_num_threads(),
+    seed = load_config(default_config_path()).train.seed  # the demo's training seed (FULL overrides none)
+    result = {"benchmark": "demo", "host": host_stamp(seed), "threads": torch.get_num_threads(),
               "bf16_hardware": sorted(f for f in ("amx_bf16", "avx512_bf16") if f in flags)}
     with tempfile.TemporaryDirectory(prefix="bench_demo_") as tmp:
         out = Path(args.output) if args.output else Path(tmp) / "demo"

@@ -1,5 +1,6 @@
 """The demo recipe at several training seeds (and step budgets), printed as one JSON object: success AUC
-per test split and tracker for every run, and the mean and sample s.d. (ddof 1) over the seeds.
+per test split and tracker for every run, and the mean and sample s.d. (ddof 1) over the seeds (``sd`` null
+with one seed: ``n`` is 1), with the host (``timing.host_stamp``) and each run's host from its demo.json.
 
     python benchmarks/bench_demo_seeds.py [--seeds 42 43 44] [--scale 1] [--output runs/demo_seeds]
     python benchmarks/bench_demo_seeds.py --seeds 42 --scale 1 2 4 --output runs/demo_budget   # budget curve
@@ -16,7 +17,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import platform
 import shutil
 import statistics
 import sys
@@ -28,6 +28,7 @@ set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, w
 
 from sbmvtrack.config.loading import load_config  # noqa: E402
 from sbmvtrack.demo import BAR_TRACKER, FULL, TINY, default_config_path, run_demo  # noqa: E402
+from sbmvtrack.timing import host_stamp  # noqa: E402
 
 
 def _copy_opencv(first: Path, run: Path) -> None:
@@ -48,7 +49,9 @@ def one_run(out: Path, data: Path, seed: int, scale: int, first: Path | None) ->
     run_demo(out, settings, default_config_path(), data_dir=data)
     metrics = json.loads((out / "report" / "metrics.json").read_text())
     demo = json.loads((out / "report" / "demo.json").read_text())
-    return {"seed": seed, "scale": scale, "steps": demo["train"].get("steps"), "size_rate": demo["size_rate"],
+    # the host that trained and tracked: a reused run may come from another machine (None: before the stamp)
+    return {"seed": seed, "scale": scale, "host": demo.get("host"), "steps": demo["train"].get("steps"),
+            "size_rate": demo["size_rate"],
             "val_sweep": demo["val_sweep"],
             "success_auc": {s: {t: m["success_auc"] for t, m in b["trackers"].items()} for s, b in metrics.items()}}
 
@@ -59,8 +62,8 @@ def mean_sd(runs: list[dict]) -> dict:
         out[split] = {}
         for tracker in runs[0]["success_auc"][split]:
             values = [r["success_auc"][split][tracker] for r in runs]
-            sd = statistics.stdev(values) if len(values) > 1 else float("nan")
-            out[split][tracker] = {"mean": round(statistics.fmean(values), 2), "sd": round(sd, 2), "n": len(values)}
+            sd = round(statistics.stdev(values), 2) if len(values) > 1 else None  # no s.d. of one value
+            out[split][tracker] = {"mean": round(statistics.fmean(values), 2), "sd": sd, "n": len(values)}
     return out
 
 
@@ -79,8 +82,9 @@ def main() -> None:
     by_scale = {f"x{k}": mean_sd([r for r in runs if r["scale"] == k]) for k in args.scale}
     bar = {k: {s: v[TINY]["mean"] > v[BAR_TRACKER]["mean"] for s, v in blocks.items() if BAR_TRACKER in v}
            for k, blocks in by_scale.items()}
-    print(json.dumps({"host": platform.processor() or platform.machine(), "runs": runs, "mean_sd": by_scale,
-                      "bar_met_in_mean": bar, "chosen_rates": [r["size_rate"] for r in runs]}, indent=1))
+    print(json.dumps({"host": host_stamp(), "seeds": args.seeds, "runs": runs, "mean_sd": by_scale,
+                      "bar_met_in_mean": bar, "chosen_rates": [r["size_rate"] for r in runs]}, indent=1,
+                     allow_nan=False))
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Capture-to-box latency of the Python API (sbmvtrack.Tracker.update on a BGR frame: colour conversion,
 crop, forward, decode) for several configs and backends side by side, on 1280x720 frames. Prints one
-JSON object with the host's CPU model and flags.
+JSON object with the host (``timing.host_stamp``: CPU model, ISA flags, library versions, seed).
 
 The weights are random (seeded; no checkpoint needed): the CPU runs the same dense convolutions and
 attention whatever the weights are, so the time per frame is the trained model's. A frame is handed
@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
-import platform
 import time
 
 from sbmvtrack.runtime import apply_policy, set_wait_policy
@@ -33,22 +32,15 @@ import torch
 
 from sbmvtrack.config.loading import load_config
 from sbmvtrack.models import build_model
+from sbmvtrack.timing import host_stamp
 from sbmvtrack.tracking.api import Tracker
 from sbmvtrack.tracking.backend_options import BACKENDS
-from sbmvtrack.tracking.backends import BackendError, build_backend, cpu_flags, cpu_model
+from sbmvtrack.tracking.backends import BackendError, build_backend
 from sbmvtrack.tracking.online import OnlineTracker
 
 CONFIGS = {"tiny": "configs/sbmvtrack_tiny.yaml", "S": "configs/sbmvtrack_s.yaml"}
 WIDTH, HEIGHT = 1280, 720
-REPORTED_FLAGS = ("avx", "avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16", "amx_tile", "neon")
 WARMUP = 3  # frames tracked before timing: first-call allocations and caches
-
-
-def host() -> dict:
-    flags = cpu_flags()
-    return {"cpu": cpu_model(), "machine": platform.machine(), "threads": torch.get_num_threads(),
-            "flags": [f for f in REPORTED_FLAGS if f in flags], "torch": torch.__version__,
-            "opencv": cv2.__version__, "python": platform.python_version()}
 
 
 def frames(count: int, seed: int) -> list[np.ndarray]:
@@ -100,7 +92,8 @@ def main() -> None:
     policy = apply_policy(args.threads)
     clip = frames(args.frames + WARMUP + 1, args.seed)
     backends = args.backends or available_backends()
-    report = {"host": host(), "thread_policy": policy.describe(), "frame": f"{WIDTH}x{HEIGHT} BGR uint8",
+    report = {"host": {**host_stamp(args.seed), "threads": torch.get_num_threads()},
+              "thread_policy": policy.describe(), "frame": f"{WIDTH}x{HEIGHT} BGR uint8",
               "weights": f"random init, seed {args.seed} (latency does not depend on the weights)",
               "measured": "Tracker.update: capture (frame in memory) to box, tracker idle when the frame arrives",
               "results": {}, "refused": {}}

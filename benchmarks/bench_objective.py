@@ -32,6 +32,7 @@ import torch
 from sbmvtrack.config.loading import load_config
 from sbmvtrack.losses.objective import build_objective
 from sbmvtrack.models import build_model
+from sbmvtrack.timing import host_stamp
 
 # name -> (loss.ewsb.mode, loss.mvtm.mode); "ewsb_rates" (budget term only) isolates the recorder's rates.
 SETTINGS = {"track": ("off", "off"), "ewsb": ("full", "off"), "mvtm": ("off", "both"), "both": ("full", "both"),
@@ -109,7 +110,7 @@ def main() -> None:
             fn()
             times[name].append(time.perf_counter() - t0)
     result = {"config": args.config, "batch": args.batch, "threads": args.threads, "rounds": args.rounds,
-              "device": "cpu"}
+              "device": "cpu", "host": host_stamp(0)}  # seed 0: the batch's and the weights' seed
     # The minimum is the estimate least disturbed by other load on a shared machine; the median is kept too.
     for label, reduce in (("min", min), ("median", statistics.median)):
         t = {name: reduce(ts) for name, ts in times.items()}

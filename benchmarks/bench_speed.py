@@ -173,8 +173,7 @@ def host() -> dict:
     flags = cpu_flags()
     import onnxruntime
 
-    return {"hardware": hardware_stamp(torch.device("cpu")),
-            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+    return {"hardware": hardware_stamp(torch.device("cpu"), seed=0),  # the weights' seed (torch.manual_seed(0))
             "cpu_flags": sorted(f for f in flags if f.startswith(FLAG_PREFIXES)),
             "bf16_hardware": bf16_hardware(),
             "int8_hardware": [n for f, n in (("amx_int8", "AMX-INT8"), ("avx512_vnni", "AVX512-VNNI"),

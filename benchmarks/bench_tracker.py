@@ -20,6 +20,7 @@ import torch
 
 from sbmvtrack.config.loading import load_config
 from sbmvtrack.models import build_model
+from sbmvtrack.timing import host_stamp
 from sbmvtrack.tracking.online import OnlineTracker
 
 
@@ -63,7 +64,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
     frames = [rng.integers(0, 256, (360, 640, 3), dtype=np.uint8) for _ in range(args.frames + 1)]
     result = {"config": args.config, "device": str(device), "threads": torch.get_num_threads(),
-              "frames": args.frames}
+              "frames": args.frames, "host": host_stamp(0)}  # seed 0: the weights' and the frames' seed
     for label, record in (("track_with_rates", True), ("track_no_rates", False)):
         times = _time_tracker(OnlineTracker(model, cfg.tracker, cfg.model, device, record), frames)[1:]
         result[f"{label}_ms_median"] = round(1000 * statistics.median(times), 2)

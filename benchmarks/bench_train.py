@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import tempfile
 import time
@@ -107,7 +106,8 @@ def main() -> None:
     if args.child:  # one measurement with whatever sbmvtrack PYTHONPATH selects
         print(json.dumps(measure(args, Path(args.data), Path(args.run_dir))))
         return
-    import torch
+    from sbmvtrack.config.loading import load_config
+    from sbmvtrack.timing import host_stamp
 
     with tempfile.TemporaryDirectory(prefix="bench_train_") as tmp:
         data = Path(args.data) if args.data else None
@@ -136,8 +136,7 @@ def main() -> None:
             base = dict(runs["baseline"][0], pairs_per_s_runs=[x["pairs_per_s_median"] for x in runs["baseline"]])
             base["pairs_per_s_median"] = statistics.median(base["pairs_per_s_runs"])
         out = {"benchmark": "train_throughput", "revision": _baseline.revision(), **current,
-               "cpu_count": os.cpu_count(), "machine": platform.processor() or platform.machine(),
-               "torch": torch.__version__}
+               "cpu_count": os.cpu_count(), "host": host_stamp(load_config(args.config).train.seed)}
         if args.baseline:
             out["baseline"] = {"revision": _baseline.revision(args.baseline), **base}
             out["pairs_per_s_ratio_vs_baseline"] = round(current["pairs_per_s_median"] / base["pairs_per_s_median"], 3)

@@ -18,6 +18,7 @@ from pathlib import Path
 import torch
 
 from sbmvtrack.config.loading import load_config
+from sbmvtrack.timing import hardware_stamp
 from sbmvtrack.training.trainer import Trainer
 
 
@@ -59,7 +60,8 @@ def main() -> None:
         summary = trainer.run()
     logged = [s for s in syncs if s % args.log_every == 0 or s == args.steps]
     steady = {s: v for s, v in syncs.items() if s > 1}  # step 1 holds one-time set-up (lazy init, autotuning)
-    out = {"check": "cuda_syncs_per_step", "amp": args.amp, "steps": summary["steps"],
+    out = {"check": "cuda_syncs_per_step", "host": hardware_stamp(torch.device("cuda"), seed=cfg.train.seed),
+           "amp": args.amp, "steps": summary["steps"],
            "syncs_per_step": {str(s): len(v) for s, v in sorted(syncs.items())},
            "max_on_non_logged_steps": max((len(v) for s, v in steady.items() if s not in logged), default=0),
            "max_on_logged_steps": max((len(v) for s, v in steady.items() if s in logged), default=0),

@@ -32,6 +32,7 @@ from sbmvtrack.data.datasets import build_dataset  # noqa: E402
 from sbmvtrack.evaluation.diagnostics import gt_crops  # noqa: E402
 from sbmvtrack.models.head import decode_boxes  # noqa: E402
 from sbmvtrack.models.neuron import NILIF  # noqa: E402
+from sbmvtrack.timing import host_stamp  # noqa: E402
 
 
 def run_mode(model: torch.nn.Module, inputs: tuple, spike_mode: bool) -> tuple[dict, list[torch.Tensor]]:
@@ -90,7 +91,7 @@ def main() -> None:
     if not Path(args.checkpoint).is_file():
         sys.exit(f"spike_train_flips: no checkpoint {args.checkpoint} (run `make demo` first, or pass --checkpoint)")
     apply_policy(1)
-    print(json.dumps(measure(args.checkpoint, args.root, args.stride), indent=1))
+    print(json.dumps({**measure(args.checkpoint, args.root, args.stride), "host": host_stamp()}, indent=1))
 
 
 if __name__ == "__main__":

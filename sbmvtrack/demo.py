@@ -10,7 +10,8 @@
 4. run the tracker on both **test** splits with the chosen setting and with the paper's inference setting
    (1.0), beside OpenCV's CSRT, KCF and MIL and a "box stays where it started" baseline, and score all
    of them with the same OPE code (``ostrack`` convention);
-5. write a report folder under ``OUTPUT/report``: ``metrics.json`` (one block per test split), plots and
+5. write a report folder under ``OUTPUT/report``: ``metrics.json`` (one block per test split, each with the
+   host stamp of :func:`sbmvtrack.timing.host_stamp`, as ``demo.json`` has), plots and
    energy report per split, the size and aspect bias, the validation sweep, an annotated video of a photo
    test sequence and ``summary.md``.
 
@@ -57,6 +58,7 @@ from .experiments import (
 )
 from .fileio import write_text_atomic
 from .identity import package_version
+from .timing import host_stamp
 from .tracking.api import Tracker
 from .tracking.sources import open_source
 from .tracking.video import TrackOutputs, track_to_outputs
@@ -179,11 +181,12 @@ def run_opencv_trackers(trackers: tuple[str, ...], roots: dict[str, Path], out: 
     return fps, checks
 
 
-def evaluate(result_dirs: dict[str, Path], test_root: Path, report: Path, label: str) -> dict:
+def evaluate(result_dirs: dict[str, Path], test_root: Path, report: Path, label: str, host: dict) -> dict:
+    """One metrics.json block: the OPE scores of every results folder, and the ``host`` (timing.host_stamp)."""
     evals, sequences = score(result_dirs, test_root)
     report.mkdir(parents=True, exist_ok=True)
     write_plots(evals, sequences, report, label, "ostrack", attributes=False)
-    return to_json(evals, sequences, label, "ostrack", False, attributes=True)
+    return {**to_json(evals, sequences, label, "ostrack", False, attributes=True), "host": host}
 
 
 def energy(results: Path, test_root: Path, report: Path) -> dict:
@@ -372,13 +375,14 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     seconds["opencv"] = time.perf_counter() - t  # what is left of it once training and testing are done
     _step(f"5/5 evaluation, energy report, size bias and annotated video -> {report}")
     metrics, energy_runs = {}, {}
+    host = host_stamp(cfg.train.seed)
     for split, root in tests.items():
         results = output / "results" / split
         sequences = list(build_dataset("synthetic", root))
         fps[split][TINY] = results_fps(results / TINY, sequences)  # from the per-frame times, also when reused
         write_static_baseline(sequences, results / STATIC)
         names = [TINY, PAPER_INFERENCE, *(k for k in fps[split] if k.startswith("opencv_")), STATIC]
-        metrics[split] = evaluate({name: results / name for name in names}, root, report / split, split)
+        metrics[split] = evaluate({name: results / name for name in names}, root, report / split, split, host)
         energy_runs[split] = energy(results / TINY, root, report / split)
     write_text_atomic(report / "metrics.json", json_text(metrics))
     bias, one_step = one_step_diagnostics(chosen, checkpoint, tests)
@@ -388,7 +392,7 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
         seconds = {k: reused.get(k, v) for k, v in seconds.items()}
     n_val = ", ".join(f"{settings.plan(b).n_val} x {settings.plan(b).val_length} "
                       f"{b}" for b in BENCHMARKS)
-    info = {"checkpoint": str(checkpoint), "times_reused": bool(reused), "seed": cfg.train.seed,
+    info = {"checkpoint": str(checkpoint), "times_reused": bool(reused), "seed": cfg.train.seed, "host": host,
             "size_rate": rate, "val_sweep": sweep, "size_bias": bias, "one_step": one_step,
             "train": trained.summary, "seconds": seconds,
             "n_val": f"validation sequences {n_val}", "reuse": {c.path: c.status for c in checks},

@@ -2,11 +2,12 @@
 
 The fixed probe input (a seeded scene, crops as the tracker makes them), wall-clock latency statistics
 (mean, median, p95 and the FPS each gives), round-robin timing of several callables, the fp32 matmul
-peak, and the hardware / thread-policy stamp every timing is reported with.
+peak, and the host stamp every report and benchmark records (with the thread policy for a timing).
 """
 
 from __future__ import annotations
 
+import os
 import platform
 import time
 from collections.abc import Callable
@@ -90,21 +91,57 @@ def measure_latency(fn: Callable[[], object], runs: int, warmup: int = 3,
     return {key: stats[key] for key in ("median_ms", "mean_ms", "p95_ms", "runs")}
 
 
-def hardware_stamp(device: torch.device, policy: ThreadPolicy | None = None) -> dict:
-    """CPU model, torch and Python versions, threads, device (and GPU) and the thread policy of a timing."""
-    cpu = platform.processor() or platform.machine()
+# The CPU features that decide which kernels torch, oneDNN, OpenCV and numpy dispatch to, as /proc/cpuinfo
+# spells them (x86 "flags", Arm "Features"): two hosts that differ here may compute different floats.
+ISA_FLAGS = ("sse4_2", "avx", "avx2", "fma", "f16c", "avx_vnni", "avx512f", "avx512bw", "avx512vl", "avx512_vnni",
+             "avx512_bf16", "avx512_fp16", "amx_tile", "amx_bf16", "amx_int8", "asimd", "sve")
+# Environment variables that lower or pin those dispatch levels (recorded when set: they change the floats).
+DISPATCH_VARS = ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA", "MKL_ENABLE_INSTRUCTIONS",
+                 "MKL_CBWR", "OPENBLAS_CORETYPE", "OPENCV_CPU_DISABLE", "OPENCV_IPP", "NPY_DISABLE_CPU_FEATURES")
+
+
+def _cpuinfo_field(*keys: str) -> str | None:
+    """The first /proc/cpuinfo line's value whose key is one of ``keys``; None without one (not Linux)."""
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as f:
             for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
+                key, sep, value = line.partition(":")
+                if sep and key.strip() in keys:
+                    return value.strip()
     except OSError:
         pass
+    return None
+
+
+def cpu_model() -> str:
+    """The CPU's model name: /proc/cpuinfo's 'model name' (``platform.processor()`` is empty on Linux)."""
+    return _cpuinfo_field("model name") or platform.processor() or platform.machine()
+
+
+def cpu_flags() -> set[str]:
+    """Every feature flag /proc/cpuinfo lists for the first CPU; empty where there is none."""
+    return set((_cpuinfo_field("flags", "Features") or "").split())
+
+
+def host_stamp(seed: int | None = None) -> dict:
+    """What a result's floats may depend on besides the code and the data: the CPU model, its dispatch-relevant
+    ISA flags, torch's vectorization level, the dispatch variables set, the torch, OpenCV, numpy and Python
+    versions, and the ``seed`` of the run. The one host record of every report and benchmark."""
+    import cv2  # here, not at the top: timing's other users never load OpenCV
+
+    flags = cpu_flags()
+    return {"cpu": cpu_model(), "machine": platform.machine(), "isa_flags": [f for f in ISA_FLAGS if f in flags],
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "dispatch_env": {k: os.environ[k] for k in DISPATCH_VARS if k in os.environ},
+            "torch": torch.__version__, "opencv": cv2.__version__, "numpy": np.__version__,
+            "python": platform.python_version(), "seed": seed}
+
+
+def hardware_stamp(device: torch.device, policy: ThreadPolicy | None = None, seed: int | None = None) -> dict:
+    """:func:`host_stamp`, with the threads, the device (and GPU) and the thread policy of a timing."""
     policy = policy or current_policy()
-    stamp = {"cpu": cpu, "torch": torch.__version__, "threads": torch.get_num_threads(), "device": str(device),
-             "python": platform.python_version(), "thread_policy": policy.to_dict(),
-             "thread_policy_text": policy.describe()}
+    stamp = {**host_stamp(seed), "threads": torch.get_num_threads(), "device": str(device),
+             "thread_policy": policy.to_dict(), "thread_policy_text": policy.describe()}
     if device.type == "cuda":
         stamp["gpu"] = torch.cuda.get_device_name(device)
     return stamp
