@@ -151,6 +151,9 @@ class LossConfig:
 
 DATASET_NAMES = ("lasot", "got10k", "trackingnet", "coco", "uav123", "uav123_10fps", "uav20l", "uavdt",
                  "visdrone2018", "visdrone2019", "uavtrack112", "uavtrack112_l", "synthetic", "synthetic_train")
+# Procedural pair sources drawn on the fly (sbmvtrack/data/procedural): dead-leaves scenes, and collages
+# of the photo benchmark's training photographs.
+GENERATOR_NAMES = ("dead_leaves", "photo_collage")
 
 
 def _trackingnet_chunks(value: list[int], spec: Any) -> str | None:
@@ -171,8 +174,16 @@ class DatasetSpec:
 
 
 @dataclass
+class GeneratorSpec:
+    name: str = checked("dead_leaves", one_of(*GENERATOR_NAMES))
+    ratio: float = checked(1.0, above(0))  # drawn against the datasets' ratios, all normalized together
+
+
+@dataclass
 class DataConfig:
     datasets: list[DatasetSpec] = field(default_factory=list)
+    # procedural sources beside (or instead of) the datasets; their pairs need no files
+    generators: list[GeneratorSpec] = field(default_factory=list)
     pairs_per_epoch: int = checked(60000, at_least(1))
     max_gap: int = checked(200, at_least(1))  # frames between templates and search (data/sampler.py)
     # Training-pair jitter and augmentation (data/processing.py; the crop geometry is model.*_size / *_factor).

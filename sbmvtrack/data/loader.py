@@ -35,6 +35,7 @@ from sbmvtrack.runtime import init_worker, share_cores_with_workers, single_thre
 
 from .datasets import DATASET_NAMES, AnnotationError, Sequence, SequenceDataset, build_dataset
 from .images import ImageReader
+from .procedural import SceneSource, build_source
 from .processing import build_training_sample
 from .sampler import dataset_probabilities, sample_frame_ids
 
@@ -53,21 +54,21 @@ class TrackingPairDataset(Dataset):
 
     def __init__(
         self,
-        datasets: list[SequenceDataset],
+        datasets: list[SequenceDataset | SceneSource],
         ratios: list[float],
         data_cfg: DataConfig,
         model_cfg: ModelConfig,
         seed: int,
     ) -> None:
         if not datasets:
-            raise ValueError("no training datasets: data.datasets is empty")
+            raise ValueError("no training datasets: data.datasets and data.generators are empty")
         if len(ratios) != len(datasets):
             raise ValueError(f"{len(datasets)} datasets but {len(ratios)} ratios")
         self.datasets = datasets
         self.probabilities = dataset_probabilities(ratios)
-        self.names = [ds.sequence_names() for ds in datasets]
+        self.names = [[] if isinstance(ds, SceneSource) else ds.sequence_names() for ds in datasets]
         for ds, names in zip(datasets, self.names, strict=True):
-            if not names:
+            if not names and not isinstance(ds, SceneSource):
                 raise ValueError(f"training dataset '{ds.name}' at {ds.root} has no sequences")
         self.data_cfg, self.model_cfg = data_cfg, model_cfg
         self.pairs_per_epoch = data_cfg.pairs_per_epoch
@@ -110,7 +111,7 @@ class TrackingPairDataset(Dataset):
         negative = rng.random() < self.data_cfg.negative_prob
         if negative:
             other_key, other = self._pair(rng)
-            if other is None or other_key == key:  # the same sequence would be a positive pair
+            if other is None or (other_key == key and key[1] >= 0):  # the same sequence: a positive pair
                 return None
             sample.update({k: v for k, v in other.items() if k.startswith(("z1", "z2"))})
         sample["negative"] = np.array(negative)
@@ -119,6 +120,11 @@ class TrackingPairDataset(Dataset):
     def _pair(self, rng: np.random.Generator) -> tuple[tuple[int, int], dict[str, np.ndarray] | None]:
         """(dataset, sequence) drawn and its pair (None when rejected)."""
         d = int(rng.choice(len(self.datasets), p=self.probabilities))
+        if isinstance(self.datasets[d], SceneSource):  # a procedural scene: its frames are drawn, not read
+            scene = self.datasets[d].draw(rng)
+            if scene is None:
+                return (d, -1), None
+            return (d, -1), build_training_sample(*scene, self.data_cfg, self.model_cfg, rng)
         s = int(rng.integers(len(self.names[d])))
         seq = self._sequence(d, s)
         if seq is None:
@@ -181,14 +187,17 @@ class EpochSampler(Sampler):
 def build_train_dataset(
     data_cfg: DataConfig, model_cfg: ModelConfig, seed: int, paths_file: str | None = None
 ) -> TrackingPairDataset:
-    """The training-pair dataset of ``data_cfg.datasets`` (roots from the spec or the paths file), cut
-    with ``model_cfg``'s crop geometry."""
+    """The training-pair dataset of ``data_cfg.datasets`` (roots from the spec or the paths file) and
+    ``data_cfg.generators``, cut with ``model_cfg``'s crop geometry."""
     datasets, ratios = [], []
     for spec in data_cfg.datasets:
         root = resolve_root(spec.name, spec.root, paths_file, known=DATASET_NAMES)
         kw = {"chunks": spec.chunks} if spec.chunks is not None else {}
         datasets.append(build_dataset(spec.name, root, split=spec.split, **kw))
         ratios.append(spec.ratio)
+    for gen in data_cfg.generators:
+        datasets.append(build_source(gen.name))
+        ratios.append(gen.ratio)
     return TrackingPairDataset(datasets, ratios, data_cfg, model_cfg, seed)
 
 
