@@ -183,7 +183,8 @@ def _add_track(sub: argparse._SubParsersAction) -> None:
     p.add_argument("source", help="video file, frame folder, camera index (0), device (/dev/video0), "
                                   "rtsp:// or http(s):// URL, or GStreamer pipeline")
     p.add_argument("--init", required=True, help="x,y,w,h of the target in the first frame")
-    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="tracker checkpoint or run folder (default: the shipped sbmvtrack_release weights)")
     p.add_argument("--config", type=Path, default=None, help="config (default: the one stored in the checkpoint)")
     p.add_argument("--out", type=Path, default=None, help="annotated video (.mp4)")
     p.add_argument("--results", default=None,

@@ -1,5 +1,5 @@
-"""`sbmvtrack track SOURCE --init x,y,w,h --checkpoint CKPT`: one target in a video, a frame folder, a
-camera or a stream.
+"""`sbmvtrack track SOURCE --init x,y,w,h [--checkpoint CKPT]`: one target in a video, a frame folder, a
+camera or a stream; without ``--checkpoint``, with the weights this package ships (``sbmvtrack_release``).
 
 - **SOURCE** is a video file (anything ``cv2.VideoCapture`` decodes) or a folder of images
   (.jpg/.jpeg/.png/.bmp), sorted numerically ('2.jpg' before '10.jpg'); or a live source: a camera
@@ -71,7 +71,7 @@ if TYPE_CHECKING:  # the API module loads torch, which the command imports only 
 class TrackOptions:
     source: str  # video file, frame folder, camera index, device, URL or GStreamer pipeline
     init: str  # "x,y,w,h" of the target in the first frame
-    checkpoint: Path
+    checkpoint: Path | None = None  # default: the shipped release weights (sbmvtrack/models/pretrained.py)
     config: Path | None = None  # default: the one stored in the checkpoint
     out: Path | None = None  # annotated video
     results: str | None = None  # box file, .jsonl file, or "-" (stdout)
@@ -119,13 +119,19 @@ def _check_outputs(opts: TrackOptions) -> None:
 
 
 def _build_tracker(opts: TrackOptions, device: str) -> Tracker:
+    from sbmvtrack.models.pretrained import DEFAULT_TRACKER
     from sbmvtrack.tracking.api import Tracker  # torch
 
     if opts.thread_policy is None:  # not called through the command line's entry
         apply_policy(opts.threads)
     cfg = load_config(opts.config) if opts.config else None
-    tracker = Tracker.from_checkpoint(opts.checkpoint, opts.backend, device=device, precision=opts.precision,
-                                      config=cfg, record_rates=True)
+    kwargs = {"backend": opts.backend, "device": device, "precision": opts.precision, "config": cfg,
+              "record_rates": True}
+    if opts.checkpoint is None:
+        print(f"weights: the shipped {DEFAULT_TRACKER} (no --checkpoint given)", file=sys.stderr)
+        tracker = Tracker.from_pretrained(DEFAULT_TRACKER, **kwargs)
+    else:
+        tracker = Tracker.from_checkpoint(opts.checkpoint, **kwargs)
     backend = tracker.online.model
     if backend.name != "eager":
         print(f"backend {backend.name} ({backend.precision}) built in {backend.setup_s:.1f} s (compile / export; "

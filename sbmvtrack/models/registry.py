@@ -30,6 +30,7 @@ from sbmvtrack.config.loading import derive
 from sbmvtrack.config.schema import ModelConfig
 
 from .espikeformer import ESpikeFormer, espikeformer_5m, espikeformer_10m, load_official_checkpoint
+from .pretrained import pretrained_path
 from .sbmvtrack import build_model
 from .weights import WeightsError, load_weights
 
@@ -77,9 +78,12 @@ def model_config(name: str) -> ModelConfig:
     return _CONFIGS[name]()
 
 
-def create_model(name: str, pretrained: str | os.PathLike | None = None, strict: bool = True,
+def create_model(name: str, pretrained: str | os.PathLike | bool | None = None, strict: bool = True,
                  **model_overrides: Any) -> nn.Module:
     """Build registered model ``name``; with ``pretrained``, load that checkpoint strictly (module docstring).
+
+    ``pretrained=True`` loads the weights this package ships for ``name`` (sbmvtrack/models/pretrained.py),
+    after checking their pinned sha256.
 
     ``model_overrides``: for a tracker, ``ModelConfig`` fields (checked as a loaded config is, e.g.
     ``timesteps=2``); for a backbone, its factory's arguments (``neuron=NeuronSpec(...)``). A tracker's
@@ -91,6 +95,10 @@ def create_model(name: str, pretrained: str | os.PathLike | None = None, strict:
         if pretrained is not None:
             backbone.load_report = load_official_checkpoint(backbone, pretrained, strict)
         return backbone
+    if pretrained is True:
+        pretrained = pretrained_path(name)
+    elif pretrained is False:
+        pretrained = None
     cfg = model_config(name)
     if model_overrides:
         cfg = derive(cfg, model_overrides, "model", f"create_model('{name}')")
@@ -143,3 +151,10 @@ def sbmvtrack_tiny() -> ModelConfig:
                        search_factor=4.0, head_channels=64, train_layout="random", eval_layout="column_left",
                        pretrained=None, firing_init=True)
 
+
+
+@register_config("sbmvtrack_release")
+def sbmvtrack_release() -> ModelConfig:
+    """The CPU tracker this project trains and ships (configs/sbmvtrack_release.yaml, docs/model_card.md):
+    the tiny geometry with the early stages of the smallest official E-SpikeFormer, [24, 48]."""
+    return derive(sbmvtrack_tiny(), {"embed_dims": [24, 48, 96, 128]}, "model")

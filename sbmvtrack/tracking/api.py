@@ -3,6 +3,7 @@
 ```python
 from sbmvtrack import Tracker
 tracker = Tracker.from_checkpoint("model.pt", backend="compile", threads=2)
+tracker = Tracker.from_pretrained()   # or: the weights this package ships (sbmvtrack_release)
 tracker.init(frame, (x, y, w, h))
 result = tracker.update(frame)   # result.box, result.score, result.ok
 ```
@@ -34,6 +35,7 @@ import torch
 
 from sbmvtrack.config.loading import load_config
 from sbmvtrack.config.schema import Config
+from sbmvtrack.models.pretrained import DEFAULT_TRACKER, pretrained_path
 from sbmvtrack.runtime import available_cores, set_threads
 from sbmvtrack.tracking.online import OnlineTracker
 
@@ -92,6 +94,12 @@ class Tracker:
         net = build_backend(model, backend, precision)
         online = OnlineTracker(net, cfg.tracker, cfg.model, device=device, record_rates=record_rates)
         return cls(online, color, threshold, cfg, model)
+
+    @classmethod
+    def from_pretrained(cls, name: str = DEFAULT_TRACKER, **kwargs) -> Tracker:
+        """The weights this package ships for ``name``, their pinned sha256 checked, through
+        :meth:`from_checkpoint` (same keyword arguments)."""
+        return cls.from_checkpoint(pretrained_path(name), **kwargs)
 
     def _rgb(self, frame: np.ndarray) -> np.ndarray:
         if self.color == "bgr" and isinstance(frame, np.ndarray) and frame.ndim == 3 and frame.shape[2] in _TO_RGB:

@@ -11,7 +11,7 @@ from sbmvtrack.models import WeightsError, build_model, create_model, list_model
 from sbmvtrack.models.registry import BACKBONE_OF, model_config
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
-TRACKERS = ["sbmvtrack", "sbmvtrack_s", "sbmvtrack_tiny"]
+TRACKERS = ["sbmvtrack", "sbmvtrack_release", "sbmvtrack_s", "sbmvtrack_tiny"]
 DROPPED = "backbone.block3.0.attn.q_conv.0.weight"
 
 
