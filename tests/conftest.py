@@ -1,3 +1,4 @@
+import os
 import random
 
 import numpy as np
@@ -7,6 +8,33 @@ import torch
 from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.config.loading import load_config
 from sbmvtrack.models import build_model
+from tests.dispatch import LOWER_DISPATCH_ENV
+from tests.lowisa import LOWISA_FLAG
+
+
+def _lowisa() -> bool:
+    return os.environ.get(LOWISA_FLAG) == "1"
+
+
+def pytest_configure(config):
+    if not _lowisa():
+        return
+    import cv2
+
+    # OpenCV's universal intrinsics follow OPENCV_CPU_DISABLE; its hand-optimized paths need this switch.
+    cv2.setUseOptimized(False)
+    # A run that claims the lower level but got the host's kernels would prove nothing.
+    want = LOWER_DISPATCH_ENV["ATEN_CPU_CAPABILITY"].upper()
+    if torch.backends.cpu.get_cpu_capability() != want:
+        raise pytest.UsageError(f"{LOWISA_FLAG}=1 but torch dispatches {torch.backends.cpu.get_cpu_capability()}, "
+                                f"not {want}: start it with `python -m tests.lowisa`")
+
+
+def pytest_report_header(config):
+    if _lowisa():
+        return [f"lower dispatch level (tests/dispatch.py): torch {torch.backends.cpu.get_cpu_capability()}, "
+                f"oneDNN <= {LOWER_DISPATCH_ENV['ONEDNN_MAX_CPU_ISA']}, OpenCV optimized paths off, no IPP"]
+    return None
 
 
 @pytest.fixture(autouse=True)

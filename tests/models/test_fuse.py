@@ -5,9 +5,10 @@ import torch
 from torch import nn
 
 from sbmvtrack.accounting import SpikeRecorder, layer_table
-from sbmvtrack.models.fuse import FusedNILIF, compare_spikes, fold_batchnorm, fuse_for_inference
+from sbmvtrack.models.fuse import FusedNILIF, fold_batchnorm, fuse_for_inference
 from sbmvtrack.models.layers import SynConv1d, SynConv2d
 from sbmvtrack.models.neuron import NILIF
+from tests._ties import INPUT_TOL, assert_layerwise_equal, compare_fed
 
 MAPS = ("score_map", "size_map", "offset_map")
 
@@ -63,57 +64,66 @@ def test_fused_network_has_no_batchnorm_and_the_same_accounting(calibrated):
 
 @pytest.mark.parametrize("channels_last", [False, True])
 def test_fused_spikes_equal_eager(calibrated, channels_last):
+    # Layer by layer (tests/_ties.py): end to end, one tie that rounds the other way on some CPU would
+    # change every later layer's input, and how many spikes then differ depends on the CPU, not the code.
     cfg, model = calibrated
     fused = fuse_for_inference(model, channels_last=channels_last)
     flips = []
     for seed in range(2):
-        inputs = _inputs(cfg, seed=seed)
-        agreement = compare_spikes(model, fused, inputs)
-        assert agreement.silent_neurons == [], "every layer must fire for the comparison to mean anything"
+        agreement, ref, got = compare_fed(model, fused, _inputs(cfg, seed=seed))
         assert agreement.neurons == sum(isinstance(m, NILIF) for m in model.modules())
-        # Equal, or a few flips, each from a pre-activation within 1e-5 of a rounding boundary.
-        assert agreement.flip_fraction < 1e-4, agreement.flips_by_neuron
-        assert agreement.flips == 0 or agreement.max_flip_margin < 1e-5
+        assert_layerwise_equal(agreement)
         flips.append(agreement.flips)
-        with torch.no_grad():
-            ref, got = model(*inputs), fused(*inputs)
-        for key in MAPS:
+        for key in MAPS:  # the head's last convs, fed the same spikes
             assert torch.allclose(got[key], ref[key], atol=1e-5), key
-    print(f"spike flips (channels_last={channels_last}): {flips} of {agreement.elements} per run")
+    print(f"spike flips (channels_last={channels_last}): {flips} of {agreement.elements} per run, "
+          f"ties {agreement.ties}, input difference {agreement.max_input_diff:.2g}")
 
 
-def test_compare_spikes_detects_a_changed_network(calibrated):
+class _OffRounding(FusedNILIF):
+    """A neuron that rounds 2e-3 too early: wrong only near x.5, and its input is still right."""
+
+    def forward(self, x):
+        return super().forward(x + 2e-3)
+
+
+@pytest.mark.parametrize("change", ["bias", "rounding"])
+def test_layerwise_comparison_detects_a_changed_network(calibrated, change):
     cfg, model = calibrated
     fused = fuse_for_inference(model)
-    with torch.no_grad():
-        fused.backbone.downsample2.encode_conv.bias += 0.3  # a real change, not a rounding difference
-    agreement = compare_spikes(model, fused, _inputs(cfg))
-    assert agreement.flips > 0 and agreement.max_flip_margin > 1e-3
+    if change == "bias":
+        with torch.no_grad():
+            fused.backbone.downsample2.encode_conv.bias += 0.3  # a real change, not a rounding difference
+    else:
+        fused.backbone.block3[0].attn.q_spike.__class__ = _OffRounding
+    agreement, _, _ = compare_fed(model, fused, _inputs(cfg))
+    with pytest.raises(AssertionError):
+        assert_layerwise_equal(agreement)
+    if change == "bias":  # the conv feeds the residual stream: every later neuron's input moves
+        assert agreement.max_input_diff > 1e-3 and "backbone.ConvBlock2_1.0.Conv.spike1" in agreement.untied_flips
+    else:  # the inputs are right; the one neuron's own rounding is not, and no later layer sees it
+        assert agreement.max_input_diff < INPUT_TOL
+        assert set(agreement.untied_flips) == {"backbone.block3.0.attn.q_spike"}
 
 
 def test_fused_network_records_the_same_rates(calibrated):
     cfg, model = calibrated
     fused = fuse_for_inference(model)
-    inputs = _inputs(cfg)
-    with torch.no_grad(), SpikeRecorder(model) as ref, SpikeRecorder(fused) as got:
-        model(*inputs)
-        fused(*inputs)
+    with SpikeRecorder(model) as ref, SpikeRecorder(fused) as got:
+        agreement, _, _ = compare_fed(model, fused, _inputs(cfg))
+    assert_layerwise_equal(agreement)
     assert set(got.rates()) == set(ref.rates())
     for name, rate in ref.rates().items():
-        assert got.rates()[name] == pytest.approx(rate, abs=1e-7), name
+        flips, n = agreement.by_neuron[name]  # each flip at a tie moves the rate by 1 / (D n)
+        assert got.rates()[name] == pytest.approx(rate, abs=1e-7 + flips / n), name
 
 
 def test_fused_network_with_timesteps(tiny_cfg, calibrated_tiny_model):
     tiny_cfg.model.timesteps = 2  # the membrane carries charge from step to step
     model = calibrated_tiny_model(tiny_cfg)
-    inputs = _inputs(tiny_cfg, batch=1)
     fused = fuse_for_inference(model)
-    agreement = compare_spikes(model, fused, inputs)
-    assert agreement.silent_neurons == []
-    assert agreement.flip_fraction < 1e-4
-    assert agreement.flips == 0 or agreement.max_flip_margin < 1e-5
-    with torch.no_grad():
-        ref, got = model(*inputs), fused(*inputs)
+    agreement, ref, got = compare_fed(model, fused, _inputs(tiny_cfg, batch=1))
+    assert_layerwise_equal(agreement)
     assert torch.allclose(got["score_map"], ref["score_map"], atol=1e-5)
 
 

@@ -117,18 +117,19 @@ def test_search_tokens_reach_the_head_whatever_the_layout(tiny_cfg, layout):
 
 
 def test_training_mixes_layouts_per_sample_and_keeps_sample_order(tiny_cfg):
-    # Seeded: a batch of 3 and a batch of 1 run different conv kernels, and with some random weights
-    # (whatever earlier tests left in the global RNG) a pre-activation rounds the other way in one cell.
+    # float64: a batch of 3 and a batch of 1 run different conv kernels (which ones depends on the CPU),
+    # and in float32 their ulp-level difference can round a pre-activation at x.5 the other way.
     torch.manual_seed(0)
-    model = build_model(tiny_cfg.model).eval()
+    model = build_model(tiny_cfg.model).double().eval()
     _activate(model)
-    z1, z2, x = _inputs(tiny_cfg.model, batch=3)
-    layouts = ["row_top", "column_left", "column_right_swap"]
+    z1, z2, x = _inputs(tiny_cfg.model, batch=3, dtype=torch.float64)
+    layouts = ["column_left", "row_top", "column_right_swap"]  # grouped by orientation: 0, 2 | 1
     with torch.no_grad():
         mixed = model(z1, z2, x, layouts=layouts)
         for i, name in enumerate(layouts):
             single = model(z1[i : i + 1], z2[i : i + 1], x[i : i + 1], layouts=[name])
-            assert torch.allclose(mixed["score_map"][i], single["score_map"][0], atol=1e-5)
+            for key in ("score_map", "size_map", "offset_map"):
+                assert torch.allclose(mixed[key][i], single[key][0], rtol=1e-9, atol=1e-10), (name, key)
     model.train()
     assert len(set(model.sample_layouts(64, torch.Generator().manual_seed(0)))) > 1
     model.eval()
