@@ -1,0 +1,93 @@
+"""Learning curves of a training run: by checkpoint, the one-step figures and success AUC on the photo and
+synthetic benchmarks (the demo's data). Prints one JSON object; each checkpoint's row is cached beside the
+run (``<out>/<checkpoint>.json``) and reused only under the same identity (checkpoint hash, data manifests).
+
+    python benchmarks/release_curve.py --run runs/release            # every checkpoint in the run
+    python benchmarks/release_curve.py --checkpoint sbmvtrack/weights/sbmvtrack_release.pt
+
+Which split is which: the photo *train* split is made of the training photos (the release data draws its
+collages from the same photos); *val* is where settings are chosen; *test* is reported, never chosen on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from sbmvtrack.runtime import set_threads
+
+set_threads(1)
+
+from sbmvtrack.checkpoint import list_checkpoints, load_inference_model  # noqa: E402
+from sbmvtrack.data.datasets import build_dataset  # noqa: E402
+from sbmvtrack.demo import FULL, make_data  # noqa: E402
+from sbmvtrack.evaluation.diagnostics import one_step_tracking  # noqa: E402
+from sbmvtrack.experiments import data_manifest, json_cache, run_split, score  # noqa: E402
+from sbmvtrack.models.pretrained import file_sha256  # noqa: E402
+from sbmvtrack.timing import host_stamp  # noqa: E402
+
+ONE_STEP = {"photo_train": ("photo", "train"), "photo_val": ("photo", "val"), "synthetic_val": ("synthetic", "val")}
+AUC = {"photo_val": ("photo", "val"), "photo_test": ("photo", "test"),
+       "synthetic_val": ("synthetic", "val"), "synthetic_test": ("synthetic", "test")}
+TRAIN_SEQUENCES = 24  # photo training sequences in the one-step figure (of 200)
+
+
+def _split_root(data: dict[str, Path], bench: str, split: str) -> Path:
+    return data[bench] / split
+
+
+def checkpoint_row(ckpt: Path, data: dict[str, Path], out: Path, auc_splits: list[str]) -> dict:
+    model, cfg = load_inference_model(ckpt)
+    row: dict = {"checkpoint": ckpt.name, "one_step": {}, "success_auc": {}}
+    for name, (bench, split) in ONE_STEP.items():
+        if split == "train":
+            sequences = list(build_dataset("synthetic_train", data[bench]))[:TRAIN_SEQUENCES]
+        else:
+            sequences = list(build_dataset("synthetic", _split_root(data, bench, split)))
+        row["one_step"][name] = one_step_tracking(model, cfg, sequences, stride=10).to_dict()
+    for name in auc_splits:
+        bench, split = AUC[name]
+        root = _split_root(data, bench, split)
+        results = out / "results" / ckpt.stem / name
+        run_split(cfg, ckpt, root, results)
+        (ev,), _ = score({ckpt.stem: results}, root)
+        row["success_auc"][name] = round(100.0 * ev.summary.success_auc, 2)
+    return row
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--run", type=Path, default=None, help="training run folder (its checkpoints/)")
+    p.add_argument("--checkpoint", type=Path, action="append", default=[], help="a checkpoint (repeatable)")
+    p.add_argument("--data", type=Path, default=Path("runs/demo/data"), help="the demo's benchmarks (made if missing)")
+    p.add_argument("--out", type=Path, default=None, help="cache folder (default: <run>/curve or runs/curve)")
+    p.add_argument("--auc", default=",".join(AUC), help=f"comma-separated splits to track ({', '.join(AUC)})")
+    args = p.parse_args()
+    ckpts = list(args.checkpoint) + (list_checkpoints(args.run) if args.run else [])
+    if not ckpts:
+        p.error("no checkpoint: give --run or --checkpoint")
+    auc_splits = [s for s in args.auc.split(",") if s]
+    unknown = sorted(set(auc_splits) - set(AUC))
+    if unknown:
+        p.error(f"unknown --auc split(s): {', '.join(unknown)}")
+    out = args.out or ((args.run / "curve") if args.run else Path("runs/curve"))
+    data, checks = make_data(args.data, FULL)
+    for check in checks:
+        print(check.line(), file=sys.stderr)
+    manifests = {b: data_manifest(root) for b, root in data.items()}
+    rows = []
+    for ckpt in ckpts:
+        identity = {"checkpoint_sha256": file_sha256(ckpt), "data": manifests, "auc": auc_splits,
+                    "train_sequences": TRAIN_SEQUENCES}
+        row, check = json_cache(out / f"{ckpt.stem}.json", identity, f"curve row {ckpt.name}",
+                                lambda c=ckpt: checkpoint_row(c, data, out, auc_splits))
+        print(check.line(), file=sys.stderr)
+        rows.append(row)
+    print(json.dumps({"host": host_stamp(), "rows": rows}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
