@@ -41,12 +41,13 @@ def test_deterministic_for_a_seed(synth, tmp_path):
 
 
 # sha256 per split of a small generation (every frame's bytes and every annotation file, by relative
-# path), with the pinned numpy and opencv-contrib builds of pyproject.toml. A change here means the
+# path), with the pinned numpy and opencv-contrib builds of pyproject.toml, on any x86-64 CPU (the generator
+# computes no pixel through a CPU-dependent kernel: tests/data/test_dispatch.py). A change here means the
 # generator's output changed: every published synthetic number would change with it.
 PINNED = {
-    "train": "18a06002c6d835aa336e0f6a645a52e1a7857c67233e55f735a87eb77d9036aa",
-    "val": "c41cf8126d6c93a234d1c78fd153b5828945ae76e0f75d5754e74f7b27bea347",
-    "test": "d19e3173ba676dbc16be1a782e48a8745e92234628ccd3361608e6c25af9f9b7",
+    "train": "c6f30737f9e232b4fd7ac3b45b81611684bef8d47b08a227c6f05e7002c271ed",
+    "val": "a880941110103edc689df0522ecfd88ac1b421b175b4005f95d750488825a865",
+    "test": "214b5df031683c536a0cee5dac55257a99d0c26b4c0eb2dd823ed84ca7f4d464",
 }
 
 

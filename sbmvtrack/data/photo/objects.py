@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from sbmvtrack.data.synthetic.appearance import Sprite
+from sbmvtrack.data.synthetic.portable import hsv_to_bgr, ipow, root, sample_affine
 
 CANDIDATES = 6  # regions tried per object; the textured ones are kept
 MIN_TEXTURE = 10.0  # grey-level s.d. below which a region is featureless (sky, a wall)
@@ -31,18 +32,25 @@ class Region:
     h: float
 
 
+def _mean_std(values: np.ndarray) -> tuple[float, float]:
+    """Mean and s.d. of uint8 values from exact integer sums (a float reduction's order, and so its last
+    bit, may depend on the CPU; these decide which region becomes an object)."""
+    v = values.astype(np.int64).ravel()
+    n, total, squares = v.size, int(v.sum()), int((v * v).sum())
+    return total / n, math.sqrt((n * squares - total * total) / (n * n))
+
+
 def saliency(region: Region) -> float:
     """Mean saturation plus brightness contrast, both on a 0..1 scale."""
     x0, y0 = int(region.cx - region.w / 2), int(region.cy - region.h / 2)
     patch = region.photo[y0 : y0 + int(region.h), x0 : x0 + int(region.w)]
-    hsv = cv2.cvtColor(patch, cv2.COLOR_BGR2HSV).reshape(-1, 3).astype(np.float32)
-    return float(hsv[:, 1].mean() / 255.0 + hsv[:, 2].std() / 128.0)
+    hsv = cv2.cvtColor(patch, cv2.COLOR_BGR2HSV)
+    return _mean_std(hsv[:, :, 1])[0] / 255.0 + _mean_std(hsv[:, :, 2])[1] / 128.0
 
 
 def _texture(photo: np.ndarray, cx: float, cy: float, w: float, h: float) -> float:
     x0, y0 = int(cx - w / 2), int(cy - h / 2)
-    grey = cv2.cvtColor(photo[y0 : y0 + int(h), x0 : x0 + int(w)], cv2.COLOR_BGR2GRAY)
-    return float(grey.std())
+    return _mean_std(cv2.cvtColor(photo[y0 : y0 + int(h), x0 : x0 + int(w)], cv2.COLOR_BGR2GRAY))[1]
 
 
 def pick_regions(rng: np.random.Generator, photo: np.ndarray, aspect: float, native_side: float) -> list[Region]:
@@ -79,18 +87,18 @@ class PhotoObject:
         ch = int(math.ceil(abs(w * s) + abs(h * c))) + 2
         r = self.region
         sx, sy = r.w / w, r.h / h  # native pixels per output pixel
-        # output canvas q -> object frame (u, v) = R(-angle)(q - q0) -> photo = S (u, v) + centre
-        a = np.array([[c * sx, s * sx], [-s * sy, c * sy]])
-        q0 = np.array([(cw - 1) / 2, (ch - 1) / 2])
         shrink = max(sx, sy)
         sigma = 0.45 * shrink if shrink > 1.3 else 0.0  # low-pass before sampling down, as INTER_AREA would
         src, (ox, oy) = self._window(sigma)
-        m = np.hstack([a, (np.array([r.cx - ox, r.cy - oy]) - a @ q0)[:, None]])
-        bgr = cv2.warpAffine(src, m, (cw, ch), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                             borderMode=cv2.BORDER_REFLECT).astype(np.float32)
+        # output canvas q -> object frame (u, v) = R(-angle)(q - q0) -> photo = S (u, v) + centre, in Python
+        # floats (a numpy matmul may go to the BLAS, whose kernel depends on the CPU)
+        qx0, qy0 = (cw - 1) / 2, (ch - 1) / 2
+        m = np.array([[c * sx, s * sx, r.cx - ox - (c * sx * qx0 + s * sx * qy0)],
+                      [-s * sy, c * sy, r.cy - oy - (c * sy * qy0 - s * sy * qx0)]])
+        bgr = sample_affine(src, m, (cw, ch))  # not cv2.warpAffine, whose 8-bit result depends on the CPU
         if self.boost != 1.0:
             bgr = _saturate(bgr, self.boost)
-        return Sprite(bgr, self._alpha(cw, ch, w, h, c, s))
+        return Sprite(bgr.astype(np.float32), self._alpha(cw, ch, w, h, c, s))
 
     def _window(self, sigma: float) -> tuple[np.ndarray, tuple[int, int]]:
         """The part of the photo the object samples (blurred by ``sigma``) and its top-left."""
@@ -102,19 +110,25 @@ class PhotoObject:
         return (cv2.GaussianBlur(window, (0, 0), sigma) if sigma > 0 else window), (x0, y0)
 
     def _alpha(self, cw: int, ch: int, w: float, h: float, c: float, s: float) -> np.ndarray:
-        yy, xx = np.mgrid[0:ch, 0:cw].astype(np.float32)
-        qx, qy = xx - (cw - 1) / 2, yy - (ch - 1) / 2
-        u, v = c * qx + s * qy, -s * qx + c * qy
-        p = self.power
-        rho = (np.abs(2 * u / w) ** p + np.abs(2 * v / h) ** p) ** (1.0 / p)
-        inside = (1.0 - rho) * 0.5 * min(w, h)  # ~ pixels inside the edge
-        return np.clip(inside / self.feather + 0.5, 0.0, 1.0).astype(np.float32)
+        qx = np.arange(cw, dtype=np.float64)[None, :] - (cw - 1) / 2
+        qy = np.arange(ch, dtype=np.float64)[:, None] - (ch - 1) / 2
+        u2 = np.abs((2 * c / w) * qx + (2 * s / w) * qy)  # |2u / w|, u along the object's width
+        v2 = np.abs((2 * c / h) * qy - (2 * s / h) * qx)
+        p = int(self.power)
+        # rho = (|2u/w|^p + |2v/h|^p)^(1/p) by products and a table root (numpy's float power is SVML on
+        # AVX-512); the root is exact only where the edge is soft, |1 - rho| < feather / min(w, h) <= 1/3
+        rho = root(ipow(u2, p) + ipow(v2, p), p)
+        edge = 0.5 * min(w, h) / self.feather  # (1 - rho) * edge: feathers inside the edge
+        rho *= -edge
+        rho += edge + 0.5
+        return np.minimum(np.maximum(rho, 0.0, out=rho), 1.0, out=rho).astype(np.float32)
 
 
 def _saturate(bgr: np.ndarray, gain: float) -> np.ndarray:
-    hsv = cv2.cvtColor(np.clip(bgr, 0, 255).astype(np.uint8), cv2.COLOR_BGR2HSV).astype(np.float32)
-    hsv[:, :, 1] = np.clip(hsv[:, :, 1] * gain, 0, 255)
-    return cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2BGR).astype(np.float32)
+    """uint8 BGR with its saturation scaled by ``gain`` (HSV to BGR in numpy: OpenCV's depends on the CPU)."""
+    hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
+    hsv[:, :, 1] = np.clip(hsv[:, :, 1].astype(np.float64) * gain, 0, 255).astype(np.uint8)
+    return hsv_to_bgr(hsv)
 
 
 def draw_mask(rng: np.random.Generator) -> tuple[float, float]:

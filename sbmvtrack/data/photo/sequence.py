@@ -20,6 +20,7 @@ import numpy as np
 
 from sbmvtrack.data.synthetic.appearance import Sprite
 from sbmvtrack.data.synthetic.motion import Style, camera_path, draw_style, move, smooth_noise
+from sbmvtrack.data.synthetic.portable import exp, line_blur
 from sbmvtrack.data.synthetic.scene import Placed, apply_gain, illumination, paste, plan_occluders
 from sbmvtrack.data.synthetic.sequence import FRAME_SIZES, FrameWriter, SequenceTask
 from sbmvtrack.data.synthetic.truth import Truth, attributes, record_frame
@@ -63,8 +64,8 @@ def photo_sizes(rng: np.random.Generator, n: int) -> np.ndarray:
     above) with smooth scale and aspect changes."""
     s0 = math.exp(rng.uniform(math.log(12), math.log(48)))
     a0 = math.exp(rng.uniform(math.log(1 / 3), math.log(3)))
-    s = s0 * np.exp(0.35 * smooth_noise(rng, n, 25.0))
-    a = a0 * np.exp(0.25 * smooth_noise(rng, n, 30.0))
+    s = s0 * exp(0.35 * smooth_noise(rng, n, 25.0))
+    a = a0 * exp(0.25 * smooth_noise(rng, n, 30.0))
     return np.clip(np.stack([s * np.sqrt(a), s / np.sqrt(a)], 1), MIN_SIDE, MAX_SIDE)
 
 
@@ -125,17 +126,26 @@ def _blur_plan(rng: np.random.Generator, n: int, clean: int, on: bool) -> dict[i
     for _ in range(int(rng.integers(1, 4)) if on else 0):
         t0, length = int(rng.integers(clean, max(clean + 1, n - 5))), int(rng.integers(5, 21))
         size, angle = int(rng.integers(3, 10)), float(rng.uniform(0, 180))
-        k = np.zeros((size, size), np.float32)
-        k[size // 2, :] = 1.0
-        k = cv2.warpAffine(k, cv2.getRotationMatrix2D(((size - 1) / 2, (size - 1) / 2), angle, 1.0), (size, size))
+        k = _line_kernel(size, angle)
         for t in range(t0, min(n, t0 + length)):
-            kernels[t] = k / max(k.sum(), 1e-6)
+            kernels[t] = k
     return kernels
+
+
+def _line_kernel(size: int, angle: float) -> np.ndarray:
+    """A size x size kernel: the middle row of ones turned by ``angle`` degrees about the centre and sampled
+    bilinearly (zero outside), as cv2.warpAffine drew it, computed in float64; its weights sum to 1."""
+    c, r = (size - 1) / 2, size // 2
+    cos, sin = math.cos(math.radians(angle)), math.sin(math.radians(angle))
+    qx, qy = np.arange(size, dtype=np.float64)[None, :] - c, np.arange(size, dtype=np.float64)[:, None] - c
+    sx, sy = cos * qx - sin * qy + c, sin * qx + cos * qy + c  # where each kernel pixel samples the row
+    k = np.maximum(0.0, 1.0 - np.abs(sy - r)) * np.clip(np.minimum(sx + 1.0, size - sx), 0.0, 1.0)
+    return k / max(math.fsum(k.ravel().tolist()), 1e-6)
 
 
 def _degrade(frame: np.ndarray, kernel: np.ndarray | None, jpeg: int) -> np.ndarray:
     if kernel is not None:
-        frame = cv2.filter2D(frame, -1, kernel)
+        frame = line_blur(frame, kernel)
     if jpeg:
         ok, data = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, jpeg])
         frame = cv2.imdecode(data, cv2.IMREAD_COLOR) if ok else frame
@@ -194,4 +204,5 @@ def render_photo_sequence(task: SequenceTask, write_frame: FrameWriter) -> dict:
         write_frame(task.frame_paths[t], frame)
         record_frame(truth, t, placed, occluders, cam_eff[t], bounding_box(sprite.alpha, x0, y0), size)
     flags = dataclasses.replace(style.motion, clutter=True)
-    return {"size": size, "truth": truth, "attributes": attributes(truth, flags, cam_eff)}
+    # the target object too: tests compare its rendered colours with those of its region of the photo
+    return {"size": size, "truth": truth, "attributes": attributes(truth, flags, cam_eff), "target": target}

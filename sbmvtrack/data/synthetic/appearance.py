@@ -8,11 +8,13 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .portable import gaussian_blur, hsv_to_bgr, resize_cubic
+
 # BGR ground colours (grass, crops, soil, sand, asphalt, concrete), pulled towards grey: an aerial
 # view is hazy and desaturated, which keeps the saturated targets distinct.
 _PALETTE = np.array([[70, 110, 80], [60, 95, 70], [80, 120, 110], [75, 100, 125], [110, 140, 160],
                      [100, 105, 105], [130, 130, 128], [55, 75, 60], [95, 125, 140]], dtype=np.float32)
-_GROUND = 0.6 * _PALETTE + 0.4 * _PALETTE.mean(axis=1, keepdims=True)
+_GROUND = 0.6 * _PALETTE + 0.4 * ((_PALETTE[:, 0] + _PALETTE[:, 1] + _PALETTE[:, 2]) / 3)[:, None]
 
 
 def make_ground(rng: np.random.Generator, h: int, w: int, clutter: bool) -> np.ndarray:
@@ -20,11 +22,12 @@ def make_ground(rng: np.random.Generator, h: int, w: int, clutter: bool) -> np.n
     cell = int(rng.integers(40, 90))
     gh, gw = h // cell + 2, w // cell + 2
     coarse = _GROUND[rng.integers(len(_GROUND), size=(gh, gw))] + rng.normal(0, 8, (gh, gw, 3))
-    ground = cv2.resize(coarse.astype(np.float32), (w, h), interpolation=cv2.INTER_NEAREST)
-    ground = cv2.GaussianBlur(ground, (0, 0), 2.0)
-    mid = cv2.resize(rng.normal(0, 11, (h // 8 + 1, w // 8 + 1)).astype(np.float32), (w, h),
-                     interpolation=cv2.INTER_CUBIC)
-    ground += mid[:, :, None]
+    # Blurred in uint8, whose Gaussian blur is bit-exact on every CPU (the float one is not); the cells are
+    # flat, so rounding them first loses nothing that the grain added below does not cover.
+    cells = np.clip(np.floor(coarse + 0.5), 0, 255).astype(np.uint8)
+    ground = cv2.GaussianBlur(cv2.resize(cells, (w, h), interpolation=cv2.INTER_NEAREST), (0, 0), 2.0)
+    ground = ground.astype(np.float32)
+    ground += resize_cubic(rng.normal(0, 11, (h // 8 + 1, w // 8 + 1)), (w, h))[:, :, None]
     _draw_roads(rng, ground)
     _draw_roofs(rng, ground)
     if clutter:
@@ -62,8 +65,8 @@ def _draw_parked(rng: np.random.Generator, img: np.ndarray) -> None:
     for _ in range(int(rng.integers(15, 40))):
         bw, bh = int(rng.integers(8, 30)), int(rng.integers(6, 20))
         x, y = int(rng.integers(0, w - bw)), int(rng.integers(0, h - bh))
-        hsv = np.uint8([[[rng.integers(0, 180), rng.integers(40, 110), rng.integers(90, 200)]]])
-        colour = cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0, 0].astype(float).tolist()
+        hsv = np.uint8([rng.integers(0, 180), rng.integers(40, 110), rng.integers(90, 200)])
+        colour = hsv_to_bgr(hsv).astype(float).tolist()
         cv2.rectangle(img, (x, y), (x + bw, y + bh), colour, -1)
 
 
@@ -104,14 +107,16 @@ def similar_look(rng: np.random.Generator, look: Look) -> Look:
 
 
 def _hsv(h: float, s: float, v: float) -> np.ndarray:
-    return cv2.cvtColor(np.uint8([[[h, s, v]]]), cv2.COLOR_HSV2BGR)[0, 0].astype(np.float32)
+    return hsv_to_bgr(np.uint8([h, s, v])).astype(np.float32)
 
 
 def _pattern(look: Look, rng: np.random.Generator) -> np.ndarray:
     yy, xx = np.mgrid[0:SPRITE, 0:SPRITE].astype(np.float32)
     u = xx * math.cos(look.angle) + yy * math.sin(look.angle)
-    if look.pattern == "stripes":
-        return (np.sin(2 * math.pi * u / look.period) > 0).astype(np.float32)
+    if look.pattern == "stripes":  # sin(2 pi u / period) > 0, from the phase alone (no array sin)
+        phase = u / look.period
+        phase = phase - np.floor(phase)
+        return ((phase > 0) & (phase < 0.5)).astype(np.float32)
     if look.pattern == "checker":
         v = -xx * math.sin(look.angle) + yy * math.cos(look.angle)
         return ((np.floor(u / look.period) + np.floor(v / look.period)) % 2).astype(np.float32)
@@ -154,12 +159,22 @@ def make_sprite(look: Look, rng: np.random.Generator) -> Sprite:
 def make_canopy(rng: np.random.Generator, radius: int) -> Sprite:
     """A tree canopy (textured dark green blob with a lumpy, soft edge) used as an occluder."""
     size = 2 * radius + 5
-    yy, xx = np.mgrid[0:size, 0:size].astype(np.float32) - size // 2
-    angle = np.arctan2(yy, xx)
-    lumps = 1 + 0.12 * np.sin(5 * angle + rng.uniform(0, 6)) + 0.08 * np.sin(9 * angle + rng.uniform(0, 6))
-    dist = np.sqrt(xx**2 + yy**2) / (radius * lumps)
+    yy, xx = np.mgrid[0:size, 0:size].astype(np.float64) - size // 2
+    lumps = 1 + 0.12 * _sin_harmonic(xx, yy, 5, rng.uniform(0, 6)) + 0.08 * _sin_harmonic(xx, yy, 9, rng.uniform(0, 6))
+    dist = np.sqrt(xx * xx + yy * yy) / (radius * lumps)
     alpha = np.clip((1.0 - dist) * radius / 2.0, 0, 1).astype(np.float32)
-    tone = rng.normal(0, 12, (size, size)).astype(np.float32)
-    tone = cv2.GaussianBlur(tone, (0, 0), 1.5)[:, :, None]
+    tone = gaussian_blur(rng.normal(0, 12, (size, size)).astype(np.float32), 1.5).astype(np.float32)[:, :, None]
     base = np.array([40, 85, 45], np.float32) * (1.1 - 0.4 * dist[:, :, None].clip(0, 1))
-    return Sprite(np.clip(base + tone, 0, 255), alpha)
+    return Sprite(np.clip(base + tone, 0, 255).astype(np.float32), alpha)
+
+
+def _sin_harmonic(x: np.ndarray, y: np.ndarray, k: int, phase: float) -> np.ndarray:
+    """sin(k theta + phase) with theta the angle of (x, y) (0 at the origin): (cos theta + i sin theta)**k by
+    repeated products, no array arctan2 or sin (both are SIMD-dispatched, SVML on AVX-512)."""
+    r = np.sqrt(x * x + y * y)
+    safe = np.where(r > 0, r, 1.0)
+    c1, s1 = np.where(r > 0, x / safe, 1.0), y / safe
+    c, s = c1, s1
+    for _ in range(k - 1):
+        c, s = c * c1 - s * s1, s * c1 + c * s1
+    return s * math.cos(phase) + c * math.sin(phase)

@@ -11,16 +11,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .portable import correlate_valid, exp, unit_variance
+
 MIN_SIDE, MAX_SIDE = 8.0, 60.0
 
 
 def smooth_noise(rng: np.random.Generator, n: int, sigma: float) -> np.ndarray:
     """Unit-variance Gaussian-filtered white noise of length n (correlation length ~sigma frames)."""
     half = int(3 * sigma) + 1
-    kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma) ** 2)
+    taps = [math.exp(-0.5 * (i / sigma) * (i / sigma)) for i in range(-half, half + 1)]
+    total = math.fsum(taps)
     raw = rng.standard_normal(n + 2 * half)
-    out = np.convolve(raw, kernel / kernel.sum(), mode="valid")[:n]
-    return (out - out.mean()) / (out.std() + 1e-9)
+    return unit_variance(correlate_valid(raw, np.array([t / total for t in taps]))[:n])
 
 
 @dataclass
@@ -57,8 +59,8 @@ def target_sizes(rng: np.random.Generator, n: int) -> np.ndarray:
     """(n, 2) w, h: a log-uniform base size with smooth scale and aspect changes."""
     s0 = math.exp(rng.uniform(math.log(12), math.log(42)))
     a0 = math.exp(rng.uniform(math.log(0.5), math.log(2.0)))
-    s = s0 * np.exp(0.3 * smooth_noise(rng, n, 25.0))
-    a = a0 * np.exp(0.2 * smooth_noise(rng, n, 30.0))
+    s = s0 * exp(0.3 * smooth_noise(rng, n, 25.0))
+    a = a0 * exp(0.2 * smooth_noise(rng, n, 30.0))
     wh = np.stack([s * np.sqrt(a), s / np.sqrt(a)], 1)
     return np.clip(wh, MIN_SIDE, MAX_SIDE)
 
@@ -73,7 +75,7 @@ def _inside(c: np.ndarray, wh: np.ndarray, size: tuple[int, int], margin: float)
 
 
 def _speeds(rng: np.random.Generator, n: int, base: float, fast: bool, clean: int) -> np.ndarray:
-    speed = base * np.exp(0.3 * smooth_noise(rng, n, 20.0))
+    speed = base * exp(0.3 * smooth_noise(rng, n, 20.0))
     if fast:  # one burst of 3x speed
         t0 = int(rng.integers(clean, max(clean + 1, n - 20)))
         speed[t0 : t0 + int(rng.integers(8, 20))] *= 3.0

@@ -42,10 +42,14 @@ def paste(frame: np.ndarray, bgr: np.ndarray, alpha: np.ndarray, x0: int, y0: in
     if win is None:
         return Placed(alpha, None)
     fx0, fy0, fx1, fy1 = win
-    a = alpha[sy : sy + fy1 - fy0, sx : sx + fx1 - fx0, None]
-    roi = frame[fy0:fy1, fx0:fx1].astype(np.float32)
-    blended = roi * (1 - a) + bgr[sy : sy + fy1 - fy0, sx : sx + fx1 - fx0] * a
-    frame[fy0:fy1, fx0:fx1] = np.clip(blended + 0.5, 0, 255).astype(np.uint8)
+    a = alpha[sy : sy + fy1 - fy0, sx : sx + fx1 - fx0]
+    a = cv2.merge([a] * frame.shape[2])  # one weight per channel: a broadcast over the last axis of 3 is slow
+    blended = frame[fy0:fy1, fx0:fx1].astype(np.float32)
+    blended *= 1 - a
+    a *= bgr[sy : sy + fy1 - fy0, sx : sx + fx1 - fx0]
+    blended += a
+    blended += 0.5
+    frame[fy0:fy1, fx0:fx1] = np.clip(blended, 0, 255).astype(np.uint8)
     return Placed(alpha, win, (sx, sy))
 
 
@@ -81,7 +85,8 @@ def plan_occluders(rng: np.random.Generator, style: Style, centres: np.ndarray, 
     clear = float(wh[: clean + 1].max()) + 4
 
     def off_start(c: np.ndarray, radius: float) -> bool:  # never on the target's first frames
-        return bool(np.min(np.linalg.norm(early - c, axis=1)) > radius + clear)
+        d = early - c
+        return bool(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]).min() > radius + clear)  # no library norm
 
     placed = []
     for _ in range(style.occlusions):
@@ -129,23 +134,37 @@ Gain = Callable[[int], "float | np.ndarray"]
 
 
 def illumination(rng: np.random.Generator, n: int, size: tuple[int, int], varying: bool) -> Gain:
-    """A function t -> the gain of frame t: a scalar, or a per-pixel map under varying light."""
+    """A function t -> the gain of frame t: a scalar, or a per-pixel (h, w, 3) map under varying light."""
     w, h = size
     if not varying:
         gains = 1.0 + 0.03 * smooth_noise(rng, n, 20.0)
         return lambda t: float(gains[t])
     gains = np.clip(1.0 + 0.25 * smooth_noise(rng, n, 30.0), 0.55, 1.4)
     phase = rng.uniform(0, 2 * math.pi) + 0.02 * np.arange(n)
-    yy, xx = np.mgrid[-1:1:complex(0, 12), -1:1:complex(0, 16)].astype(np.float32)
+    # A tilted plane: g (1 + 0.3 (cos(phase) x + sin(phase) y)) over [-1, 1]^2, held at its value on the border
+    # pixels' centres of a 16 x 12 grid, as the bilinear upsampling of that grid gave (computed directly: the
+    # float resize went through IPP, whose rounding depends on the CPU).
+    xx, yy = _grid_coordinates(w, 16), _grid_coordinates(h, 12)
 
-    def gain_map(t: int) -> np.ndarray:
-        small = gains[t] * (1 + 0.3 * (math.cos(phase[t]) * xx + math.sin(phase[t]) * yy))
-        return cv2.resize(small.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+    def gain_map(t: int) -> np.ndarray:  # (h, w, 3): one gain per channel, so that no product broadcasts
+        g = float(gains[t])
+        across = np.repeat(((g * 0.3 * math.cos(phase[t])) * xx).astype(np.float32), 3)
+        down = (g + (g * 0.3 * math.sin(phase[t])) * yy).astype(np.float32)
+        return (down[:, None] + across[None, :]).reshape(h, w, 3)
 
     return gain_map
 
 
+def _grid_coordinates(size: int, cells: int) -> np.ndarray:
+    """Where each of ``size`` pixels falls on ``cells`` grid points spanning [-1, 1] (pixel centres aligned,
+    clamped to the end points)."""
+    pos = np.clip((np.arange(size) + 0.5) * (cells / size) - 0.5, 0, cells - 1)
+    return -1.0 + pos * (2.0 / (cells - 1))
+
+
 def apply_gain(frame: np.ndarray, gain: float | np.ndarray) -> np.ndarray:
+    """``frame`` times a scalar gain (rounded, through a table) or a per-pixel map (truncated)."""
     if isinstance(gain, float):
-        return cv2.convertScaleAbs(frame, alpha=gain)
-    return np.clip(frame.astype(np.float32) * gain[:, :, None], 0, 255).astype(np.uint8)
+        levels = np.arange(256, dtype=np.float32) * np.float32(gain)
+        return cv2.LUT(frame, np.clip(np.floor(levels + np.float32(0.5)), 0, 255).astype(np.uint8))
+    return np.clip(frame.astype(np.float32) * gain, 0, 255).astype(np.uint8)

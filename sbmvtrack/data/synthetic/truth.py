@@ -62,7 +62,8 @@ def attributes(truth: Truth, style: Style, cam: np.ndarray) -> dict[str, bool]:
     scale = np.sqrt(area[ok] / area[0])
     aspect = (b[ok, 2] / b[ok, 3]) / (b[0, 2] / b[0, 3])
     centres = b[:, :2] + b[:, 2:] / 2
-    step = np.linalg.norm(np.diff(centres, axis=0), axis=1)
+    d = np.diff(centres, axis=0)
+    step = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])  # written out: a library norm's order is its own
     both = ok[1:] & ok[:-1]
     cam_step = np.abs(np.diff(cam, axis=0)).max() if len(cam) > 1 else 0
     return {

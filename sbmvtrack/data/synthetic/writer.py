@@ -43,14 +43,23 @@ class Generator:
 SYNTHETIC = Generator("sbmvtrack.data.synthetic", render_sequence, "synth")
 
 
-def write_jpeg(path: str, frame: np.ndarray) -> None:
-    """cv2.imwrite returns False on a full disk; this raises the OSError, naming the file."""
+def encode_jpeg(frame: np.ndarray) -> bytes:
+    """The bytes of a frame's file (libjpeg-turbo: the same on every CPU)."""
     ok, data = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     if not ok:
-        raise ValueError(f"cannot encode frame {path} as JPEG")
+        raise ValueError("cannot encode a frame as JPEG")
+    return data.tobytes()
+
+
+def write_jpeg(path: str, frame: np.ndarray) -> None:
+    """cv2.imwrite returns False on a full disk; this raises the OSError, naming the file."""
+    try:
+        data = encode_jpeg(frame)
+    except ValueError as err:
+        raise ValueError(f"cannot encode frame {path} as JPEG") from err
     try:
         with open(path, "wb") as f:
-            f.write(data.tobytes())
+            f.write(data)
     except OSError as err:
         raise OSError(err.errno, err.strerror, path) from err
 
