@@ -124,6 +124,20 @@ def save_inference_model(path: str | os.PathLike, model: nn.Module, cfg: Config,
     return save_atomic(state, path)
 
 
+def ship_weights(checkpoint: str | os.PathLike, name: str | None = None) -> Path:
+    """Maintainers (``make ship-release``): the network and config of a training checkpoint (or run folder)
+    written as the shipped inference file of tracker ``name`` (default: the release tracker) under
+    ``sbmvtrack/weights/``; its sha256 is then pinned by hand in ``models/pretrained.py: SHIPPED``."""
+    from sbmvtrack.models.pretrained import DEFAULT_TRACKER, WEIGHTS_DIR
+
+    source = resolve_checkpoint(checkpoint)
+    model, cfg = load_inference_model(source)
+    blob = load_checkpoint(source)
+    out = WEIGHTS_DIR / f"{name or DEFAULT_TRACKER}.pt"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return save_inference_model(out, model, cfg, int(blob.get("epoch", 0)), int(blob.get("step", 0)))
+
+
 def resolve_checkpoint(path: str | os.PathLike) -> Path:
     """A checkpoint file, or a run directory: its ``model_final.pt``, else its newest checkpoint."""
     path = Path(path)

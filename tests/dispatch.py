@@ -15,7 +15,8 @@ LOWER_DISPATCH_ENV: dict[str, str] = {
     "ONEDNN_MAX_CPU_ISA": "SSE41",  # oneDNN convolutions and matmuls
     "MKL_ENABLE_INSTRUCTIONS": "SSE4_2",  # MKL (torch's BLAS on x86)
     "OPENBLAS_CORETYPE": "Nehalem",  # numpy's and OpenCV's OpenBLAS
-    "OPENCV_CPU_DISABLE": "AVX512-ICL,AVX512-CLX,AVX512-SKX,AVX512F,AVX_VNNI,AVX2,FMA3,FP16,AVX",  # dispatched cv kernels
+    # OpenCV's dispatched kernels (the names it knows; those a host lacks are ignored with a warning)
+    "OPENCV_CPU_DISABLE": "AVX512-ICL,AVX512-CLX,AVX512-SKX,AVX512F,AVX_VNNI,AVX2,FMA3,FP16,AVX",
     "OPENCV_IPP": "disabled",  # Intel IPP inside OpenCV
     "NPY_DISABLE_CPU_FEATURES": "X86_V3 X86_V4 AVX512_ICL AVX512_SPR",  # numpy: its x86-64-v2 baseline only
 }

@@ -54,16 +54,3 @@ def pretrained_path(name: str, shipped: dict[str, ShippedWeights] | None = None,
                            "(a corrupted or replaced file; reinstall, or pass your own checkpoint)")
     return path
 
-
-def ship_weights(checkpoint: str | Path, name: str = DEFAULT_TRACKER, weights_dir: Path | None = None) -> Path:
-    """Maintainers: write the network and config of a training checkpoint (or run folder) as the shipped
-    inference file of ``name``; its sha256 is then pinned in :data:`SHIPPED` by hand (``make ship-release``)."""
-    from sbmvtrack.checkpoint import load_checkpoint, load_inference_model, resolve_checkpoint, save_inference_model
-
-    source = resolve_checkpoint(checkpoint)
-    model, cfg = load_inference_model(source)
-    blob = load_checkpoint(source)
-    out = (weights_dir or WEIGHTS_DIR) / f"{name}.pt"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    return save_inference_model(out, model, cfg, int(blob.get("epoch", 0)), int(blob.get("step", 0)))
-
