@@ -66,6 +66,8 @@ def gaussian_blur(img: np.ndarray, sigma: float) -> np.ndarray:
     """A 2-D float image blurred by a separable Gaussian (border: reflect-101, OpenCV's default)."""
     kernel = gaussian_kernel(sigma)
     radius = len(kernel) // 2
+    if min(img.shape[:2]) <= radius:  # one reflection must reach every tap
+        raise ValueError(f"a {img.shape[:2]} image is too small for a Gaussian of radius {radius}")
     out = np.asarray(img, np.float64)
     for axis in (0, 1):
         size = out.shape[axis]
@@ -171,11 +173,16 @@ def hsv_to_bgr(hsv: np.ndarray) -> np.ndarray:
 @cache
 def _root_table(p: int) -> tuple[float, float, np.ndarray]:
     """q -> q**(2/p), i.e. s -> s**(1/p) for q = sqrt(s), at uniform q over roots 0.5 to 1.5 (uniform in
-    q, not s: the root is far less curved in q near its small end)."""
-    lo, hi = math.sqrt(0.5**p), math.sqrt(1.5**p)
+    q, not s: the root is far less curved in q near its small end). Solved by Newton's method from above
+    (it then decreases monotonically to the root) for a fixed number of steps: arithmetic only, no libm."""
+    lo, hi = math.sqrt(ipow(0.5, p)), math.sqrt(ipow(1.5, p))
     n = 4096
-    q = [lo + (hi - lo) * i / n for i in range(n + 1)]
-    return lo, (hi - lo) / n, np.array([math.pow(v, 2.0 / p) for v in q])
+    q = lo + (hi - lo) * np.arange(n + 1) / n
+    s, r = q * q, np.full(n + 1, 1.5)
+    for _ in range(60):  # 0.9 per step at worst while far (p = 10), then quadratic
+        rp1 = ipow(r, p - 1)
+        r = r - (rp1 * r - s) / (p * rp1)
+    return lo, (hi - lo) / n, r
 
 
 def root(s: np.ndarray, p: int) -> np.ndarray:
@@ -198,8 +205,8 @@ def root(s: np.ndarray, p: int) -> np.ndarray:
     return r - (rp1 * r - q * q) / (p * rp1)
 
 
-def ipow(x: np.ndarray, p: int) -> np.ndarray:
-    """x**p for an integer p >= 1 by squaring (elementwise multiplies only)."""
+def ipow(x: np.ndarray | float, p: int) -> np.ndarray | float:
+    """x**p for an integer p >= 1 by squaring (multiplies only: numpy's float power is SVML on AVX-512)."""
     out = None
     base = x
     while p:
