@@ -73,9 +73,7 @@ def main() -> int:
     if unknown:
         p.error(f"unknown --auc split(s): {', '.join(unknown)}")
     out = args.out or ((args.run / "curve") if args.run else Path("runs/curve"))
-    data, checks = make_data(args.data, FULL)
-    for check in checks:
-        print(check.line(), file=sys.stderr)
+    data, _ = make_data(args.data, FULL)  # announces "reused" or "new" itself
     manifests = {b: data_manifest(root) for b, root in data.items()}
     rows = []
     for ckpt in ckpts:
