@@ -3,7 +3,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sbmvtrack-installed
 
-.PHONY: demo demo-long readme-demo study publish-study test lint bench clean
+.PHONY: demo demo-long readme-demo study publish-study test test-lowisa lint bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -40,6 +40,14 @@ publish-study:
 # Two pytest workers, one per core; a file's tests stay on one worker so that its module fixtures run once.
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadfile
+
+# The tests that compare numbers across kernels (batch sizes, layouts, fused and ONNX Runtime backends),
+# again at the lower CPU dispatch level of tests/dispatch.py: what another CPU's kernels would compute,
+# seen from this one. tests.lowisa sets that environment before Python starts; -k drops the profile
+# tests (reports, parameter counts and latency: nothing compared across kernels, and slow on scalar kernels).
+LOWISA_TESTS := tests/models tests/tracking/test_backends.py tests/tracking/test_video.py tests/training/test_scale.py
+test-lowisa: $(STAMP)
+	$(PY) -m tests.lowisa -q -n 2 --dist loadfile -k "not profile" $(LOWISA_TESTS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check sbmvtrack tests benchmarks

@@ -1,6 +1,7 @@
 """Inference backends (tracking/backends.py), ONNX export (export.py) and the speed comparison."""
 
 import json
+import os
 import time
 
 import numpy as np
@@ -11,10 +12,13 @@ from sbmvtrack import runtime
 from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
 from sbmvtrack.config.loading import load_config
+from sbmvtrack.models.neuron import NILIF
 from sbmvtrack.tracking import backends as backends_mod
 from sbmvtrack.tracking.backends import BackendError, build_backend
 from sbmvtrack.tracking.online import OnlineTracker
+from sbmvtrack.tracking.onnx_graph import open_session, run_session
 from sbmvtrack.tracking.speed import synthetic_clip
+from tests._ties import assert_layerwise_equal, one_tie_explains, reference_taps, verify_spikes
 
 MAPS = ("score_map", "size_map", "offset_map")
 CLIP_FRAMES = 10
@@ -32,20 +36,83 @@ def _inputs(cfg, seed=3):
     return tuple(torch.randn(1, 3, n, n, generator=g) for n in (t, t, s))
 
 
-def _assert_maps_equal_eager(backend, model, cfg):
+# Backends run other kernels than the training graph; in float32 a pre-activation at x.5 can then round
+# the other way, and the flip changes every later layer (one moves these maps by up to 0.4). Comparing
+# outputs end to end would assume no flip on this CPU. So each backend run is checked layer by layer
+# (tests/_ties.py): the training graph is fed the spikes the backend's own network computed, and must
+# round like it but at genuine ties and give its maps. `spikes_of(inputs)` -> (spikes, maps) is that network.
+
+
+def _eager_spikes(net):
+    """spikes_of for a torch network (an eager backend's fused network): its neurons' outputs, recorded."""
+    def run(inputs):
+        taps, out = reference_taps(net, inputs)
+        return {n: t.k for n, t in taps.items()}, {k: out[k] for k in MAPS}
+
+    return run
+
+
+def _onnx_spikes(session):
+    """spikes_of for an ONNX Runtime session of a graph exported with_spikes."""
+    def run(inputs):
+        outs = run_session(session, *inputs)
+        return {n.removeprefix("spike:"): v for n, v in outs.items() if n.startswith("spike:")}, \
+            {k: outs[k] for k in MAPS}
+
+    return run
+
+
+@pytest.fixture(scope="module")
+def onnx_spikes(calibrated, tmp_path_factory):
+    """spikes_of for the fused network exported as `sbmvtrack export` does, with every neuron an output.
+
+    The onnxruntime backends run the same graph without those outputs: the same nodes and kernels
+    (Round and Clip are exact), so their maps are checked equal to this session's, and its spikes layer by layer.
+    """
+    pytest.importorskip("onnxruntime", reason="the onnx extra is part of `make` installs")
+    from sbmvtrack.models.fuse import fuse_for_inference
+    from sbmvtrack.tracking.onnx_graph import export_onnx
+
+    cfg, model = calibrated
+    path = export_onnx(fuse_for_inference(model), tmp_path_factory.mktemp("onnx") / "spikes.onnx", with_spikes=True)
+    return _onnx_spikes(open_session(path, threads=1))
+
+
+def _verify_run(model, inputs, maps, spikes_of):
+    """One forward of a backend (its inputs and output maps) against the training graph ``model``.
+
+    Returns the spikes that rounded the other way at a tie (0 on most CPUs and inputs)."""
+    spikes, own_maps = spikes_of(inputs)
+    for key in MAPS:  # spikes_of's network is the one that produced ``maps``
+        assert torch.allclose(own_maps[key], maps[key], rtol=0, atol=1e-6), key
+    agreement, fed = verify_spikes(model, inputs, spikes)
+    assert agreement.neurons == sum(isinstance(m, NILIF) for m in model.modules())
+    assert_layerwise_equal(agreement)
+    for key in MAPS:  # the training graph's maps from those spikes
+        assert torch.allclose(fed[key], maps[key], atol=1e-5), key
+    return agreement.flips
+
+
+def _assert_backend_verified(backend, model, cfg, spikes_of):
     inputs = _inputs(cfg)
-    with torch.no_grad():
-        ref = model(*inputs)
     with torch.inference_mode():  # as the tracker calls it (a compiled backend would recompile for grad mode)
         got = backend(*inputs)
-    for key in MAPS:
-        assert torch.allclose(got[key], ref[key], atol=1e-5), key
+        _verify_run(model, inputs, {k: got[k] for k in MAPS}, spikes_of)
 
 
-def _track(net, cfg, frames, box):
+def _track(net, cfg, frames, box, runs=None):
+    """Closed-loop boxes; ``runs`` (a list) also gets each forward's (inputs, maps)."""
     tracker = OnlineTracker(net, cfg.tracker, cfg.model, record_rates=False)
-    tracker.init(frames[0], box)
-    return np.array([tracker.track(f)[0] for f in frames[1:]])
+    hook = None
+    if runs is not None:
+        hook = net.register_forward_hook(
+            lambda m, args, out: runs.append((tuple(a.clone() for a in args), {k: out[k].clone() for k in MAPS})))
+    try:
+        tracker.init(frames[0], box)
+        return np.array([tracker.track(f)[0] for f in frames[1:]])
+    finally:
+        if hook is not None:
+            hook.remove()
 
 
 @pytest.fixture(scope="module")
@@ -55,22 +122,29 @@ def clip_and_reference(calibrated):
     return frames, box, _track(model, cfg, frames, box)
 
 
-def _assert_boxes_close(boxes, reference):
-    assert boxes.shape == reference.shape
-    # The boxes move over the clip, so equal boxes are not a static tracker's.
-    assert np.ptp(reference[:, 0]) > 1.0
-    assert np.abs(boxes - reference).max() < 0.5, np.abs(boxes - reference).max()
+def _assert_tracks_like(backend, model, cfg, clip_and_reference, spikes_of):
+    """The backend's closed loop, each frame's forward checked layer by layer; its boxes equal the training
+    graph's closed loop where no spike rounded the other way (after a flip at a tie the two loops may part)."""
+    frames, box, reference = clip_and_reference
+    runs = []
+    boxes = _track(backend, cfg, frames, box, runs)
+    assert len(runs) == len(frames) - 1 and boxes.shape == reference.shape
+    with torch.inference_mode():
+        flips = [_verify_run(model, inputs, maps, spikes_of) for inputs, maps in runs]
+    assert np.ptp(reference[:, 0]) > 1.0  # the boxes move over the clip: equal boxes are not a static tracker's
+    if not any(flips):
+        assert np.abs(boxes - reference).max() < 1e-2, np.abs(boxes - reference).max()
+    print(f"spikes rounded the other way at a tie, per frame: {flips}")
 
 
 def test_eager_backend_tracks_like_the_training_graph(calibrated, clip_and_reference):
     cfg, model = calibrated
-    frames, box, reference = clip_and_reference
     backend = build_backend(model, "eager")
     assert backend.records_rates and backend.describe()["fused"]
-    _assert_boxes_close(_track(backend, cfg, frames, box), reference)
+    _assert_tracks_like(backend, model, cfg, clip_and_reference, _eager_spikes(backend.network))
 
 
-def test_onnx_export_runs_in_onnxruntime_and_matches(calibrated, clip_and_reference, tmp_path, capsys):
+def test_onnx_export_runs_in_onnxruntime_and_matches(calibrated, clip_and_reference, onnx_spikes, tmp_path, capsys):
     onnx = pytest.importorskip("onnx", reason="the onnx extra is part of `make` installs")
     cfg, model = calibrated
     ckpt = save_inference_model(tmp_path / "tiny.pt", model, cfg)
@@ -83,44 +157,59 @@ def test_onnx_export_runs_in_onnxruntime_and_matches(calibrated, clip_and_refere
     assert [i.name for i in graph.input] == ["z1", "z2", "x"]
     assert [o.name for o in graph.output] == list(MAPS)
     backend = backends_mod.OnnxRuntimeBackend(model, path, threads=1)
-    _assert_maps_equal_eager(backend, model, cfg)
-    frames, box, reference = clip_and_reference
-    _assert_boxes_close(_track(backend, cfg, frames, box), reference)
+    _assert_backend_verified(backend, model, cfg, onnx_spikes)
+    _assert_tracks_like(backend, model, cfg, clip_and_reference, onnx_spikes)
 
 
-def test_onnxruntime_spikes_equal_eager(calibrated, tmp_path):
-    ort = pytest.importorskip("onnxruntime", reason="the onnx extra is part of `make` installs")
-    from sbmvtrack.models.fuse import fuse_for_inference, reference_activations, spike_agreement
-    from sbmvtrack.tracking.onnx_graph import export_onnx
-
+def test_onnxruntime_spikes_equal_eager(calibrated, onnx_spikes):
     cfg, model = calibrated
-    path = export_onnx(fuse_for_inference(model), tmp_path / "spikes.onnx", with_spikes=True)
-    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     inputs = _inputs(cfg)
-    names = [o.name for o in session.get_outputs()]
-    outs = session.run(None, {n: t.numpy() for n, t in zip(("z1", "z2", "x"), inputs, strict=True)})
-    got = {n.removeprefix("spike:"): torch.from_numpy(v) for n, v in zip(names, outs, strict=True)
-           if n.startswith("spike:")}
-    ref_k, ref_u = reference_activations(model, inputs)
-    agreement = spike_agreement(ref_k, ref_u, got)
-    assert agreement.neurons == len(ref_k) > 0 and agreement.silent_neurons == []
-    assert agreement.flip_fraction < 1e-4, agreement.flips_by_neuron
-    assert agreement.flips == 0 or agreement.max_flip_margin < 1e-5
-    print(f"onnxruntime spike flips: {agreement.flips} of {agreement.elements}")
+    spikes, maps = onnx_spikes(inputs)
+    agreement, fed = verify_spikes(model, inputs, spikes)
+    assert agreement.neurons == len(spikes) > 0
+    assert_layerwise_equal(agreement)
+    for key in MAPS:
+        assert torch.allclose(fed[key], maps[key], atol=1e-5), key
+    print(f"onnxruntime spike flips: {agreement.flips} of {agreement.elements} (ties {agreement.ties})")
 
 
-def test_compile_backend_tracks_like_eager(calibrated, clip_and_reference):
+def _assert_compiled_like(backend, inputs, maps):
+    """The compiled graph (no spikes to expose) against the fused network it compiled: equal maps, or the
+    maps of that network with one tie rounded the other way. Returns whether a tie explained them."""
+    with torch.inference_mode():
+        eager = backend.network(*inputs)
+    if all(torch.allclose(maps[k], eager[k], atol=1e-5) for k in MAPS):
+        return False
+    with torch.inference_mode():
+        assert one_tie_explains(backend.network, inputs, maps) is not None, "compiled maps differ beyond a tie"
+    return True
+
+
+def test_compile_backend_tracks_like_eager(calibrated, clip_and_reference, monkeypatch):
     # torch.compile (inductor, C++ codegen) of the tiny network: 40-160 s on 2 busy cores the first
     # time, seconds when inductor's cache in /tmp has the kernels. The one compile test of the suite.
+    if os.environ.get("ATEN_CPU_CAPABILITY") == "default":  # make test-lowisa
+        # inductor then picks no vector ISA, yet (torch 2.13) still emits at::vec code for the freezing
+        # transposes, which does not build; AVX2 code is still not what the host would dispatch on AVX-512.
+        from torch._inductor import config as inductor_config
+
+        monkeypatch.setattr(inductor_config.cpp, "simdlen", 256)
     cfg, model = calibrated
-    frames, box, reference = clip_and_reference
+    frames, box, _ = clip_and_reference
     start = time.perf_counter()
     backend = build_backend(model, "compile")
     print(f"compile backend built in {time.perf_counter() - start:.1f} s (setup_s {backend.setup_s:.1f})")
     assert not backend.records_rates and backend.setup_s > 0
     graphs = torch._dynamo.utils.counters["stats"]["unique_graphs"]
-    _assert_maps_equal_eager(backend, model, cfg)
-    _assert_boxes_close(_track(backend, cfg, frames, box), reference)
+    inputs = _inputs(cfg)
+    with torch.inference_mode():
+        got = backend(*inputs)
+    _assert_compiled_like(backend, inputs, got)
+    runs = []
+    boxes = _track(backend, cfg, frames, box, runs)
+    explained = [_assert_compiled_like(backend, inputs, maps) for inputs, maps in runs]
+    if not any(explained):  # the same spikes on every frame: the fused network's own closed loop
+        assert np.abs(boxes - _track(backend.network, cfg, frames, box)).max() < 1e-2
     # compiled at build for the tracker's shapes and mode: neither the check nor tracking compiles again
     assert torch._dynamo.utils.counters["stats"]["unique_graphs"] == graphs
 
@@ -245,7 +334,7 @@ def test_threads_given_by_the_user_are_not_measured(calibrated, monkeypatch):
         torch.set_num_threads(before)
 
 
-def test_onnxruntime_threads_measured_on_its_own_sessions(calibrated, policy_of_4_cores, monkeypatch):
+def test_onnxruntime_threads_measured_on_its_own_sessions(calibrated, policy_of_4_cores, monkeypatch, onnx_spikes):
     pytest.importorskip("onnxruntime", reason="the onnx extra is part of `make` installs")
     cfg, model = calibrated
 
@@ -258,7 +347,7 @@ def test_onnxruntime_threads_measured_on_its_own_sessions(calibrated, policy_of_
     backend = build_backend(model, "onnxruntime")
     assert backend.threads_choice["threads"] == 1
     assert backend.session.get_session_options().intra_op_num_threads == 1
-    _assert_maps_equal_eager(backend, model, cfg)
+    _assert_backend_verified(backend, model, cfg, onnx_spikes)
 
 
 # -- auto: the fastest exact backend measured on this host, cached per host and config ------------------
@@ -282,7 +371,7 @@ def auto_host(monkeypatch, tmp_path):
     return tmp_path / "cache" / "choice.json", timings, calls, monkeypatch
 
 
-def test_auto_picks_the_measured_fastest_and_reuses_the_cached_choice(calibrated, auto_host):
+def test_auto_picks_the_measured_fastest_and_reuses_the_cached_choice(calibrated, auto_host, onnx_spikes):
     cfg, model = calibrated
     cache, timings, calls, monkeypatch = auto_host
     timings.update({"eager": 4.0, "onnxruntime": 1.5})
@@ -292,7 +381,7 @@ def test_auto_picks_the_measured_fastest_and_reuses_the_cached_choice(calibrated
     stored = json.loads(cache.read_text())
     assert list(stored) == [first.auto["key"]] and stored[first.auto["key"]]["backend"] == "onnxruntime"
     assert not list(cache.parent.glob(".*"))  # written to a temp file and renamed: none left behind
-    _assert_maps_equal_eager(first, model, cfg)
+    _assert_backend_verified(first, model, cfg, onnx_spikes)
 
     timings.update({"eager": 1.0, "onnxruntime": 9.0})  # would change the choice, if it were measured
     again = build_backend(model, "auto", cache=cache, measure_threads=False)

@@ -44,8 +44,14 @@ def setup(tmp_path_factory, tiny_checkpoint):
     return tmp, ckpt, frames, video, cfg, model
 
 
-def _reference(model, cfg, frames_rgb):
-    tracker = OnlineTracker(model, cfg.tracker, cfg.model)
+def _reference(ckpt, frames_rgb):
+    """The boxes of the network `sbmvtrack track` runs (the checkpoint's fused eager backend), in-process.
+
+    The same kernels as the command's, so the boxes must be equal on any CPU; against the unfused training
+    graph they would not be: folding changes rounding at the ulp level, a pre-activation at x.5 can flip
+    and the tracker's feedback carries it on (that equivalence is tests/models/test_fuse.py's, layer by layer).
+    """
+    tracker = Tracker.from_checkpoint(ckpt).online
     tracker.init(frames_rgb[0], INIT)
     return np.array([INIT] + [tracker.track(f)[0] for f in frames_rgb[1:]])
 
@@ -68,7 +74,7 @@ def _init_arg():
 
 
 def test_track_frame_folder(setup, tmp_path, capsys):
-    _, ckpt, frames, _, cfg, model = setup
+    _, ckpt, frames, _, _, _ = setup
     out, res = tmp_path / "annotated.mp4", tmp_path / "boxes.txt"
     # --threads: the reference below runs at the count the CLI ran at (the default one is measured and
     # may differ; 1x1 convs then take another kernel, whose ulp-level change can flip a spike and the
@@ -78,9 +84,9 @@ def test_track_frame_folder(setup, tmp_path, capsys):
     boxes = read_boxes(res)
     assert boxes.shape == (N, 4) and np.allclose(boxes[0], INIT)
     rgb = [cv2.cvtColor(_frame(i), cv2.COLOR_BGR2RGB) for i in range(N)]  # numeric order
-    np.testing.assert_allclose(boxes, _reference(model, cfg, rgb), atol=1e-3)
+    np.testing.assert_allclose(boxes, _reference(ckpt, rgb), atol=1e-3)
     lexical = sorted(range(N), key=lambda i: f"{i + 1}.png")  # 1, 10, 11, 12, 2, ...
-    assert not np.allclose(boxes, _reference(model, cfg, [rgb[i] for i in lexical]), atol=1e-3)
+    assert not np.allclose(boxes, _reference(ckpt, [rgb[i] for i in lexical]), atol=1e-3)
     video, fps = _decode(out)
     assert len(video) == N and video[0].shape == (H, W, 3) and fps == pytest.approx(30.0)
     assert not list(tmp_path.glob(".*tmp*"))  # the temp video was renamed
@@ -88,14 +94,14 @@ def test_track_frame_folder(setup, tmp_path, capsys):
 
 
 def test_track_mp4_written_by_the_test(setup, tmp_path, capsys):
-    _, ckpt, _, video, cfg, model = setup
+    _, ckpt, _, video, _, _ = setup
     out, res = tmp_path / "annotated.mp4", tmp_path / "boxes.txt"
     assert main(["track", str(video), "--init", _init_arg(), "--checkpoint", str(ckpt), "--out", str(out),
                  "--results", str(res), "--threads", "1"]) == 0
     decoded, fps_in = _decode(video)
     assert len(decoded) == N
     rgb = [cv2.cvtColor(f, cv2.COLOR_BGR2RGB) for f in decoded]
-    np.testing.assert_allclose(read_boxes(res), _reference(model, cfg, rgb), atol=1e-3)
+    np.testing.assert_allclose(read_boxes(res), _reference(ckpt, rgb), atol=1e-3)
     annotated, fps_out = _decode(out)
     assert len(annotated) == N and fps_out == pytest.approx(fps_in) == pytest.approx(15.0)
 

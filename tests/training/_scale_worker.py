@@ -37,8 +37,8 @@ TIMINGS = ("pairs_per_s", "data_s", "step_s")
 class RandomPairs(Dataset):
     """Training-batch items as a function of (epoch, index): random images, boxes near the centre."""
 
-    def __init__(self, n: int, t: int, s: int, seed: int = 0) -> None:
-        self.n, self.t, self.s, self.seed, self.epoch = n, t, s, seed, 0
+    def __init__(self, n: int, t: int, s: int, seed: int = 0, dtype: torch.dtype = torch.float32) -> None:
+        self.n, self.t, self.s, self.seed, self.epoch, self.dtype = n, t, s, seed, 0, dtype
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
@@ -53,7 +53,7 @@ class RandomPairs(Dataset):
                 "x": torch.randn(3, self.s, self.s, generator=g)}
         for view in ("z1", "z2", "x"):
             item[f"{view}_box"] = 0.3 + 0.2 * torch.rand(4, generator=g)
-        return item
+        return {k: v.to(self.dtype) for k, v in item.items()}  # the same draws in either dtype
 
 
 class PerSampleObjective(nn.Module):
@@ -82,13 +82,16 @@ def keep_bn_in_eval(model: nn.Module) -> nn.Module:
     return model
 
 
-def factory(objective: str = "per_sample", bn_eval: bool = False):
+def factory(objective: str = "per_sample", bn_eval: bool = False, dtype: torch.dtype = torch.float32):
+    """``dtype=torch.float64`` for the checks of equal results from different batch shapes or layouts:
+    those run other kernels, and in float32 their ulp-level difference can round a neuron's
+    pre-activation at x.5 the other way, which changes every later layer (float64 has no such ties)."""
     def make(cfg, paths_file, info, batch_per_rank):
-        model = build_model(cfg.model)
+        model = build_model(cfg.model).to(dtype)
         if bn_eval:
             keep_bn_in_eval(model)
         obj = PerSampleObjective() if objective == "per_sample" else build_objective(cfg.loss, model)
-        data = RandomPairs(cfg.data.pairs_per_epoch, cfg.model.template_size, cfg.model.search_size)
+        data = RandomPairs(cfg.data.pairs_per_epoch, cfg.model.template_size, cfg.model.search_size, dtype=dtype)
         loader = build_train_loader(data, LoaderSettings(batch_per_rank, 0, cfg.train.seed, info.rank, info.world_size))
         return Components(model, obj, data, loader)
 
@@ -129,7 +132,7 @@ def grad_norm(grads: dict) -> float:
 
 
 def accumulation(info: ddp.DistInfo, out: Path) -> dict:
-    f = factory(bn_eval=True)
+    f = factory(bn_eval=True, dtype=torch.float64)
     accum = Trainer(tiny("train.batch_size=8", "train.accum_steps=2", "data.pairs_per_epoch=64"),
                     out / "accum", factory=f, info=info)
     big = Trainer(tiny("train.batch_size=16", "data.pairs_per_epoch=64"), out / "big", factory=f, info=info)
@@ -158,12 +161,12 @@ def buffer_hash(model: nn.Module) -> str:
 def sync_bn(info: ddp.DistInfo, out: Path) -> dict:
     # (1) The gradient and the running statistics equal those of one process holding both ranks' batches.
     cfg = tiny("train.batch_size=4", "data.pairs_per_epoch=8", "train.sync_bn=true")
-    trainer = Trainer(cfg, out / "sync_grad", factory=factory(), info=info)
+    trainer = Trainer(cfg, out / "sync_grad", factory=factory(dtype=torch.float64), info=info)
     grads, _ = first_step_gradients(trainer)
     close(trainer)
     torch.manual_seed(cfg.train.seed)  # the trainer's factory builds the model right after this seed
-    reference = build_model(cfg.model).train()
-    data = RandomPairs(8, cfg.model.template_size, cfg.model.search_size)
+    reference = build_model(cfg.model).double().train()
+    data = RandomPairs(8, cfg.model.template_size, cfg.model.search_size, dtype=torch.float64)
     full = default_collate([data[(0, i)] for i in range(8)])
     PerSampleObjective()(reference, full)[0].backward()
     ref_grads = {n: p.grad for n, p in reference.named_parameters() if p.grad is not None}

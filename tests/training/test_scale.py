@@ -61,15 +61,18 @@ def test_batch_size_is_per_process_and_the_global_batch_is_logged(two_ranks):
 def test_two_micro_batches_of_8_give_the_gradient_of_one_batch_of_16(two_ranks):
     acc = two_ranks["accumulation"]
     assert acc["grad_norm"] > 1e-3  # a real gradient, not zeros that would compare equal anyway
-    assert acc["max_rel_diff"] < 1e-4  # a missing 1/accum_steps would be a factor of 2
+    # float64 (the worker's factory): batches of 8 and of 16 run other kernels. Measured 7e-18; a missing
+    # 1/accum_steps would be a factor of 2.
+    assert acc["max_rel_diff"] < 1e-12
 
 
 def test_sync_bn_converts_every_batchnorm_matches_one_big_batch_and_trains(two_ranks):
     sync = two_ranks["sync_bn"]
     assert sync["bn_classes"] == {"AllReduceBatchNorm": sync["plain_bn_count"]} and sync["plain_bn_count"] > 20
-    # 2 ranks x 4 pairs with synced statistics = 1 process with the 8 pairs (BatchNorm in training mode)
-    assert sync["grad_norm"] > 1e-3 and sync["max_rel_diff"] < 1e-4
-    assert sync["running_stats_max_abs_diff"] < 1e-5
+    # 2 ranks x 4 pairs with synced statistics = 1 process with the 8 pairs (BatchNorm in training mode), in
+    # float64. Measured 1.0e-8: AllReduceBatchNorm sums the squares of x.float(), which rounds a float64 x.
+    assert sync["grad_norm"] > 1e-3 and sync["max_rel_diff"] < 1e-6
+    assert sync["running_stats_max_abs_diff"] < 1e-8  # measured 9e-11
     # the full objective with random layouts (both canvas orientations) trains without a deadlock
     assert sync["steps"] == 2 and sync["nan_steps"] == 0
     assert sync["fingerprints"][0] == sync["fingerprints"][1]
@@ -198,12 +201,14 @@ def first_loss(cfg, tmp_path, name: str, make=None) -> tuple[float, Trainer]:
 
 
 def test_channels_last_trains_to_the_same_loss(tmp_path):
+    # float64: NHWC runs other conv kernels, whose float32 rounding can flip a spike at x.5 (see factory).
     base = ("train.batch_size=2", "data.pairs_per_epoch=8", "train.max_steps=2")
-    plain, _ = first_loss(tiny(*base), tmp_path, "plain")
-    nhwc, trainer = first_loss(tiny(*base, "train.channels_last=true"), tmp_path, "nhwc")
+    make = factory(dtype=torch.float64)
+    plain, _ = first_loss(tiny(*base), tmp_path, "plain", make)
+    nhwc, trainer = first_loss(tiny(*base, "train.channels_last=true"), tmp_path, "nhwc", make)
     conv = trainer.model.backbone.downsample1_2.encode_conv.weight
     assert conv.is_contiguous(memory_format=torch.channels_last) and not conv.is_contiguous()
-    assert nhwc == pytest.approx(plain, rel=1e-4)
+    assert nhwc == pytest.approx(plain, rel=1e-6)  # the logged loss is a float32 value
 
 
 def test_compile_trains_the_tiny_network_with_unchanged_weight_names(tmp_path):
