@@ -104,7 +104,13 @@ def resize_cubic(src: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     rows = src[:, xi[0]] * xw[0] + src[:, xi[1]] * xw[1] + src[:, xi[2]] * xw[2] + src[:, xi[3]] * xw[3]
     rows = rows.astype(np.float32)  # the large pass in float32: each product and sum still rounds alike
     yw = yw.astype(np.float32)[:, :, None]
-    return rows[yi[0]] * yw[0] + rows[yi[1]] * yw[1] + rows[yi[2]] * yw[2] + rows[yi[3]] * yw[3]
+    out = rows[yi[0]]
+    out *= yw[0]
+    for k in (1, 2, 3):  # accumulated in place, in the order of the sum above
+        tap = rows[yi[k]]
+        tap *= yw[k]
+        out += tap
+    return out
 
 
 def _reflect(index: np.ndarray, size: int) -> np.ndarray:

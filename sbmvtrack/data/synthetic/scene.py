@@ -167,4 +167,6 @@ def apply_gain(frame: np.ndarray, gain: float | np.ndarray) -> np.ndarray:
     if isinstance(gain, float):
         levels = np.arange(256, dtype=np.float32) * np.float32(gain)
         return cv2.LUT(frame, np.clip(np.floor(levels + np.float32(0.5)), 0, 255).astype(np.uint8))
-    return np.clip(frame.astype(np.float32) * gain, 0, 255).astype(np.uint8)
+    lit = frame.astype(np.float32)
+    lit *= gain
+    return np.clip(lit, 0, 255, out=lit).astype(np.uint8)
