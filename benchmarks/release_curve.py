@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 from sbmvtrack.runtime import set_threads
@@ -79,9 +78,8 @@ def main() -> int:
     for ckpt in ckpts:
         identity = {"checkpoint_sha256": file_sha256(ckpt), "data": manifests, "auc": auc_splits,
                     "train_sequences": TRAIN_SEQUENCES}
-        row, check = json_cache(out / f"{ckpt.stem}.json", identity, f"curve row {ckpt.name}",
-                                lambda c=ckpt: checkpoint_row(c, data, out, auc_splits))
-        print(check.line(), file=sys.stderr)
+        row, _ = json_cache(out / f"{ckpt.stem}.json", identity, f"curve row {ckpt.name}",
+                            lambda c=ckpt: checkpoint_row(c, data, out, auc_splits))  # announces reuse itself
         rows.append(row)
     print(json.dumps({"host": host_stamp(), "rows": rows}, indent=1))
     return 0
