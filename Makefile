@@ -3,7 +3,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sbmvtrack-installed
 
-.PHONY: demo demo-long readme-demo study publish-study test test-lowisa lint bench clean
+.PHONY: demo demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model ship-release
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -36,6 +36,25 @@ study: $(STAMP)
 publish-study:
 	test -f runs/study/study.json || { echo "no finished study in runs/study: run 'make study' first"; exit 2; }
 	cp runs/study/tables.md runs/study/study.json runs/study/power_accuracy.png runs/study/ewsb_lambda.json docs/study/
+
+# The release model's training (configs/sbmvtrack_release.yaml; docs/model_card.md): one torch thread, deterministic
+# in steps, resumable. A fresh runs/release starts from the committed checkpoint in release/ (the run so far),
+# so the training continues across sessions; stop it at any time (Ctrl-C saves a checkpoint) and run again.
+RELEASE_RUN := runs/release
+release-model: $(STAMP)
+	@if [ ! -d $(RELEASE_RUN)/checkpoints ] && ls release/checkpoints/ckpt_*.pt >/dev/null 2>&1; then \
+		mkdir -p $(RELEASE_RUN) && cp -r release/checkpoints release/train_log.jsonl $(RELEASE_RUN)/ && \
+		echo "release-model: continuing the committed run (release/checkpoints)"; fi
+	$(VENV)/bin/sbmvtrack train configs/sbmvtrack_release.yaml --output $(RELEASE_RUN) --threads 1 --resume
+
+# Maintainers: the newest release checkpoint as the shipped weights (sbmvtrack/weights/sbmvtrack_release.pt)
+# and as the committed resumable run (release/); then pin the printed sha256 in sbmvtrack/models/pretrained.py.
+RELEASE_NEWEST = $$(ls $(RELEASE_RUN)/checkpoints/ckpt_*.pt | sort | tail -1)
+ship-release: $(STAMP)
+	$(PY) -c 'import sys; from sbmvtrack.checkpoint import ship_weights; from sbmvtrack.models.pretrained import \
+		file_sha256; p = ship_weights(sys.argv[1]); print(p, file_sha256(p), p.stat().st_size, "bytes")' $(RELEASE_NEWEST)
+	rm -rf release/checkpoints && mkdir -p release/checkpoints
+	cp $(RELEASE_NEWEST) release/checkpoints/ && cp $(RELEASE_RUN)/train_log.jsonl release/
 
 # Two pytest workers, one per core; a file's tests stay on one worker so that its module fixtures run once.
 test: $(STAMP)
