@@ -26,7 +26,11 @@ class ShippedWeights:
     trained: str  # one line: how far its training got (the model card has the rest)
 
 
-SHIPPED: dict[str, ShippedWeights] = {}
+SHIPPED: dict[str, ShippedWeights] = {
+    "sbmvtrack_release": ShippedWeights(
+        "sbmvtrack_release.pt", "a36255841899bf0c4b39d7a3ffa7ebbbe45b04393a45c3923eb69f3e3097d8cf",
+        "step 2954 of 16000 (2026-12-23, AMD EPYC AVX2, 1 thread): an intermediate stage, below the release bar"),
+}
 
 
 def file_sha256(path: Path) -> str:
