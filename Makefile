@@ -60,11 +60,13 @@ ship-release: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadfile
 
-# The tests that compare numbers across kernels (batch sizes, layouts, fused and ONNX Runtime backends),
-# again at the lower CPU dispatch level of tests/dispatch.py: what another CPU's kernels would compute,
-# seen from this one. tests.lowisa sets that environment before Python starts; -k drops the profile
-# tests (reports, parameter counts and latency: nothing compared across kernels, and slow on scalar kernels).
-LOWISA_TESTS := tests/models tests/tracking/test_backends.py tests/tracking/test_video.py tests/training/test_scale.py
+# The tests that compare numbers across kernels (batch sizes, layouts, memory formats, the fused network,
+# the ONNX Runtime and compiled backends), again at the lower CPU dispatch level of tests/dispatch.py: what
+# another CPU's kernels would compute, seen from this one. tests.lowisa sets that environment before Python
+# starts. -k drops the profile tests (reports, parameter counts, latency: nothing compared across kernels,
+# and minutes on scalar kernels); tests/tracking/test_video.py compares the command with its own backend,
+# the same kernels on either side.
+LOWISA_TESTS := tests/models tests/tracking/test_backends.py tests/training/test_scale.py
 test-lowisa: $(STAMP)
 	$(PY) -m tests.lowisa -q -n 2 --dist loadfile -k "not profile" $(LOWISA_TESTS)
 

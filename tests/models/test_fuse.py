@@ -114,7 +114,7 @@ def test_fused_network_records_the_same_rates(calibrated):
     assert_layerwise_equal(agreement)
     assert set(got.rates()) == set(ref.rates())
     for name, rate in ref.rates().items():
-        flips, n = agreement.by_neuron[name]  # each flip at a tie moves the rate by 1 / (D n)
+        flips, n = agreement.by_neuron[name]  # each flip at a tie moves the rate by 1 / (D n) <= 1 / n
         assert got.rates()[name] == pytest.approx(rate, abs=1e-7 + flips / n), name
 
 

@@ -181,7 +181,8 @@ def _assert_compiled_like(backend, inputs, maps):
     if all(torch.allclose(maps[k], eager[k], atol=1e-5) for k in MAPS):
         return False
     with torch.inference_mode():
-        assert one_tie_explains(backend.network, inputs, maps) is not None, "compiled maps differ beyond a tie"
+        tie = one_tie_explains(backend.network, inputs, maps)
+    assert tie is not None, "the compiled maps differ from the fused network's by more than one tie"
     return True
 
 
