@@ -84,7 +84,7 @@ def test_a_pool_worker_loads_the_model_once_for_all_its_sequences(tmp_path, monk
             return Sequence(name, frames, boxes, np.ones(3, dtype=bool))
 
     monkeypatch.setattr(runner, "_load", counting)
-    monkeypatch.setattr("sbmvtrack.data.datasets.build_dataset", lambda name, root: OneSequenceSet())
+    monkeypatch.setattr("sbmvtrack.data.datasets.build_dataset", lambda name, root, split=None: OneSequenceSet())
     monkeypatch.setattr(runner, "_LOADED", None)
     spec = runner.RunSpec(str(path), to_dict(cfg), "synthetic", str(tmp_path), str(tmp_path / "out"), threads=1)
     (tmp_path / "out").mkdir()
