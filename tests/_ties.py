@@ -91,14 +91,21 @@ def _tap(module: NILIF, k: Tensor, x: Tensor | None) -> Tap:
 def reference_taps(model: nn.Module, inputs: tuple[Tensor, ...]) -> tuple[dict[str, Tap], dict]:
     """(every neuron's tap, the output dict) of one eval-mode forward."""
     taps: dict[str, Tap] = {}
-    handles = [m.register_forward_hook(lambda mod, i, o, n=n: taps.__setitem__(n, _tap(mod, _integers(mod, o), i[0])))
-               for n, m in _neurons(model).items()]
+
+    def hook(mod, i, o, n):
+        taps[n] = _tap(mod, _integers(mod, o), i[0])
+
+    return taps, _run_hooked(model, inputs, _neurons(model), hook)
+
+
+def _run_hooked(model: nn.Module, inputs: tuple[Tensor, ...], neurons: dict[str, NILIF], hook) -> dict:
+    """One eval-mode forward with ``hook(module, inputs, output, name)`` on every neuron; its outputs."""
+    handles = [m.register_forward_hook(lambda mod, i, o, n=n: hook(mod, i, o, n)) for n, m in neurons.items()]
     try:
-        out = model.eval()(*inputs)
+        return model.eval()(*inputs)
     finally:
         for h in handles:
             h.remove()
-    return taps, out
 
 
 def _as_output(module: NILIF, own: Tensor, k: Tensor) -> Tensor:
@@ -120,13 +127,7 @@ def fed_taps(model: nn.Module, inputs: tuple[Tensor, ...], feed: dict[str, Tap])
         taps[n] = _tap(mod, _integers(mod, o), i[0])
         return _as_output(mod, o, feed[n].k)
 
-    handles = [m.register_forward_hook(lambda mod, i, o, n=n: hook(mod, i, o, n)) for n, m in neurons.items()]
-    try:
-        out = model.eval()(*inputs)
-    finally:
-        for h in handles:
-            h.remove()
-    return taps, out
+    return taps, _run_hooked(model, inputs, neurons, hook)
 
 
 def _membranes(tap: Tap) -> Tensor:
