@@ -125,10 +125,10 @@ def build_assets(ctx: Ctx) -> None:
     """Benchmark, checkpoints (good, other config, code, damaged), a finished test run, a trained run."""
     import pickle
 
+    from sbmvtrack.checkpoint import save_inference_model
     from sbmvtrack.config.loading import load_config
     from sbmvtrack.data.synthetic import generate_synthetic
     from sbmvtrack.models import build_model
-    from sbmvtrack.training.checkpoint import save_inference_model
 
     assets = ctx.work / "assets"
     assets.mkdir(parents=True)
@@ -713,6 +713,8 @@ def run_case(case: Case, ctx: Ctx, index: int) -> dict:
 
 
 def main() -> int:
+    from sbmvtrack.runtime import set_threads
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repo", default=str(REPO), help="checkout whose sbmvtrack runs the cases")
     parser.add_argument("--keep", action="store_true", help="keep the work folder (printed)")
@@ -722,7 +724,7 @@ def main() -> int:
     work = Path(tempfile.mkdtemp(prefix="sbmvtrack-sweep-"))
     env = {**os.environ, "PYTHONPATH": str(repo), "OMP_NUM_THREADS": "1", "SBMVTRACK_LOG_DIR": str(work / "logs")}
     ctx = Ctx(repo, work, env, can_mount=_check_mounts(work))
-    torch.set_num_threads(1)
+    set_threads(1)
     start = time.perf_counter()
     try:
         build_assets(ctx)

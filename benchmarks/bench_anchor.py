@@ -160,8 +160,7 @@ def main() -> None:
     for name, label in (("sbmvtrack_s", "SBMVTrack-S"), ("sbmvtrack", "SBMVTrack")):
         cfg = load_config(CONFIG_DIR / f"{name}.yaml")
         torch.manual_seed(0)
-        entries[f"{label} eager fused fp32"] = (cfg, build_backend(build_model(cfg.model).eval(), "eager",
-                                                                   measure_threads=False))
+        entries[f"{label} eager fused fp32"] = (cfg, build_backend(build_model(cfg.model).eval(), "eager"))
     cfg_s = entries["SBMVTrack-S eager fused fp32"][0]
     for label, anchor in build_anchors().items():
         entries[label] = (cfg_s, anchor)

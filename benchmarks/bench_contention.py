@@ -93,8 +93,10 @@ def child_setup(threads: int | None, policy: bool) -> dict:
         return apply_policy(threads).to_dict()
     import torch
 
+    from sbmvtrack.runtime import set_threads
+
     if threads:
-        torch.set_num_threads(threads)
+        set_threads(threads)
     return {"threads": torch.get_num_threads(), "wait": {"OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY")},
             "threads_from": "old behaviour (no policy)"}
 
@@ -134,13 +136,14 @@ def child_train(data: Path, steps: int, run_dir: Path, main_threads: int | None,
     import torch
 
     from sbmvtrack.config.loading import load_config
+    from sbmvtrack.runtime import set_threads
     from sbmvtrack.training.components import build_components
     from sbmvtrack.training.trainer import train
 
     def components(*a):
         built = build_components(*a)
         if main_threads:  # the old behaviour: the main process kept its threads beside the workers
-            torch.set_num_threads(main_threads)
+            set_threads(main_threads)
         out.update({"torch_threads_main": torch.get_num_threads(), "workers": built.loader.num_workers})
         out_path.write_text(json.dumps(out))  # now: the parent may stop this run before it ends
         return built
@@ -156,7 +159,9 @@ def child_load(threads: int, seconds: float) -> None:
     """The background job: a torch matmul loop on ``threads`` threads for ``seconds`` (then it exits)."""
     import torch
 
-    torch.set_num_threads(threads)
+    from sbmvtrack.runtime import set_threads
+
+    set_threads(threads)
     a = torch.randn(384, 384)
     end = time.monotonic() + seconds
     while time.monotonic() < end:

@@ -133,9 +133,9 @@ def main() -> None:
         fn = {"single": lambda r, n: child_single(r, int(n)),
               "epochs": lambda r, n, w, e, pw: child_epochs(r, int(n), int(w), int(e), pw == "1"),
               "sequence_load": lambda r, k: child_sequence_load(r, int(k))}[kind]
-        import torch
+        from sbmvtrack.runtime import set_threads
 
-        torch.set_num_threads(1)
+        set_threads(1)
         print(json.dumps(fn(*rest)))
         return
     with tempfile.TemporaryDirectory(prefix="bench_data_") as tmp:

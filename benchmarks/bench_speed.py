@@ -154,7 +154,7 @@ def bench_config(name: str, runs: int) -> dict:
             row["fraction_of_fp32_matmul_peak"] = row["achieved_gflops"] / report["matmul_peak_gflops_fp32"]
     exact = {k: report["backends"][k] for k in EXACT}
     inputs = probe_inputs(cfg)
-    fused_profile = op_profile(build_backend(model, "eager", measure_threads=False), inputs)
+    fused_profile = op_profile(build_backend(model, "eager"), inputs)
     return {
         "input": {"template": cfg.model.template_size, "search": cfg.model.search_size},
         "macs": macs,
@@ -188,13 +188,13 @@ def main() -> None:
                         help="torch CPU threads (default: measured, 1 against all cores, by the first backend)")
     parser.add_argument("--configs", nargs="*", default=list(CONFIGS))
     args = parser.parse_args()
-    apply_policy(args.threads)
+    policy = apply_policy(args.threads)
     load_before = os.getloadavg()[0]
     # One thread count for every row: without --threads, measured now on the first config's fused fp32
     # network (as `sbmvtrack track` would), before any bf16 build could measure it on emulated bf16.
     first = load_config(CONFIG_DIR / f"{args.configs[0]}.yaml")
     torch.manual_seed(0)
-    threads_choice = build_backend(build_model(first.model).eval(), "eager").threads_choice
+    threads_choice = build_backend(build_model(first.model).eval(), "eager", policy=policy).threads_choice
     results = {name: bench_config(name, args.runs) for name in args.configs}
     # 512 and 3 runs for bf16 / int8: without their instructions one 1024 matmul takes seconds
     peaks = {"fp32_matmul_gflops": matmul_peak_gflops(), "bf16_matmul_gflops": peak_gflops(torch.bfloat16, 512, 3),

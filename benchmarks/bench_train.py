@@ -58,11 +58,12 @@ def measure(args: argparse.Namespace, data: Path, run_dir: Path) -> dict:
     import torch
 
     from sbmvtrack.config.loading import load_config
+    from sbmvtrack.runtime import set_threads
     from sbmvtrack.training.logger import LOG_NAME, read_log
     from sbmvtrack.training.trainer import train
 
     if args.threads:
-        torch.set_num_threads(args.threads)
+        set_threads(args.threads)
     world = int(os.environ.get("WORLD_SIZE", "1"))
     total = args.warmup + args.steps
     overrides = [

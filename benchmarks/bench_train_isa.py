@@ -100,10 +100,11 @@ def max_abs_diff(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> floa
 
 
 def run_child(config: Path, run_dir: Path, warmup: int) -> dict:
-    """Train ``config`` into ``run_dir`` as the demo does (``experiments.torch_threads``: one thread) and
+    """Train ``config`` into ``run_dir`` as the demo does (``runtime.threads_for(TRAIN_THREADS)``: one thread) and
     summarize the log, with the CPU seconds of each optimizer step in this process."""
     from sbmvtrack.config.loading import load_config
-    from sbmvtrack.experiments import FINAL_MODEL, torch_threads
+    from sbmvtrack.experiments import FINAL_MODEL, TRAIN_THREADS
+    from sbmvtrack.runtime import threads_for
     from sbmvtrack.training.logger import LOG_NAME, read_log
     from sbmvtrack.training.trainer import Trainer
 
@@ -120,7 +121,7 @@ def run_child(config: Path, run_dir: Path, warmup: int) -> dict:
             cpu_s.append(time.process_time() - start)
 
     trainer._train_step = timed
-    with torch_threads():
+    with threads_for(TRAIN_THREADS):
         summary = trainer.run()
         threads = torch.get_num_threads()
     records = read_log(run_dir / LOG_NAME)

@@ -15,17 +15,14 @@ import argparse
 import json
 from pathlib import Path
 
+from sbmvtrack.checkpoint import list_checkpoints, load_inference_model
+from sbmvtrack.data.datasets import build_dataset
+from sbmvtrack.demo import FULL, make_data
+from sbmvtrack.evaluation.diagnostics import one_step_tracking
+from sbmvtrack.experiments import data_manifest, json_cache, run_split, score
+from sbmvtrack.models.pretrained import file_sha256
 from sbmvtrack.runtime import set_threads
-
-set_threads(1)
-
-from sbmvtrack.checkpoint import list_checkpoints, load_inference_model  # noqa: E402
-from sbmvtrack.data.datasets import build_dataset  # noqa: E402
-from sbmvtrack.demo import FULL, make_data  # noqa: E402
-from sbmvtrack.evaluation.diagnostics import one_step_tracking  # noqa: E402
-from sbmvtrack.experiments import data_manifest, json_cache, run_split, score  # noqa: E402
-from sbmvtrack.models.pretrained import file_sha256  # noqa: E402
-from sbmvtrack.timing import host_stamp  # noqa: E402
+from sbmvtrack.timing import host_stamp
 
 ONE_STEP = {"photo_train": ("photo", "train"), "photo_val": ("photo", "val"), "synthetic_val": ("synthetic", "val")}
 AUC = {"photo_val": ("photo", "val"), "photo_test": ("photo", "test"),
@@ -57,6 +54,7 @@ def checkpoint_row(ckpt: Path, data: dict[str, Path], out: Path, auc_splits: lis
 
 
 def main() -> int:
+    set_threads(1)  # the figures are one-thread figures, as the tracker ships
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--run", type=Path, default=None, help="training run folder (its checkpoints/)")
     p.add_argument("--checkpoint", type=Path, action="append", default=[], help="a checkpoint (repeatable)")

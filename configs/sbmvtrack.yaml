@@ -1,21 +1,10 @@
 # SBMVTrack (paper): E-SpikeFormer-10M backbone, 128/256 inputs, T=1, D=4.
 # Datasets: roots come from a user paths file (`--paths FILE`, see sbmvtrack/paths.py) or `--set`.
 name: sbmvtrack
-model:
-  embed_dims: [48, 96, 192, 240]
-  num_heads: 8
-  mlp_ratio: 4
-  depths: [6, 2]
-  neuron_levels: 4
-  timesteps: 1
-  template_size: 128
-  search_size: 256
-  template_factor: 2.0  # crop side = factor x sqrt(w h) of the target, for training and tracking
-  search_factor: 4.0
-  head_channels: 256
-  train_layout: random
-  eval_layout: column_left
-  pretrained: null
+# The network: registered tracker sbmvtrack, stated once in sbmvtrack/config/schema.py (MODEL_PRESETS: the
+# ModelConfig defaults, each key explained there); a model key given beside `preset` overrides it. Every key
+# is written out in a run's config.yaml.
+model: {preset: sbmvtrack}
 loss:
   tracking: {giou_weight: 2.0, l1_weight: 5.0, focal_alpha: 2.0, focal_beta: 4.0, heatmap_min_overlap: 0.7}
   ewsb: {mode: full, weight: 1.0, r_tar: 0.12, lambda_budget: 1.0, lambda_sat: 0.5, tau_sat: 0.9, alpha: 10.0}

@@ -9,8 +9,7 @@
 #   demo recipe's choices, see configs/sbmvtrack_tiny.yaml).
 base: sbmvtrack_tiny.yaml
 name: sbmvtrack_release
-model:
-  embed_dims: [24, 48, 96, 128]
+model: {preset: sbmvtrack_release}  # the network, stated once: sbmvtrack/config/schema.py, MODEL_PRESETS
 data:
   datasets: []
   generators:

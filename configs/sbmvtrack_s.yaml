@@ -2,5 +2,4 @@
 # sbmvtrack.yaml's.
 base: sbmvtrack.yaml
 name: sbmvtrack_s
-model:
-  embed_dims: [32, 64, 128, 192]
+model: {preset: sbmvtrack_s}  # the network, stated once: sbmvtrack/config/schema.py, MODEL_PRESETS

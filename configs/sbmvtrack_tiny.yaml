@@ -19,16 +19,9 @@
 # dataset `synthetic_train` with root data/synthetic) and data/synthetic/test (UAV123 layout, dataset
 # `synthetic`); the demo also writes a val split.
 name: sbmvtrack_tiny
-model:
-  embed_dims: [8, 16, 64, 96]
-  num_heads: 8
-  mlp_ratio: 4
-  depths: [2, 1]
-  neuron_levels: 4
-  timesteps: 1
-  template_size: 64
-  search_size: 128
-  head_channels: 64
+# The network (the widths, blocks, sizes above): registered tracker sbmvtrack_tiny, stated once in
+# sbmvtrack/config/schema.py (MODEL_PRESETS); every key is written out in a run's config.yaml.
+model: {preset: sbmvtrack_tiny}
 loss:
   tracking: {regress_at: target}
   ewsb: {mode: full, r_tar: 0.12}

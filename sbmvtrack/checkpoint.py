@@ -19,9 +19,7 @@ one, never a truncated one. Temp names start with ``.`` and end in ``.tmp``; dis
 from __future__ import annotations
 
 import os
-import pickle
 import re
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -77,43 +75,13 @@ def latest_checkpoint(run_dir: str | os.PathLike) -> Path | None:
     return ckpts[-1] if ckpts else None
 
 
-def _refusal(path: Path, err: Exception) -> str:
-    """Why a weights-only load refused ``path``, without torch's advice to turn the check off."""
-    found = re.search(r"GLOBAL ([\w.]+)", str(err))
-    names = f" (it asks for {found.group(1)})" if found else ""
-    return (f"{path}: refused: the file holds pickled code or objects other than weights{names}, so it was not "
-            "loaded; only use checkpoints written by sbmvtrack or from a source you trust")
-
-
-def _first_line(err: Exception) -> str:
-    lines = [line for line in str(err).splitlines() if line.strip() and "weights_only" not in line]
-    return lines[0].split(". This is an internal")[0] if lines else type(err).__name__
-
-
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
     """Read a checkpoint with ``weights_only=True``; a bad file fails naming it, and a file holding
-    pickled code is refused as such (never with advice to load it anyway)."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint not found: {path}" if not path.exists() else
-                              f"{path}: is not a file (a checkpoint .pt file or a run folder is needed)")
-    try:
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="Detected pickle protocol")  # a plain pickle; refused below
-            state = torch.load(path, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError as err:
-        if "Weights only load failed" in str(err):
-            raise CheckpointError(_refusal(path, err)) from err
-        raise CheckpointError(f"{path}: cannot read checkpoint (not a torch file, or damaged: "
-                              f"{_first_line(err)})") from err
-    except OSError:
-        raise
-    except Exception as err:  # torch raises several types for a damaged or foreign file
-        raise CheckpointError(f"{path}: cannot read checkpoint (not a torch file, or damaged: "
-                              f"{type(err).__name__}: {_first_line(err)})") from err
-    if not isinstance(state, dict) or "model" not in state:
-        raise CheckpointError(f"{path}: not an sbmvtrack checkpoint (no 'model' entry)")
-    return state
+    pickled code is refused as such (never with advice to load it anyway). The reader is the network
+    package's (models/checkpoint_file.py), shared with ``create_model(pretrained=...)``."""
+    from sbmvtrack.models.checkpoint_file import read_checkpoint  # imported here: the model package is heavy
+
+    return read_checkpoint(path, CheckpointError, map_location)
 
 
 def save_inference_model(path: str | os.PathLike, model: nn.Module, cfg: Config, epoch: int = 0,

@@ -21,6 +21,7 @@ also publishes the measured summary into the README's demo section.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing
 import shutil
@@ -234,18 +235,41 @@ SPLIT_TITLES = {
 }
 
 
-def split_table(split: str, block: dict, energy_run: dict, fps: dict[str, float], info: dict) -> list[str]:
+@dataclass(frozen=True)
+class DemoReport:
+    """What the demo measured beside its metrics (``report/demo.json``, in this field order)."""
+
+    checkpoint: str  # the trained weights
+    times_reused: bool  # the phase times are those of the earlier run whose model this one reused
+    seed: int  # train.seed
+    host: dict  # sbmvtrack.timing.host_stamp: CPU, ISA, versions, seed
+    size_rate: float  # tracker.size_update_rate chosen on validation
+    val_sweep: dict  # rate -> {benchmark: validation success AUC}
+    size_bias: dict  # where -> mean log(pred/GT) of w / h / aspect, and the IoU
+    one_step: dict  # split -> one-step IoU and centre hits, against the box that stays put
+    train: dict  # the trainer's summary
+    seconds: dict  # phase -> seconds
+    n_val: str  # the validation sequences, in words
+    reuse: dict  # output path -> "reused" or why it was rebuilt
+    frames: dict  # test split -> frames per sequence
+    batch: int
+    precision: str
+    e_mac_pj: float
+    e_ac_pj: float
+
+
+def split_table(split: str, block: dict, energy_run: dict, fps: dict[str, float], info: DemoReport) -> list[str]:
     t = block["trackers"]
-    rate = info["size_rate"]
+    rate = info.size_rate
     mj, ann, sfr = energy_run["energy_mj"], energy_run["dense_ann_mj"], energy_run["avg_sfr"]
     lines = [
-        f"{SPLIT_TITLES[split]} ({block['sequences']} sequences x {info['frames'][split]} frames), OPE, "
+        f"{SPLIT_TITLES[split]} ({block['sequences']} sequences x {info.frames[split]} frames), OPE, "
         f"convention `{block['convention']}`:",
         "",
         "| tracker | success AUC | precision@20 | norm. precision | mJ/frame | dense ANN mJ | Avg SFR "
         "| FPS (CPU, 1 thread) |",
         "|---|---|---|---|---|---|---|---|",
-        _row(f"{TINY} (trained here, seed {info['seed']}; size_update_rate {rate:g}, chosen on validation)",
+        _row(f"{TINY} (trained here, seed {info.seed}; size_update_rate {rate:g}, chosen on validation)",
              t[TINY], f"{mj:.4f} | {ann:.4f} | {sfr:.3f} | {fps[TINY]:.1f}"),
         _row("same weights, size_update_rate 1.0 (paper inference)", t[PAPER_INFERENCE], "- | - | - | -"),
     ]
@@ -264,31 +288,31 @@ def _bias_text(b: dict) -> str:
     return f"{b['log_w']:+.3f} / {b['log_h']:+.3f} / {b['log_aspect']:+.3f} (IoU {b['iou']:.2f})"
 
 
-def summary_table(metrics: dict, energy_runs: dict, fps: dict[str, dict[str, float]], info: dict) -> str:
-    lines = [f"One training seed (train.seed {info['seed']}); the three-seed mean and s.d. are printed by "
+def summary_table(metrics: dict, energy_runs: dict, fps: dict[str, dict[str, float]], info: DemoReport) -> str:
+    lines = [f"One training seed (train.seed {info.seed}); the three-seed mean and s.d. are printed by "
              "`benchmarks/bench_demo_seeds.py` (README).", ""]
     for split, block in metrics.items():
         lines += split_table(split, block, energy_runs[split], fps[split], info)
-    rows = ", ".join(f"{r:g}: " + " / ".join(f"{v:.1f}" for v in a.values()) for r, a in info["val_sweep"].items())
-    cols = " / ".join(next(iter(info["val_sweep"].values())))
-    bias = info["size_bias"]
+    rows = ", ".join(f"{r:g}: " + " / ".join(f"{v:.1f}" for v in a.values()) for r, a in info.val_sweep.items())
+    cols = " / ".join(next(iter(info.val_sweep.values())))
+    bias = info.size_bias
     lines += [
-        f"Validation sweep of tracker.size_update_rate (success AUC, {cols}; {info['n_val']}): {rows}; "
-        f"chosen {info['size_rate']:g}.",
+        f"Validation sweep of tracker.size_update_rate (success AUC, {cols}; {info.n_val}): {rows}; "
+        f"chosen {info.size_rate:g}.",
         "Size bias, mean log(pred/GT) of w / h / aspect w:h: "
         + "; ".join(f"{k.replace('_', ' ')} {_bias_text(v)}" for k, v in bias.items()) + ".",
         "One step from the ground truth (each search centred on the previous frame's true box; mean IoU / "
         "share of centres within half a box), tracker against the box staying where it was: "
         + "; ".join(f"{k.replace('_', ' ')} {v['iou']:.2f} / {100 * v['centre_hits']:.0f} % against "
-                    f"{v['stay_iou']:.2f} / {100 * v['stay_centre_hits']:.0f} %" for k, v in info["one_step"].items())
+                    f"{v['stay_iou']:.2f} / {100 * v['stay_centre_hits']:.0f} %" for k, v in info.one_step.items())
         + ".",
-        f"Training: {info['train'].get('steps', '?')} steps (fixed), batch {info['batch']}, {info['precision']}, "
-        f"{info['seconds']['train']:.0f} s; whole demo {info['seconds']['total']:.0f} s (data "
-        f"{info['seconds']['data']:.0f} s, validation {info['seconds']['val']:.0f} s, test "
-        f"{info['seconds']['test']:.0f} s, OpenCV beyond training {info['seconds']['opencv']:.0f} s)"
-        + ("; times of the earlier run whose outputs this one reused." if info.get("times_reused") else "."),
-        f"Firing rates on the normalized 0..1 scale; energy {FORMULA} (E_MAC {info['e_mac_pj']} pJ, "
-        f"E_AC {info['e_ac_pj']} pJ).",
+        f"Training: {info.train.get('steps', '?')} steps (fixed), batch {info.batch}, {info.precision}, "
+        f"{info.seconds['train']:.0f} s; whole demo {info.seconds['total']:.0f} s (data "
+        f"{info.seconds['data']:.0f} s, validation {info.seconds['val']:.0f} s, test "
+        f"{info.seconds['test']:.0f} s, OpenCV beyond training {info.seconds['opencv']:.0f} s)"
+        + ("; times of the earlier run whose outputs this one reused." if info.times_reused else "."),
+        f"Firing rates on the normalized 0..1 scale; energy {FORMULA} (E_MAC {info.e_mac_pj} pJ, "
+        f"E_AC {info.e_ac_pj} pJ).",
     ]
     return "\n".join(lines)
 
@@ -392,14 +416,14 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
         seconds = {k: reused.get(k, v) for k, v in seconds.items()}
     n_val = ", ".join(f"{settings.plan(b).n_val} x {settings.plan(b).val_length} "
                       f"{b}" for b in BENCHMARKS)
-    info = {"checkpoint": str(checkpoint), "times_reused": bool(reused), "seed": cfg.train.seed, "host": host,
-            "size_rate": rate, "val_sweep": sweep, "size_bias": bias, "one_step": one_step,
-            "train": trained.summary, "seconds": seconds,
-            "n_val": f"validation sequences {n_val}", "reuse": {c.path: c.status for c in checks},
-            "frames": {f"{b}_test": settings.plan(b).test_frames for b in BENCHMARKS}, "batch": cfg.train.batch_size,
-            "precision": "fp32" if cfg.train.amp == "off" else f"{cfg.train.amp} autocast",
-            "e_mac_pj": cfg.energy.e_mac_pj, "e_ac_pj": cfg.energy.e_ac_pj}
-    write_text_atomic(report / "demo.json", json_text(info))
+    info = DemoReport(
+        checkpoint=str(checkpoint), times_reused=bool(reused), seed=cfg.train.seed, host=host, size_rate=rate,
+        val_sweep=sweep, size_bias=bias, one_step=one_step, train=trained.summary, seconds=seconds,
+        n_val=f"validation sequences {n_val}", reuse={c.path: c.status for c in checks},
+        frames={f"{b}_test": settings.plan(b).test_frames for b in BENCHMARKS}, batch=cfg.train.batch_size,
+        precision="fp32" if cfg.train.amp == "off" else f"{cfg.train.amp} autocast",
+        e_mac_pj=cfg.energy.e_mac_pj, e_ac_pj=cfg.energy.e_ac_pj)
+    write_text_atomic(report / "demo.json", json_text(dataclasses.asdict(info)))
     summary = summary_table(metrics, energy_runs, fps, info)
     write_text_atomic(report / "summary.md", summary + "\n")
     if readme is not None:

@@ -19,3 +19,7 @@ class UsageError(SbmvtrackError, ValueError):
 
 class Interrupted(KeyboardInterrupt):
     """Ctrl-C, with what the interrupted command leaves behind (printed instead of 'interrupted')."""
+
+
+class TrainingError(SbmvtrackError, RuntimeError):
+    """The run cannot go on (repeated non-finite steps, a broken data contract, a bad run directory)."""

@@ -22,24 +22,20 @@ import math
 import os
 import shutil
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from sbmvtrack.analysis.scoring import UAV_TAG_DATASETS, evaluate_results_dir
-from sbmvtrack.checkpoint import load_inference_model
 from sbmvtrack.config.coerce import to_dict
 from sbmvtrack.config.schema import Config
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.synthetic import MANIFEST, generate_synthetic
 from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.evaluation.results import is_finished
-from sbmvtrack.evaluation.runner import RunSpec, prepare_output, run_benchmark
+from sbmvtrack.evaluation.runner import begin_run, make_run_spec, run_benchmark
 from sbmvtrack.fileio import write_text_atomic
 from sbmvtrack.identity import (
     as_stored,
@@ -49,6 +45,7 @@ from sbmvtrack.identity import (
     read_identity,
     write_identity,
 )
+from sbmvtrack.runtime import threads_for
 from sbmvtrack.training.trainer import train
 
 # Training runs one torch thread (beside at most one loader worker): the same on every machine with
@@ -224,17 +221,6 @@ def synthetic_data(out: Path, spec: SyntheticData, workers: int | None = None) -
     return out, announce(CacheCheck(f"{spec.generator} data", str(out), why))
 
 
-@contextmanager
-def torch_threads(n: int = TRAIN_THREADS) -> Iterator[None]:
-    """Run the body with ``n`` torch threads; the thread count before is restored, also on an error."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
-
 @dataclass(frozen=True)
 class Trained:
     checkpoint: Path  # the final weights
@@ -252,7 +238,7 @@ def train_model(cfg: Config, run_dir: Path) -> Trained:
         summary_path = run_dir / "summary.json"
         summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
     else:
-        with torch_threads():
+        with threads_for(TRAIN_THREADS):
             summary = train(cfg, run_dir, resume=True)
     return Trained(run_dir / FINAL_MODEL, summary, check)
 
@@ -272,14 +258,13 @@ def run_split(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, workers:
 
     checkpoint, root, out_dir = Path(checkpoint).resolve(), Path(root).resolve(), Path(out_dir).resolve()
     names = build_dataset(dataset, root).sequence_names()
-    spec = RunSpec(str(checkpoint), to_dict(cfg), dataset, str(root), str(out_dir), False, device, 1)
+    spec = make_run_spec(cfg, checkpoint, dataset, root, out_dir, threads=1, device=device)
     identity = results_identity(cfg, checkpoint, root, dataset)
     check = folder_cache(out_dir, identity, "results", lambda d: all(is_finished(d, spec.stem(n)) for n in names))
     if check.reused:  # every sequence finished under this identity: no model to load
         return SplitRun({}, identity, check)
-    model, _ = load_inference_model(checkpoint, cfg, map_location=device)
-    prepare_output(spec, model)
-    return SplitRun(run_benchmark(spec, names, workers=workers, pool=pool), identity, check)
+    tracker = begin_run(spec, serial=pool is None and workers <= 1)
+    return SplitRun(run_benchmark(spec, names, workers=workers, pool=pool, tracker=tracker), identity, check)
 
 
 def score(result_dirs: dict[str, Path], root: Path, dataset: str = "synthetic",

@@ -37,7 +37,7 @@ import importlib.util
 import os
 import sys
 from collections.abc import Iterator, Mapping, MutableMapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 WAIT_POLICY = "OMP_WAIT_POLICY"
@@ -119,14 +119,46 @@ def intra_op_threads(cap: int | None, environ: Mapping[str, str], cores: int) ->
     return share, where
 
 
-def set_threads(threads: int) -> None:
-    """Intra-op threads of torch and OpenCV in this process."""
-    import cv2
+def clamp_threads(threads: int | None) -> int:
+    """The clamp rule, written once: at least 1 thread, at most the cores this process may use."""
+    return max(1, min(int(threads or 1), available_cores()))
+
+
+def _write_threads(torch_threads: int, opencv_threads: int | None = None) -> int:
+    """The one writer of this process's thread counts (tests/test_threads.py: no other module calls
+    ``torch.set_num_threads`` or ``cv2.setNumThreads``). Returns torch's count in force."""
     import torch
 
-    if torch.get_num_threads() != threads:
-        torch.set_num_threads(threads)
-    cv2.setNumThreads(threads)
+    if torch.get_num_threads() != torch_threads:
+        torch.set_num_threads(torch_threads)
+    if opencv_threads is not None:
+        _write_opencv_threads(opencv_threads)
+    return torch.get_num_threads()
+
+
+def _write_opencv_threads(threads: int) -> None:
+    """OpenCV's half of :func:`_write_threads`, for processes that run OpenCV only (no torch import)."""
+    import cv2
+
+    if cv2.getNumThreads() != threads:
+        cv2.setNumThreads(threads)
+
+
+def set_threads(threads: int) -> int:
+    """Intra-op threads of torch and OpenCV in this process, clamped to the cores; returns the count."""
+    return _write_threads(clamp_threads(threads), clamp_threads(threads))
+
+
+@contextlib.contextmanager
+def threads_for(threads: int) -> Iterator[int]:
+    """Run the body with ``threads`` torch threads (clamped); the count before is restored, also on an error."""
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        yield _write_threads(clamp_threads(threads))
+    finally:
+        _write_threads(before)
 
 
 @dataclass(frozen=True)
@@ -141,6 +173,18 @@ class ThreadPolicy:
     wait_from: str  # "sbmvtrack" (set at the CLI entry), "user", or "none"
     wait_applies: str  # where the wait variables act: "this process and its workers" or "workers only"
     threads_measured: bool = False  # no --threads / user variable: a tracking backend measures the count
+    # The count a backend measured for this policy (``threads``, ``from``, ``ms_per_frame``), once it has:
+    # a later backend of the process runs at it instead of measuring again (see :meth:`after`).
+    measured: dict | None = field(default=None, compare=False)
+
+    def open_to_measure(self, torch_threads: int) -> bool:
+        """Whether a backend built now measures the count: the policy leaves it open, nothing measured it
+        yet, and no caller set its own count since (a runner's ``--threads``, a worker)."""
+        return self.threads_measured and self.measured is None and self.threads > 1 and torch_threads == self.threads
+
+    def after(self, choice: dict) -> ThreadPolicy:
+        """This policy once a backend measured ``choice`` and set it: what later backends are given."""
+        return replace(self, threads=choice["threads"], measured=dict(choice))
 
     def describe(self) -> str:
         wait = ", ".join(f"{k}={v}" for k, v in self.wait.items()) or "runtime default"
@@ -152,34 +196,6 @@ class ThreadPolicy:
         return {"cores": self.cores, "threads": self.threads, "threads_from": self.threads_from,
                 "openmp": self.openmp, "wait": dict(self.wait), "wait_from": self.wait_from,
                 "wait_applies": self.wait_applies, "threads_measured": self.threads_measured}
-
-
-# The policy the CLI entry applied in this process (None: a library caller, whose thread count is its own).
-_applied: ThreadPolicy | None = None
-# The thread count a backend measured and set (see threads_left_to_measure), once it has.
-_threads_choice: dict | None = None
-
-
-def applied_policy() -> ThreadPolicy | None:
-    """The policy the CLI entry applied in this process (None where it did not run)."""
-    return _applied
-
-
-def threads_left_to_measure() -> bool:
-    """Whether this process's thread count is still open to a backend's measurement: the CLI entry
-    set it from the affinity mask (no ``--threads``, no user variable) and no backend measured yet."""
-    return _applied is not None and _applied.threads_measured and _threads_choice is None
-
-
-def record_threads_choice(choice: dict) -> None:
-    """Keep a backend's measured choice (later backends of this process run at it, not measure again)."""
-    global _threads_choice
-    _threads_choice = dict(choice)
-
-
-def threads_choice() -> dict | None:
-    """The measured thread choice of this process (``threads``, ``ms`` per candidate, ...) or None."""
-    return None if _threads_choice is None else dict(_threads_choice)
 
 
 def choose_threads(ms_per_frame: Mapping[int, float]) -> int:
@@ -202,7 +218,6 @@ def apply_policy(threads: int | None = None, environ: MutableMapping[str, str] |
     the wait policy reaches this process's OpenMP runtime, and not in a library: it sets process-wide
     state (environment variables, torch's thread count).
     """
-    global _applied, _threads_choice
     environ = os.environ if environ is None else environ
     torch_loaded = "torch" in sys.modules
     added = set_wait_policy(environ)
@@ -218,9 +233,7 @@ def apply_policy(threads: int | None = None, environ: MutableMapping[str, str] |
     applies = "worker processes only (torch was loaded before the CLI entry)" if torch_loaded and added else \
         "this process and its workers"
     measured = count is not None and (threads is None or threads <= 0) and count > 1
-    _applied = ThreadPolicy(cores, torch.get_num_threads(), why, runtime, wait, wait_from, applies, measured)
-    _threads_choice = None
-    return _applied
+    return ThreadPolicy(cores, torch.get_num_threads(), why, runtime, wait, wait_from, applies, measured)
 
 
 def current_policy(environ: Mapping[str, str] | None = None) -> ThreadPolicy:
@@ -243,19 +256,12 @@ def init_worker(threads: int | None = 1) -> None:
     child), so a parent that forks workers sets its own OpenCV to 1 thread first
     (:func:`single_thread_opencv`) and they inherit that; a spawned worker starts fresh and sets it here.
     """
-    import cv2
-    import torch
-
-    torch.set_num_threads(max(1, min(threads or 1, available_cores())))
-    if cv2.getNumThreads() != 1:
-        cv2.setNumThreads(1)
+    _write_threads(clamp_threads(threads), 1)
 
 
 def single_thread_opencv() -> None:
     """One OpenCV thread in this process, before it forks workers that inherit it (see :func:`init_worker`)."""
-    import cv2
-
-    cv2.setNumThreads(1)
+    _write_opencv_threads(1)
 
 
 def thread_counts() -> tuple[int, int]:
@@ -271,10 +277,7 @@ def cap_threads(limit: int) -> int:
     Returns the threads in force."""
     import torch
 
-    limit = max(1, limit)
-    if torch.get_num_threads() > limit:
-        torch.set_num_threads(limit)
-    return torch.get_num_threads()
+    return _write_threads(min(torch.get_num_threads(), max(1, limit)))
 
 
 def share_cores_with_workers(workers: int) -> int:
@@ -296,8 +299,7 @@ def cores_shared_with(workers: int) -> Iterator[int]:
     try:
         yield share_cores_with_workers(workers)
     finally:
-        if torch.get_num_threads() != before:
-            torch.set_num_threads(before)
+        _write_threads(before)
 
 
 def resolve_auto_device(name: str) -> str:

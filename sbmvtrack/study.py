@@ -57,19 +57,20 @@ from .config.schema import Config
 from .demo import FULL, SMOKE
 from .energy import estimate_for_config
 from .experiments import (
+    TRAIN_THREADS,
     CacheCheck,
     json_cache,
     json_text,
     run_split,
     score,
     synthetic_data,
-    torch_threads,
     train_model,
     training_identity,
 )
 from .fileio import write_text_atomic
 from .identity import json_sha256
 from .models import build_model
+from .runtime import threads_for
 from .training.batches import epoch_batches
 from .training.components import build_components
 from .training.distributed import DistInfo
@@ -294,7 +295,7 @@ def calibrated_lambda(plan: Plan, data_root: Path, out: Path, extra: tuple[str, 
     identity = {**training_identity(cfg), "fraction": plan.ewsb_grad_fraction, "lambda_paper": lambda_paper}
 
     def calibrate() -> dict:
-        with torch_threads():
+        with threads_for(TRAIN_THREADS):
             norms = gradient_norms(cfg)
         if not norms["ewsb"] > 0:
             raise StudyError("EWSB has no gradient at step 0 (every rate at its target?): cannot scale lambda")

@@ -10,13 +10,16 @@ from __future__ import annotations
 import os
 import platform
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from typing import TypeVar
 
 import numpy as np
 import torch
 
 from sbmvtrack.config.schema import Config
 from sbmvtrack.runtime import ThreadPolicy, current_policy
+
+K = TypeVar("K")  # a timed entry's key
 
 
 def probe_inputs(cfg: Config, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -58,17 +61,29 @@ def matmul_peak_gflops(n: int = 2048, runs: int = 10) -> float:
     return 2 * n**3 / best / 1e9
 
 
-def interleaved(calls: dict[str, Callable[[], object]], runs: int, warmup: int) -> dict[str, list[float]]:
-    """Round-robin timing: each round calls every entry once, so load drift hits all entries alike."""
+def interleaved(calls: Mapping[K, Callable[[], object]], runs: int, warmup: int,
+                before: Callable[[K], object] | None = None, budget_s: float | None = None) -> dict[K, list[float]]:
+    """Round-robin timing, the one timing loop of the package: each round calls every entry once, so load
+    drift hits all entries alike. ``before(key)`` runs ahead of each call, untimed (e.g. setting that
+    entry's thread count); with ``budget_s`` the rounds stop after the third once that much time is spent
+    (warm-up excluded)."""
+    def call(key: K, fn: Callable[[], object]) -> float:
+        if before is not None:
+            before(key)
+        t0 = time.perf_counter()
+        fn()
+        return (time.perf_counter() - t0) * 1e3
+
     for _ in range(warmup):
-        for fn in calls.values():
-            fn()
-    times: dict[str, list[float]] = {k: [] for k in calls}
-    for _ in range(runs):
-        for name, fn in calls.items():
-            t0 = time.perf_counter()
-            fn()
-            times[name].append((time.perf_counter() - t0) * 1e3)
+        for key, fn in calls.items():
+            call(key, fn)
+    times: dict[K, list[float]] = {k: [] for k in calls}
+    start = time.perf_counter()
+    for r in range(runs):
+        for key, fn in calls.items():
+            times[key].append(call(key, fn))
+        if budget_s is not None and r >= 2 and time.perf_counter() - start > budget_s:
+            break
     return times
 
 

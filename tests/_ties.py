@@ -25,7 +25,7 @@ import torch
 from torch import Tensor, nn
 
 from sbmvtrack.models.fuse import FusedNILIF
-from sbmvtrack.models.neuron import NILIF
+from sbmvtrack.models.neuron import NILIF, integrate
 
 TIE_EPS = 1e-4  # a pre-activation this close to x.5 may round either way
 # Largest |candidate - reference| of a neuron's input, relative to max(1, |input|): between the first and
@@ -131,18 +131,19 @@ def fed_taps(model: nn.Module, inputs: tuple[Tensor, ...], feed: dict[str, Tap])
 
 
 def _membranes(tap: Tap) -> Tensor:
-    """Pre-activations U (T, N): the input itself at T = 1, else the NI-LIF recursion over ``tap``'s k."""
-    steps = tap.input.double().reshape(tap.timesteps, -1)
+    """Pre-activations U (T, N): the input itself at T = 1, else the neuron's recursion replaying ``tap``'s k."""
+    steps = tap.input.double()
     if tap.timesteps == 1:
-        return steps
-    k = tap.k.double().reshape(tap.timesteps, -1)
-    membrane = torch.zeros_like(steps[0])
-    out = []
-    for t in range(tap.timesteps):
-        u = membrane + steps[t]
-        out.append(u)
-        membrane = tap.leak * (u - k[t])
-    return torch.stack(out)
+        return steps.reshape(1, -1)
+    recorded = iter(tap.k.double().reshape(tap.timesteps, -1))
+    membranes: list[Tensor] = []
+
+    def replay(u: Tensor) -> Tensor:  # the spikes the neuron emitted, not a rounding of its own
+        membranes.append(u)
+        return next(recorded)
+
+    integrate(steps, tap.timesteps, tap.leak, replay)
+    return torch.stack(membranes)
 
 
 def tie_mask(tap: Tap) -> Tensor:

@@ -11,7 +11,6 @@ from pathlib import Path
 import torch
 
 from sbmvtrack.checkpoint import load_inference_model, save_inference_model
-from sbmvtrack.config.coerce import to_dict
 from sbmvtrack.config.loading import load_config
 from sbmvtrack.models import build_model
 
@@ -43,14 +42,13 @@ def test_tracking_and_evaluation_do_not_import_the_trainer(tmp_path):
     path, _, _ = trained_like(tmp_path)
     code = f"""
 import sys
-from sbmvtrack.config.coerce import to_dict
 from sbmvtrack.evaluation import runner
 from sbmvtrack.tracking import video, online, speed
 from sbmvtrack import profile
 from sbmvtrack.checkpoint import load_inference_model
 model, cfg = load_inference_model({str(path)!r})
-spec = runner.RunSpec({str(path)!r}, to_dict(cfg), "synthetic", ".", ".")
-tracker, _ = runner._load(spec)
+spec = runner.make_run_spec(cfg, {str(path)!r}, "synthetic", ".", ".")
+tracker = runner.open_tracker(spec)
 loaded = sorted(m for m in sys.modules if m.startswith("sbmvtrack.training"))
 print("TRAINING_MODULES", loaded)
 """
@@ -64,11 +62,11 @@ def test_a_pool_worker_loads_the_model_once_for_all_its_sequences(tmp_path, monk
 
     path, cfg, _ = trained_like(tmp_path)
     loads = []
-    plain_load = runner._load
+    plain_load = runner.open_tracker
 
-    def counting(spec):
+    def counting(spec, policy=None):
         loads.append(spec.checkpoint)
-        return plain_load(spec)
+        return plain_load(spec, policy)
 
     class OneSequenceSet:
         def get_sequence(self, name):
@@ -83,10 +81,10 @@ def test_a_pool_worker_loads_the_model_once_for_all_its_sequences(tmp_path, monk
             boxes = np.array([[20.0, 15.0, 12.0, 10.0]] * 3)
             return Sequence(name, frames, boxes, np.ones(3, dtype=bool))
 
-    monkeypatch.setattr(runner, "_load", counting)
+    monkeypatch.setattr(runner, "open_tracker", counting)
     monkeypatch.setattr("sbmvtrack.data.datasets.build_dataset", lambda name, root, split=None: OneSequenceSet())
     monkeypatch.setattr(runner, "_LOADED", None)
-    spec = runner.RunSpec(str(path), to_dict(cfg), "synthetic", str(tmp_path), str(tmp_path / "out"), threads=1)
+    spec = runner.make_run_spec(cfg, path, "synthetic", tmp_path, tmp_path / "out", threads=1)
     (tmp_path / "out").mkdir()
     for name in ("a", "b", "c"):
         assert runner._worker(spec, name)[0] == name

@@ -16,10 +16,10 @@ from sbmvtrack.experiments import (
     json_cache,
     json_text,
     synthetic_data,
-    torch_threads,
     training_identity,
 )
 from sbmvtrack.identity import identity_changes
+from sbmvtrack.runtime import threads_for
 
 
 def test_identity_changes_name_the_leaf_keys():
@@ -81,7 +81,7 @@ def test_the_training_identity_has_seeds_and_data_but_not_the_tracker(tmp_path):
 
 def test_the_thread_count_is_restored_after_training_also_on_an_error():
     torch.set_num_threads(2)
-    with pytest.raises(RuntimeError, match="boom"), torch_threads(1):
+    with pytest.raises(RuntimeError, match="boom"), threads_for(1):
         assert torch.get_num_threads() == 1
         raise RuntimeError("boom")
     assert torch.get_num_threads() == 2

@@ -3,6 +3,7 @@ has none and keeps the user's; loader and runner workers run one thread; no proc
 than its affinity mask holds. The CLI checks run `sbmvtrack profile` in subprocesses with a controlled
 environment, since the OpenMP runtime reads its variables once, when torch loads it."""
 
+import ast
 import json
 import os
 import subprocess
@@ -212,3 +213,54 @@ def test_auto_device_is_cuda_exactly_when_a_gpu_is_visible(monkeypatch, visible,
     monkeypatch.setattr(torch.cuda, "is_available", lambda: visible)
     assert runtime.resolve_auto_device("auto") == expected
     assert runtime.resolve_auto_device("cuda:1") == "cuda:1" and runtime.resolve_auto_device("cpu") == "cpu"
+
+
+# -- one writer: only sbmvtrack/runtime.py sets a thread count ------------------------------------------
+
+THREAD_WRITERS = {"set_num_threads", "set_num_interop_threads", "setNumThreads"}
+WRITER_MODULE = REPO / "sbmvtrack" / "runtime.py"
+
+
+def thread_writes(path: Path, root: Path = REPO) -> list[str]:
+    """``path:line`` of every call of a thread-count setter (torch's or OpenCV's) in a source file."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    return [f"{path.relative_to(root)}:{node.lineno}" for node in ast.walk(tree)
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in THREAD_WRITERS]
+
+
+def test_the_thread_count_is_written_in_one_module():
+    sources = sorted([*(REPO / "sbmvtrack").rglob("*.py"), *(REPO / "benchmarks").glob("*.py")])
+    others = [w for p in sources if p != WRITER_MODULE for w in thread_writes(p)]
+    assert others == [], f"thread counts are set only through sbmvtrack.runtime; found: {others}"
+    assert len(thread_writes(WRITER_MODULE)) == 2  # torch's and OpenCV's, in its one writer
+
+
+def test_the_scan_finds_a_second_writer(tmp_path):
+    stray = tmp_path / "stray.py"
+    stray.write_text("import cv2, torch\n\ndef f():\n    torch.set_num_threads(3)\n    cv2.setNumThreads(1)\n")
+    assert thread_writes(stray, tmp_path) == ["stray.py:4", "stray.py:5"]
+
+
+def test_profile_sets_threads_only_through_the_writer(tmp_path):
+    """At run time too: `profile` with the count left open (it measures 1 thread against the cores), every
+    torch.set_num_threads call comes from sbmvtrack/runtime.py."""
+    probe = tmp_path / "probe.py"
+    probe.write_text(
+        "import sys, traceback, torch\n"
+        "callers = []\n"
+        "real = torch.set_num_threads\n"
+        "def spy(n):\n"
+        "    callers.append(traceback.extract_stack(limit=2)[0].filename)\n"
+        "    real(n)\n"
+        "torch.set_num_threads = spy\n"
+        "from sbmvtrack.cli import main\n"
+        "code = main(sys.argv[1:])\n"
+        "print('CALLERS', sorted(set(callers)), file=sys.stderr)\n"
+        "sys.exit(code)\n")
+    args = ["profile", TINY, "--json", "--runs", "2", "--tracking-frames", "2"]
+    done = subprocess.run([sys.executable, str(probe), *args], capture_output=True, text=True, cwd=REPO,
+                          env=env_with(), timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    line = next(ln for ln in done.stderr.splitlines() if ln.startswith("CALLERS"))
+    callers = ast.literal_eval(line.split(" ", 1)[1])
+    assert callers and all(Path(c).resolve() == WRITER_MODULE for c in callers), callers

@@ -6,8 +6,9 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from sbmvtrack.data.boxtext import AnnotationError
 from sbmvtrack.data.datasets import BENCHMARK_NAMES, build_dataset
-from sbmvtrack.data.datasets.base import AnnotationError, DatasetLayoutError
+from sbmvtrack.data.datasets.base import DatasetLayoutError
 from sbmvtrack.data.photo import PHOTO
 from sbmvtrack.data.synthetic.writer import (
     DEFAULT_TEST,

@@ -11,13 +11,12 @@ from pathlib import Path
 import numpy as np
 
 from sbmvtrack.analysis.scoring import UAV_TAG_DATASETS, convention_label, evaluate_results_dir
-from sbmvtrack.config.coerce import to_dict
 from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.datasets import build_benchmark
 from sbmvtrack.data.datasets.base import DatasetChoiceError, Sequence, SequenceDataset, select_names
 from sbmvtrack.evaluation.results import folder_labels, is_finished, result_stem
 from sbmvtrack.preflight import check_device, check_output_dir
-from sbmvtrack.runtime import resolve_auto_device
+from sbmvtrack.runtime import ThreadPolicy, resolve_auto_device
 
 
 @dataclass(frozen=True)
@@ -38,6 +37,7 @@ class TestOptions:
     device: str = "auto"
     backend: str = "eager"
     precision: str = "fp32"
+    thread_policy: ThreadPolicy | None = None  # set by the command line's entry before torch loads
 
 
 def _selected(dataset: SequenceDataset, wanted: list[str] | None, name: str) -> list[str]:
@@ -50,8 +50,8 @@ def _selected(dataset: SequenceDataset, wanted: list[str] | None, name: str) -> 
 def test(opts: TestOptions) -> int:
     """Track every selected sequence not finished yet; the device, output folder, checkpoint and every
     annotation are checked before the first frame, so a bad row fails now rather than hours later."""
-    from sbmvtrack.checkpoint import CheckpointError, load_inference_model, resolve_checkpoint  # torch
-    from sbmvtrack.evaluation.runner import RunSpec, prepare_output, run_benchmark
+    from sbmvtrack.checkpoint import CheckpointError, resolve_checkpoint  # torch
+    from sbmvtrack.evaluation.runner import begin_run, make_run_spec, run_benchmark
 
     device = resolve_auto_device(check_device(opts.device))
     cfg = load_config(opts.config, opts.overrides)
@@ -65,17 +65,15 @@ def test(opts: TestOptions) -> int:
     for name in names:
         if not is_finished(out_dir, result_stem(opts.dataset, name, opts.result_names)):
             dataset.get_sequence(name)
-    model, cfg = load_inference_model(checkpoint, cfg, map_location=device)
-    threads = opts.threads or (1 if opts.workers > 1 else None)  # single-threaded workers by default
-    spec = RunSpec(str(checkpoint), to_dict(cfg), opts.dataset, str(Path(opts.root).resolve()), str(out_dir),
-                   opts.int_boxes, device, threads, result_names=opts.result_names, backend=opts.backend,
-                   precision=opts.precision)
-    prepare_output(spec, model)
-    del model
+    spec = make_run_spec(cfg, checkpoint, opts.dataset, opts.root, out_dir, workers=opts.workers,
+                         threads=opts.threads, int_boxes=opts.int_boxes, device=device,
+                         result_names=opts.result_names, backend=opts.backend, precision=opts.precision)
+    serial = opts.workers <= 1 or len(names) <= 1
+    tracker = begin_run(spec, opts.thread_policy, serial=serial)
     if spec.backend != "eager":
         print(f"note: backend {spec.backend} records no firing rates; `sbmvtrack energy` needs a run with "
               "--backend eager", file=sys.stderr)
-    fps = run_benchmark(spec, names, opts.workers)
+    fps = run_benchmark(spec, names, opts.workers, tracker=tracker)
     mean_fps = f", mean {np.mean(list(fps.values())):.1f} fps" if fps else ""
     print(f"{len(fps)} sequences tracked, {len(names) - len(fps)} already finished{mean_fps}; results in {out_dir}")
     return 0

@@ -58,7 +58,8 @@ def profile(opts: ProfileOptions) -> int:
     frames = opts.runs if opts.tracking_frames is None else opts.tracking_frames
     report = profile_model(cfg, model, runs=0, device=opts.device, policy=policy)
     if opts.runs > 0 or frames > 0:
-        speed = compare_backends(cfg, model, opts.backend, opts.runs, frames, opts.precision, opts.device)
+        speed = compare_backends(cfg, model, opts.backend, opts.runs, frames, opts.precision, opts.device,
+                                 policy=policy)
         # top-level model_fps / tracking_fps: the first backend named (each backend has its own below)
         first = speed["backends"][backend_label(opts.backend[0], opts.precision)]
         report.update({k: first[k] for k in ("model_latency", "model_fps", "tracking_latency", "tracking_fps")

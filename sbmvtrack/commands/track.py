@@ -122,11 +122,10 @@ def _build_tracker(opts: TrackOptions, device: str) -> Tracker:
     from sbmvtrack.models.pretrained import DEFAULT_TRACKER
     from sbmvtrack.tracking.api import Tracker  # torch
 
-    if opts.thread_policy is None:  # not called through the command line's entry
-        apply_policy(opts.threads)
+    policy = opts.thread_policy or apply_policy(opts.threads)  # apply: not called through the command line
     cfg = load_config(opts.config) if opts.config else None
     kwargs = {"backend": opts.backend, "device": device, "precision": opts.precision, "config": cfg,
-              "record_rates": True}
+              "record_rates": True, "thread_policy": policy}
     if opts.checkpoint is None:
         print(f"weights: the shipped {DEFAULT_TRACKER} (no --checkpoint given)", file=sys.stderr)
         tracker = Tracker.from_pretrained(DEFAULT_TRACKER, **kwargs)

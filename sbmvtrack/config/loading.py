@@ -1,4 +1,4 @@
-"""Loading a config: YAML files, ``base:`` inheritance, ``--set`` overrides and moved keys.
+"""Loading a config: YAML files, ``base:`` inheritance, model presets, ``--set`` overrides and moved keys.
 
 YAML files are read with ``yaml.safe_load`` and every key must exist in the schema: an unknown key fails
 with its full dotted name and the file it came from. ``--set a.b.c=value`` overrides any key (the value
@@ -12,6 +12,7 @@ every run so that a run can be repeated from its own directory.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
 import re
@@ -23,7 +24,7 @@ import yaml
 
 from sbmvtrack.config.coerce import from_dict, to_dict
 from sbmvtrack.config.errors import ConfigError, bad_value
-from sbmvtrack.config.schema import CROSS_SECTION_RULES, Config
+from sbmvtrack.config.schema import CROSS_SECTION_RULES, MODEL_PRESETS, Config, ModelConfig
 from sbmvtrack.fileio import write_text_atomic
 
 
@@ -103,6 +104,33 @@ def config_from_tree(tree: Any, source: str = "<dict>", validate: bool = True) -
 # config key: the resolved config holds no trace of it.
 BASE_KEY = "base"
 
+# The network of a registered tracker: ``model: {preset: sbmvtrack_tiny}`` is the model section of that
+# tracker (schema.MODEL_PRESETS, which ``create_model`` builds too), complete, with the file's other model
+# keys on top. Like ``base``, ``preset`` is a loading directive: the resolved config has every model key.
+PRESET_KEY = "preset"
+
+
+def _preset_tree(name: Any, source: str) -> dict:
+    """The complete model section of tracker ``name`` as a fresh plain tree (its lists are copies)."""
+    if not isinstance(name, str) or name not in MODEL_PRESETS:
+        body = f"must name a registered tracker ({', '.join(MODEL_PRESETS)}), got {name!r}"
+        raise ConfigError(f"{source}: key 'model.{PRESET_KEY}' {body}", f"model.{PRESET_KEY}", body)
+    return merge_tree(to_dict(ModelConfig()), copy.deepcopy(MODEL_PRESETS[name]))
+
+
+def model_preset(name: str) -> ModelConfig:
+    """The model config of registered tracker ``name`` (schema.MODEL_PRESETS), checked."""
+    return from_dict(ModelConfig, _preset_tree(name, "model preset"), f"model preset '{name}'", "model")
+
+
+def _expand_preset(user: dict, source: str) -> dict:
+    """``user`` with a ``model.preset`` directive replaced by that tracker's model section."""
+    model = user.get("model")
+    if not isinstance(model, dict) or PRESET_KEY not in model:
+        return user
+    rest = {k: v for k, v in model.items() if k != PRESET_KEY}
+    return {**user, "model": merge_tree(_preset_tree(model[PRESET_KEY], source), rest)}
+
 
 def _read_config_file(path: Path, chain: list[Path]) -> dict:
     """The YAML tree of ``path`` with its ``base`` chain resolved; every file is checked on its own."""
@@ -112,6 +140,7 @@ def _read_config_file(path: Path, chain: list[Path]) -> dict:
         raise ConfigError(f"{path}: a config file must be a mapping of keys, got {type(user).__name__}")
     user = _move_keys(user or {}, str(path))
     base = user.pop(BASE_KEY, None)
+    user = _expand_preset(user, str(path))
     # Validate the file on its own first so that an unknown key names the file, then merge.
     from_dict(Config, user, str(path), validate=False)  # values are checked once merged
     if base is None:

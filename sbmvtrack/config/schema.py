@@ -81,6 +81,22 @@ class ModelConfig:
     firing_init: bool = True
 
 
+# The registered trackers' networks, each stated here only: ``create_model("<name>")`` (models/registry.py) and
+# a config file's ``model: {preset: <name>}`` (configs/<name>.yaml, see loading.py) both expand an entry. An
+# entry is its changes to the ModelConfig defaults above, which are the paper's SBMVTrack.
+MODEL_PRESETS: dict[str, dict[str, Any]] = {
+    "sbmvtrack": {},  # SBMVTrack (paper): E-SpikeFormer-10M backbone, 12.6M parameters
+    # SBMVTrack-S (paper): E-SpikeFormer-5.1M backbone, 7.4M parameters; otherwise SBMVTrack's
+    "sbmvtrack_s": {"embed_dims": [32, 64, 128, 192]},
+    # a small CPU network for the tests and the demo (not a paper model): 0.7M parameters
+    "sbmvtrack_tiny": {"embed_dims": [8, 16, 64, 96], "depths": [2, 1], "template_size": 64, "search_size": 128,
+                       "head_channels": 64},
+}
+# The CPU tracker this project trains and ships (docs/model_card.md): the tiny geometry with the early stages
+# of the smallest official E-SpikeFormer, [24, 48].
+MODEL_PRESETS["sbmvtrack_release"] = {**MODEL_PRESETS["sbmvtrack_tiny"], "embed_dims": [24, 48, 96, 128]}
+
+
 # ----------------------------------------------------------------------------------------------
 # Losses
 # ----------------------------------------------------------------------------------------------

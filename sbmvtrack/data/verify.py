@@ -15,7 +15,8 @@ import os
 
 import numpy as np
 
-from .datasets.base import AnnotationError, SequenceDataset
+from .boxtext import AnnotationError
+from .datasets.base import SequenceDataset
 from .datasets.textfiles import FrameCountError
 from .images import frame_problem
 

@@ -7,7 +7,7 @@
 
 Results are written in the runner's format (``<seq>.txt`` boxes, ``<seq>_time.txt`` per-frame seconds),
 so ``sbmvtrack eval`` scores them with the same code and convention. OpenCV runs on one thread here
-(``cv2.setNumThreads(1)``), which is how its FPS is reported.
+(``runtime.single_thread_opencv``), which is how its FPS is reported.
 
 Each (tracker, sequence) runs in a fresh process: MIL keeps state between trackers of one process that
 ``cv2.setRNGSeed`` does not reset (a second identical run in the same process moved its boxes by up to
@@ -27,6 +27,7 @@ import numpy as np
 
 from sbmvtrack.data.datasets.base import Sequence
 from sbmvtrack.evaluation.results import write_boxes, write_times
+from sbmvtrack.runtime import single_thread_opencv
 
 STATIC = "static_baseline"
 
@@ -75,7 +76,7 @@ def track_opencv(tracker: str, frames: Iterable[str], init_box: np.ndarray) -> t
 
 def _run_one(job: tuple[str, str, list[str], np.ndarray, str]) -> None:
     tracker, name, frames, init_box, out = job
-    cv2.setNumThreads(1)
+    single_thread_opencv()
     boxes, times = track_opencv(tracker, frames, init_box)
     write_boxes(Path(out) / f"{name}.txt", boxes)
     write_times(Path(out) / f"{name}_time.txt", times)

@@ -3,7 +3,7 @@
 Every writer goes through a temp file in the target folder and ``os.replace``, so a reader (or a
 resumed run) never sees a half-written file. Box files hold one ``x,y,w,h`` line per frame; the
 reader also accepts the tab-, space- and semicolon-separated files other toolkits write (and ``", "``):
-the one box-file format of :mod:`sbmvtrack.data.datasets.textfiles`, with this module's errors (a
+the one box-file format of :mod:`sbmvtrack.data.boxtext`, with this module's errors (a
 blank line inside a result file is an error here, not skipped: it would shift every later frame).
 
 A results folder of ``sbmvtrack test`` holds ``run_info.json`` and, per sequence, ``<seq>.txt``,
@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from sbmvtrack.data.datasets.textfiles import format_boxes, numbered_lines
+from sbmvtrack.data.boxtext import format_boxes, numbered_lines
 from sbmvtrack.errors import SbmvtrackError
 from sbmvtrack.fileio import write_text_atomic
 

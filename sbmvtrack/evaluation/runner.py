@@ -76,7 +76,7 @@ from sbmvtrack.evaluation.results import (
 from sbmvtrack.fileio import remove_stale_temp_files
 from sbmvtrack.identity import as_stored, file_sha256, identity_changes
 from sbmvtrack.lifetime import init_pool_worker
-from sbmvtrack.runtime import available_cores, cores_shared_with, init_worker
+from sbmvtrack.runtime import ThreadPolicy, cores_shared_with, init_worker, set_threads, threads_for
 from sbmvtrack.tracking.api import Tracker
 
 RUN_FORMAT = "sbmvtrack-test"
@@ -92,18 +92,18 @@ class RunnerError(SbmvtrackError, RuntimeError):
     """A benchmark run cannot start or continue; the message says why and where."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class RunSpec:
-    """Everything a worker process needs to run sequences (picklable)."""
+    """Everything a worker process needs to run sequences (picklable); built by :func:`make_run_spec`."""
 
     checkpoint: str
-    config: dict
+    config: Config  # checked once, where it was loaded; it reaches the online tracker as this object
     dataset: str
     root: str
     out_dir: str
     int_boxes: bool = False
     device: str = "cpu"
-    threads: int | None = None
+    threads: int | None = None  # torch threads of each process that tracks (None: as the process has it)
     result_names: str = "plain"
     backend: str = "eager"  # tracking/backends.py; only eager records firing rates
     precision: str = "fp32"
@@ -113,6 +113,16 @@ class RunSpec:
         return result_stem(self.dataset, name, self.result_names)
 
 
+def make_run_spec(cfg: Config, checkpoint: str | os.PathLike, dataset: str, root: str | os.PathLike,
+                  out_dir: str | os.PathLike, *, workers: int = 1, threads: int | None = None,
+                  int_boxes: bool = False, device: str = "cpu", result_names: str = "plain",
+                  backend: str = "eager", precision: str = "fp32") -> RunSpec:
+    """The one way a benchmark run is specified (``test``, the demo, the study, the benchmarks): paths
+    made absolute, and single-threaded workers unless ``threads`` says otherwise."""
+    return RunSpec(checkpoint=str(Path(checkpoint).resolve()), config=cfg, dataset=dataset,
+                   root=str(Path(root).resolve()), out_dir=str(Path(out_dir).resolve()), int_boxes=int_boxes,
+                   device=device, threads=threads or (1 if workers > 1 else None), result_names=result_names,
+                   backend=backend, precision=precision)
 
 
 def track_sequence(tracker: Tracker, seq: Sequence, on_frame: FrameHook | None = None,
@@ -156,29 +166,29 @@ def write_sequence(out_dir: str | Path, name: str, boxes: np.ndarray, times: np.
     write_boxes(box_path, boxes, int_boxes)
 
 
-def _load(spec: RunSpec) -> tuple[Tracker, Config]:
+def open_tracker(spec: RunSpec, policy: ThreadPolicy | None = None) -> Tracker:
+    """The tracker of ``spec``, loaded once per process: the one place where the command's process and
+    every pool worker load it. ``policy``: the command's thread policy (its process only; a worker runs
+    at the threads its initializer set)."""
     if spec.threads:
-        torch.set_num_threads(min(spec.threads, available_cores()))
-    cfg = config_from_tree(spec.config, f"{spec.out_dir}/{RUN_INFO} (config)")
+        set_threads(spec.threads)
     # the benchmark's frames are read as RGB (read_image_rgb); the tracker is the Python API's
-    tracker = Tracker.from_checkpoint(spec.checkpoint, spec.backend, color="rgb", device=spec.device,
-                                      precision=spec.precision, config=cfg, record_rates=True)
-    return tracker, tracker.config
+    return Tracker.from_checkpoint(spec.checkpoint, spec.backend, color="rgb", device=spec.device,
+                                   precision=spec.precision, config=spec.config, record_rates=True,
+                                   thread_policy=policy)
 
 
-def open_run(spec: RunSpec) -> tuple[Tracker, SequenceDataset]:
-    """The tracker and the benchmark (its test split, see ``build_benchmark``) of ``spec``: the one place
-    where the serial path and every pool worker open them, so both run the same sequences."""
+def open_benchmark(spec: RunSpec) -> SequenceDataset:
+    """The benchmark (its test split, see ``build_benchmark``) of ``spec``, as every process opens it."""
     from sbmvtrack.data.datasets import build_benchmark
 
-    tracker, _ = _load(spec)
-    return tracker, build_benchmark(spec.dataset, spec.root)
+    return build_benchmark(spec.dataset, spec.root)
 
 
-def run_sequences(spec: RunSpec, names: list[str], on_frame: FrameHook | None = None,
+def run_sequences(spec: RunSpec, names: list[str], tracker: Tracker, on_frame: FrameHook | None = None,
                   progress: Callable[[str, float], None] | None = None) -> None:
-    """Run ``names`` in this process, writing each sequence's files as soon as it finishes."""
-    tracker, dataset = open_run(spec)
+    """Run ``names`` in this process with ``tracker``, writing each sequence's files as it finishes."""
+    dataset = open_benchmark(spec)
     for name in names:
         seq = dataset.get_sequence(name)
         boxes, times, rates = track_sequence(tracker, seq, on_frame)
@@ -195,7 +205,7 @@ _LOADED: tuple[RunSpec, Tracker, SequenceDataset] | None = None
 def _worker_state(spec: RunSpec) -> tuple[Tracker, SequenceDataset]:
     global _LOADED
     if _LOADED is None or _LOADED[0] != spec:
-        _LOADED = (spec, *open_run(spec))
+        _LOADED = (spec, open_tracker(spec), open_benchmark(spec))
     return _LOADED[1], _LOADED[2]
 
 
@@ -245,9 +255,11 @@ def _run_in_pool(pool: ProcessPoolExecutor, spec: RunSpec, pending: list[str],
 
 
 def run_benchmark(spec: RunSpec, names: list[str], workers: int = 1, on_frame: FrameHook | None = None,
-                  show_progress: bool = True, pool: ProcessPoolExecutor | None = None) -> dict[str, float]:
+                  show_progress: bool = True, pool: ProcessPoolExecutor | None = None,
+                  tracker: Tracker | None = None, policy: ThreadPolicy | None = None) -> dict[str, float]:
     """Run every unfinished sequence of ``names``; returns sequence -> FPS of those run now. With
-    ``pool`` (see :func:`tracking_pool`) the sequences run in its workers and ``workers`` is not read."""
+    ``pool`` (see :func:`tracking_pool`) the sequences run in its workers and ``workers`` is not read.
+    In this process it tracks with ``tracker`` (the one :func:`begin_run` opened) or opens one now."""
     remove_stale_temp_files(spec.out_dir)
     pending = [n for n in names if not is_finished(spec.out_dir, spec.stem(n))]
     fps: dict[str, float] = {}
@@ -263,7 +275,7 @@ def run_benchmark(spec: RunSpec, names: list[str], workers: int = 1, on_frame: F
         if pool is not None:
             _run_in_pool(pool, spec, pending, progress)
         elif workers <= 1 or len(pending) <= 1:
-            run_sequences(spec, pending, on_frame, progress)
+            run_sequences(spec, pending, tracker or open_tracker(spec, policy), on_frame, progress)
         else:
             with tracking_pool(workers, spec.threads) as own:
                 _run_in_pool(own, spec, pending, progress)
@@ -275,13 +287,13 @@ def run_benchmark(spec: RunSpec, names: list[str], workers: int = 1, on_frame: F
 def build_run_info(spec: RunSpec, model: torch.nn.Module) -> dict:
     from sbmvtrack.accounting import layer_table
 
-    model_cfg = spec.config["model"]
+    model_cfg = spec.config.model
     return {
         "format": RUN_FORMAT, "version": 1, "dataset": spec.dataset, "root": spec.root,
         "checkpoint": spec.checkpoint, "checkpoint_sha256": file_sha256(spec.checkpoint),
-        "config": spec.config, "int_boxes": spec.int_boxes, "result_names": spec.result_names,
+        "config": to_dict(spec.config), "int_boxes": spec.int_boxes, "result_names": spec.result_names,
         "rate_scale": "normalized",
-        "neuron_levels": model_cfg["neuron_levels"], "timesteps": model_cfg["timesteps"],
+        "neuron_levels": model_cfg.neuron_levels, "timesteps": model_cfg.timesteps,
         "layer_table": [row.to_dict() for row in layer_table(model)],
     }
 
@@ -304,3 +316,17 @@ def prepare_output(spec: RunSpec, model: torch.nn.Module) -> dict:
     else:
         write_json(path, info)
     return info
+
+
+def begin_run(spec: RunSpec, policy: ThreadPolicy | None = None, serial: bool = True) -> Tracker | None:
+    """Open the tracker in this process (so a checkpoint that does not fit the config fails before any
+    frame) and write or check ``run_info.json`` from its network. ``serial``: the tracker is returned for
+    the serial path of :func:`run_benchmark`, so this process reads the checkpoint once; otherwise (the
+    sequences go to pool workers) it is dropped and this process's thread count is left as it was."""
+    if serial:
+        tracker = open_tracker(spec, policy)
+        prepare_output(spec, tracker.network)
+        return tracker
+    with threads_for(torch.get_num_threads()):
+        prepare_output(spec, open_tracker(spec).network)
+    return None

@@ -17,12 +17,12 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-import torch
 from torch import Tensor, nn
 
+from .checkpoint_file import read_weights_file
 from .layers import InferenceForm, KeyValueProduct, QueryProduct, SynConv1d, SynConv2d, conv_bn
 from .neuron import NILIF
-from .weights import LoadReport, load_weights
+from .weights import LoadReport, WeightsError, load_weights
 
 log = logging.getLogger(__name__)
 
@@ -275,12 +275,10 @@ def load_official_checkpoint(backbone: ESpikeFormer, path: str | Path, strict: b
 
     The classifier ``head.*`` (which the backbone does not have) is dropped and reported as such. Any
     other missing or unexpected key, or a shape that differs, raises ``models.weights.WeightsError``
-    naming the keys; ``strict=False`` loads what matches and returns the rest in the report instead.
+    naming the keys; ``strict=False`` loads what matches and returns the rest in the report instead. A
+    missing, damaged or code-holding file raises it too, naming the file (models/checkpoint_file.py).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"E-SpikeFormer checkpoint not found: {path}")
-    blob = torch.load(path, map_location="cpu", weights_only=True)
+    blob = read_weights_file(path, WeightsError)
     state = blob.get("model", blob) if isinstance(blob, dict) else None
     if not isinstance(state, dict):
         raise ValueError(f"{path}: expected a state dict (optionally under 'model'), got {type(blob).__name__}")

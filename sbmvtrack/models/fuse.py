@@ -33,13 +33,12 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
 from .layers import InferenceForm, KeyValueProduct, QueryProduct, SynConv1d, SynConv2d, feeder_map, resolve_path
-from .neuron import NILIF, SpikeTrain
+from .neuron import NILIF, SpikeTrain, fp32
 
 PRECISIONS = ("fp32", "bf16")  # the same names as sbmvtrack.tracking.backend_options
 
@@ -66,28 +65,17 @@ class FusedNILIF(NILIF):
     def forward(self, x: Tensor) -> Tensor:  # type: ignore[override]
         if self.spike_mode:
             raise RuntimeError("FusedNILIF has no spike-train mode: the fused network runs integer activations")
-        if self.timesteps > 1 and x.dtype not in (torch.float32, torch.float64):
-            x = x.float()  # the membrane integrates in fp32
-        # A bf16 input (a bf16 conv's output) is rounded as it is: the integer nearest to a bf16 value is
-        # the one nearest to its fp32 value (torch computes bf16 round in fp32 lanes), so no cast is needed.
-        if self.timesteps == 1:
-            k = torch.round(x).clamp_(0, self.levels)
-        else:
-            k = self._integrate(x)
+        # The membrane (T > 1) integrates in fp32. A bf16 input at T = 1 (a bf16 conv's output) is rounded as it
+        # is: the integer nearest to a bf16 value is the one nearest to its fp32 value (torch computes bf16
+        # round in fp32 lanes), so no cast is needed.
+        k = self.activate(x if self.timesteps == 1 else fp32(x))
         if self.recorder is not None:
             self.recorder(self, k.float() / self.levels)
         return k if self.out_dtype is None else k.to(self.out_dtype)
 
-    def _integrate(self, x: Tensor) -> Tensor:
-        steps = x.reshape(self.timesteps, -1, *x.shape[1:])
-        membrane = torch.zeros_like(steps[0])
-        out = []
-        for t in range(self.timesteps):
-            u = membrane + steps[t]
-            k = torch.round(u).clamp_(0, self.levels)
-            membrane = self.leak * (u - k)
-            out.append(k)
-        return torch.stack(out).reshape(x.shape)
+    def fire(self, u: Tensor) -> Tensor:
+        """k = clip(round(u), 0, D) as two ops, without the training path's autograd function."""
+        return torch.round(u).clamp_(0, self.levels)
 
 
 class FusedKeyValueProduct(KeyValueProduct):
@@ -365,97 +353,3 @@ def modules_by_name(model: nn.Module) -> dict[str, nn.Module]:
 
 def is_fused(model: nn.Module) -> bool:
     return bool(getattr(model, "fused_for_inference", False))
-
-
-@dataclass
-class SpikeAgreement:
-    """Integer activations of a fused network against the reference (unfused) one, neuron by neuron."""
-
-    elements: int  # integer activations compared (all neurons)
-    flips: int  # of them, how many differ
-    max_flip_margin: float  # largest distance of a flipped element's reference pre-activation to x.5
-    neurons: int
-    silent_neurons: list[str]  # neurons that never fire in the reference (the comparison misses them)
-    flips_by_neuron: dict[str, int]
-
-    @property
-    def flip_fraction(self) -> float:
-        return self.flips / max(self.elements, 1)
-
-
-def _integer_taps(model: nn.Module, keep_input: bool) -> tuple[dict[str, list[Tensor]], dict[str, list[Tensor]], list]:
-    ks: dict[str, list[Tensor]] = {}
-    us: dict[str, list[Tensor]] = {}
-    handles = []
-    for name, m in model.named_modules():
-        if not isinstance(m, NILIF):
-            continue
-
-        def tap(module, inputs, output, name=name):
-            k = output.float() if isinstance(module, FusedNILIF) else torch.round(output.float() * module.levels)
-            ks.setdefault(name, []).append(k.flatten())
-            if keep_input:
-                us.setdefault(name, []).append(inputs[0].detach().float().flatten())
-
-        handles.append(m.register_forward_hook(tap))
-    return ks, us, handles
-
-
-def _run_taps(model: nn.Module, inputs: tuple[Tensor, ...], keep_input: bool
-              ) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
-    """One eval-mode forward with the integer taps on; (activations, pre-activations) per neuron."""
-    ks, us, handles = _integer_taps(model, keep_input=keep_input)
-    try:
-        model.eval()(*inputs)
-    finally:
-        for h in handles:
-            h.remove()
-    return {n: torch.cat(v) for n, v in ks.items()}, {n: torch.cat(v) for n, v in us.items()}
-
-
-@torch.no_grad()
-def reference_activations(reference: nn.Module, inputs: tuple[Tensor, ...]
-                          ) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
-    """Integer activation and pre-activation of every neuron of ``reference`` on ``inputs`` (flattened)."""
-    return _run_taps(reference, inputs, keep_input=True)
-
-
-@torch.no_grad()
-def fused_activations(fused: nn.Module, inputs: tuple[Tensor, ...]) -> dict[str, Tensor]:
-    return _run_taps(fused, inputs, keep_input=False)[0]
-
-
-def spike_agreement(ref_k: dict[str, Tensor], ref_u: dict[str, Tensor], got_k: dict[str, Tensor]) -> SpikeAgreement:
-    """Compare integer activations neuron by neuron (see :func:`compare_spikes`)."""
-    if set(ref_k) != set(got_k):
-        raise ValueError(f"the networks have different neurons: {sorted(set(ref_k) ^ set(got_k))[:5]}")
-    elements = flips = 0
-    margin = 0.0
-    by_neuron: dict[str, int] = {}
-    silent = []
-    for name in ref_k:
-        a, b, u = ref_k[name], got_k[name].float().flatten(), ref_u[name]
-        if a.shape != b.shape:
-            raise ValueError(f"neuron '{name}': shapes differ ({tuple(a.shape)} vs {tuple(b.shape)})")
-        differ = a != b
-        n = int(differ.sum())
-        elements += a.numel()
-        flips += n
-        if not bool((a > 0).any()):
-            silent.append(name)
-        if n:
-            by_neuron[name] = n
-            off = u[differ]
-            margin = max(margin, float((off - torch.floor(off) - 0.5).abs().max()))
-    return SpikeAgreement(elements, flips, margin, len(ref_k), silent, by_neuron)
-
-
-def compare_spikes(reference: nn.Module, fused: nn.Module, inputs: tuple[Tensor, ...]) -> SpikeAgreement:
-    """Run both networks on ``inputs``; count where a neuron's integer activation differs.
-
-    A flip of a correctly fused network comes from float rounding of a pre-activation that lies at
-    a rounding boundary (x.5); ``max_flip_margin`` is the largest distance of a flipped element's
-    *reference* pre-activation to the nearest x.5 (0 when there is no flip).
-    """
-    ref_k, ref_u = reference_activations(reference, inputs)
-    return spike_agreement(ref_k, ref_u, fused_activations(fused, inputs))

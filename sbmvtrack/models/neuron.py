@@ -74,8 +74,24 @@ def quantize(u: Tensor, levels: int) -> Tensor:
     return _RoundClipSTE.apply(u, levels)
 
 
-def _fp32(x: Tensor) -> Tensor:
+def fp32(x: Tensor) -> Tensor:
+    """``x`` in fp32, or as it is if already fp32 or fp64."""
     return x if x.dtype in (torch.float32, torch.float64) else x.float()
+
+
+def integrate(x: Tensor, timesteps: int, leak: float, fire: Callable[[Tensor], Tensor]) -> Tensor:
+    """The NI-LIF membrane over T steps of ``x`` (T*B, ...): U[t] = H[t-1] + X[t], k[t] = fire(U[t]),
+    H[t] = leak * (U[t] - k[t]); returns k like ``x``. The one statement of the recursion: the neuron, the
+    fused neuron and the tests' replay of recorded spikes (tests/_ties.py) differ only in ``fire``."""
+    steps = x.reshape(timesteps, -1, *x.shape[1:])
+    membrane = torch.zeros_like(steps[0])
+    out = []
+    for t in range(timesteps):
+        u = membrane + steps[t]
+        k = fire(u)
+        membrane = leak * (u - k)
+        out.append(k)
+    return torch.stack(out).reshape(x.shape)
 
 
 class NILIF(nn.Module):
@@ -92,23 +108,25 @@ class NILIF(nn.Module):
     def extra_repr(self) -> str:
         return f"D={self.levels}, T={self.timesteps}, beta={self.leak}, spike_mode={self.spike_mode}"
 
+    def fire(self, u: Tensor) -> Tensor:
+        """Integer activations k = clip(round(u), 0, D) of membrane ``u`` (with the straight-through gradient)."""
+        return quantize(u, self.levels)
+
+    def activate(self, x: Tensor) -> Tensor:
+        """k of input ``x`` in its own dtype: at T = 1 the quantizer alone, else the membrane recursion.
+
+        The fused neuron (models/fuse.py) overrides :meth:`fire` only, so both run this one recursion.
+        """
+        if self.timesteps == 1:
+            return self.fire(x)
+        return integrate(x, self.timesteps, self.leak, self.fire)
+
     def integer_activation(self, x: Tensor) -> Tensor:
         """Integer activations k in 0..D, computed in fp32 (fp64 stays fp64), autocast or not.
 
         (No op in here is on an autocast list, so an fp32 input keeps every step in fp32.)
         """
-        x = _fp32(x)
-        if self.timesteps == 1:
-            return quantize(x, self.levels)
-        steps = x.reshape(self.timesteps, -1, *x.shape[1:])
-        membrane = torch.zeros_like(steps[0])
-        out = []
-        for t in range(self.timesteps):
-            u = membrane + steps[t]
-            k = quantize(u, self.levels)
-            membrane = self.leak * (u - k)
-            out.append(k)
-        return torch.stack(out).reshape(x.shape)
+        return self.activate(fp32(x))
 
     def forward(self, x: Tensor) -> Tensor | SpikeTrain:
         k = self.integer_activation(x).to(x.dtype)

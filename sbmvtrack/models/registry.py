@@ -5,10 +5,10 @@ its weights strictly: a missing, unexpected or wrongly shaped key fails naming i
 needs ``strict=False`` (the return then carries the :class:`~sbmvtrack.models.weights.LoadReport` as
 ``model.load_report``). Two kinds of entries:
 
-- *trackers* (``sbmvtrack``, ``sbmvtrack_s``, ``sbmvtrack_tiny``): a :class:`ModelConfig` factory, equal to
-  the ``model:`` section of ``configs/<name>.yaml`` (tests/models/test_registry.py keeps the two from drifting),
-  built by :func:`build_model`; ``pretrained`` is a tracker checkpoint (training or inference format, the
-  network's state under ``model``, see sbmvtrack/checkpoint.py);
+- *trackers* (``sbmvtrack``, ``sbmvtrack_s``, ``sbmvtrack_tiny``, ``sbmvtrack_release``): a :class:`ModelConfig`
+  factory, the model preset of that name (``config.schema.MODEL_PRESETS``, which ``configs/<name>.yaml`` names
+  with ``model: {preset: <name>}``), built by :func:`build_model`; ``pretrained`` is a tracker checkpoint
+  (training or inference format, the network's state under ``model``, read by models/checkpoint_file.py);
 - *backbones* (``espikeformer_10m``, ``espikeformer_5m``): the E-SpikeFormer feature extractor;
   ``pretrained`` is an official ImageNet checkpoint, loaded by its own key names (the classifier dropped).
 
@@ -17,18 +17,18 @@ A tracker from a run folder, built with the config stored beside its weights: ``
 
 from __future__ import annotations
 
+import functools
 import os
-import pickle
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
 
-from sbmvtrack.config.loading import derive
-from sbmvtrack.config.schema import ModelConfig
+from sbmvtrack.config.loading import derive, model_preset
+from sbmvtrack.config.schema import MODEL_PRESETS, ModelConfig
 
+from .checkpoint_file import read_checkpoint
 from .espikeformer import ESpikeFormer, espikeformer_5m, espikeformer_10m, load_official_checkpoint
 from .pretrained import pretrained_path
 from .sbmvtrack import build_model
@@ -110,51 +110,14 @@ def create_model(name: str, pretrained: str | os.PathLike | bool | None = None, 
 
 def read_tracker_state(path: str | os.PathLike) -> dict[str, torch.Tensor]:
     """The network state of a tracker checkpoint file (weights only: a file holding code is refused)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as err:  # torch's message advises turning the check off: not repeated
-        raise WeightsError(f"{path}: refused: the file holds pickled code or objects other than weights") from err
-    if not isinstance(blob, dict) or not isinstance(blob.get("model"), dict):
-        raise WeightsError(f"{path}: not an sbmvtrack checkpoint (no 'model' entry)")
-    return blob["model"]
+    return read_checkpoint(path, WeightsError)["model"]
 
 
 register_model(espikeformer_10m)
 register_model(espikeformer_5m)
 
-# The trackers. Each equals the model section of configs/<name>.yaml (tests/models/test_registry.py checks it).
-
-
-@register_config("sbmvtrack", backbone="espikeformer_10m")
-def sbmvtrack() -> ModelConfig:
-    """SBMVTrack (paper): E-SpikeFormer-10M backbone, 12.6M parameters."""
-    return ModelConfig(embed_dims=[48, 96, 192, 240], num_heads=8, mlp_ratio=4, depths=[6, 2], neuron_levels=4,
-                       timesteps=1, neuron_leak=0.5, template_size=128, search_size=256, template_factor=2.0,
-                       search_factor=4.0, head_channels=256, train_layout="random", eval_layout="column_left",
-                       pretrained=None, firing_init=True)
-
-
-@register_config("sbmvtrack_s", backbone="espikeformer_5m")
-def sbmvtrack_s() -> ModelConfig:
-    """SBMVTrack-S (paper): E-SpikeFormer-5.1M backbone, 7.4M parameters; otherwise SBMVTrack's."""
-    return derive(sbmvtrack(), {"embed_dims": [32, 64, 128, 192]}, "model")
-
-
-@register_config("sbmvtrack_tiny")
-def sbmvtrack_tiny() -> ModelConfig:
-    """A small CPU network for the tests and the demo (not a paper model): 0.7M parameters."""
-    return ModelConfig(embed_dims=[8, 16, 64, 96], num_heads=8, mlp_ratio=4, depths=[2, 1], neuron_levels=4,
-                       timesteps=1, neuron_leak=0.5, template_size=64, search_size=128, template_factor=2.0,
-                       search_factor=4.0, head_channels=64, train_layout="random", eval_layout="column_left",
-                       pretrained=None, firing_init=True)
-
-
-
-@register_config("sbmvtrack_release")
-def sbmvtrack_release() -> ModelConfig:
-    """The CPU tracker this project trains and ships (configs/sbmvtrack_release.yaml, docs/model_card.md):
-    the tiny geometry with the early stages of the smallest official E-SpikeFormer, [24, 48]."""
-    return derive(sbmvtrack_tiny(), {"embed_dims": [24, 48, 96, 128]}, "model")
+# The trackers: one per model preset (config/schema.py: MODEL_PRESETS states each network once; configs/<name>.yaml
+# names its preset). A tracker whose backbone is an official E-SpikeFormer's takes that one's ImageNet checkpoint.
+_OFFICIAL_BACKBONES = {"sbmvtrack": "espikeformer_10m", "sbmvtrack_s": "espikeformer_5m"}
+for _name in MODEL_PRESETS:
+    register_config(_name, _OFFICIAL_BACKBONES.get(_name))(functools.partial(model_preset, _name))

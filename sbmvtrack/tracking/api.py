@@ -36,7 +36,7 @@ import torch
 from sbmvtrack.config.loading import load_config
 from sbmvtrack.config.schema import Config
 from sbmvtrack.models.pretrained import DEFAULT_TRACKER, pretrained_path
-from sbmvtrack.runtime import available_cores, set_threads
+from sbmvtrack.runtime import ThreadPolicy, set_threads
 from sbmvtrack.tracking.online import OnlineTracker
 
 OK_THRESHOLD = 0.3
@@ -77,21 +77,24 @@ class Tracker:
     def from_checkpoint(cls, path: str | os.PathLike, backend: str = "eager", threads: int | None = None,
                         color: str = "bgr", *, device: str = "cpu", precision: str = "fp32",
                         config: Config | str | os.PathLike | None = None, threshold: float = OK_THRESHOLD,
-                        record_rates: bool = False) -> Tracker:
+                        record_rates: bool = False, thread_policy: ThreadPolicy | None = None) -> Tracker:
         """Load a training or inference checkpoint (or a run folder) and build ``backend`` on it.
 
         ``config``: a Config or a YAML path (default: the one stored in the checkpoint).
         ``record_rates``: keep every neuron's firing rate per frame (eager backend only; costs time).
+        ``threads``: torch and OpenCV threads of this process (clamped to its cores); ``thread_policy``: the
+        command line's policy (:func:`sbmvtrack.runtime.apply_policy`), under which the backend build
+        measures the count where the policy leaves it open.
         """
         from sbmvtrack.checkpoint import load_inference_model
         from sbmvtrack.tracking.backends import build_backend
 
         if threads is not None:
-            set_threads(max(1, min(int(threads), available_cores())))
+            set_threads(int(threads))
         cfg = load_config(config) if isinstance(config, (str, os.PathLike)) else config
         device = resolve_device(device)
         model, cfg = load_inference_model(path, cfg, map_location=device)
-        net = build_backend(model, backend, precision)
+        net = build_backend(model, backend, precision, policy=thread_policy)
         online = OnlineTracker(net, cfg.tracker, cfg.model, device=device, record_rates=record_rates)
         return cls(online, color, threshold, cfg, model)
 

@@ -16,8 +16,8 @@ with ``score_map``, ``size_map``, ``offset_map`` (fp32 torch tensors) and ``pred
   keyed by CPU model and flags, torch / onnxruntime versions, the model config and the thread count);
   a later build with the same key reuses it without measuring (``auto["reused"]``).
 
-Threads: where the process's thread count is left open (the CLI entry, no ``--threads``, no user
-variable: :func:`sbmvtrack.runtime.threads_left_to_measure`), the build times the forward on 1 thread
+Threads: where the caller's thread policy leaves the count open (the CLI entry, no ``--threads``, no
+user variable: :meth:`sbmvtrack.runtime.ThreadPolicy.open_to_measure`), the build times the forward on 1 thread
 against all allowed cores, a few frames each, alternated, and keeps the faster (``threads_choice``).
 compile's kernels fix their thread count when compiled, so it is measured on the fused eager network
 first and compiled at the chosen count.
@@ -53,6 +53,7 @@ from sbmvtrack import runtime
 from sbmvtrack.errors import SbmvtrackError
 from sbmvtrack.fileio import atomic_open
 from sbmvtrack.models.fuse import fuse_for_inference
+from sbmvtrack.timing import interleaved
 from sbmvtrack.tracking.backend_options import BACKENDS, EXACT_BACKENDS, PRECISIONS
 from sbmvtrack.tracking.inference_net import MAP_KEYS, InferenceNet, example_inputs, with_boxes
 from sbmvtrack.tracking.onnx_graph import export_onnx, open_session, run_session
@@ -166,16 +167,8 @@ class OnnxRuntimeBackend(Backend):
 def _best_ms(first, second, runs: int = 7, warmup: bool = True) -> tuple[float, float]:
     """Best-of-``runs`` ms of two calls timed alternately: on a shared machine the best run of each is
     the least disturbed one, and alternating exposes both to the same load."""
-    if warmup:
-        first()
-        second()
-    best = [float("inf"), float("inf")]
-    for _ in range(runs):
-        for i, fn in enumerate((first, second)):
-            t0 = time.perf_counter()
-            fn()
-            best[i] = min(best[i], (time.perf_counter() - t0) * 1e3)
-    return best[0], best[1]
+    times = interleaved({"first": first, "second": second}, runs, warmup=int(warmup))
+    return min(times["first"]), min(times["second"])
 
 
 def check_bf16(model: nn.Module, fp32_model: nn.Module, runs: int = 7) -> dict:
@@ -210,19 +203,7 @@ def measure_thread_counts(calls: dict[int, Callable[[], object]], rounds: int = 
                           budget_s: float = THREAD_BUDGET_S) -> dict[int, float]:
     """Median ms per call for each thread count, the counts alternated call by call so that a load
     that comes and goes hits them alike; the threads are set before each call (torch and OpenCV)."""
-    times: dict[int, list[float]] = {n: [] for n in calls}
-    for n, fn in calls.items():
-        runtime.set_threads(n)
-        fn()  # warm-up: first-call allocations, oneDNN primitive creation
-    start = time.perf_counter()
-    for r in range(rounds):
-        for n, fn in calls.items():
-            runtime.set_threads(n)
-            t0 = time.perf_counter()
-            fn()
-            times[n].append((time.perf_counter() - t0) * 1e3)
-        if r >= 2 and time.perf_counter() - start > budget_s:
-            break
+    times = interleaved(calls, rounds, warmup=1, before=runtime.set_threads, budget_s=budget_s)
     return {n: statistics.median(v) for n, v in times.items()}
 
 
@@ -234,26 +215,20 @@ def threads_choice(ms_per_frame: dict[int, float], on: str) -> dict:
             "ms_per_frame": {str(n): round(v, 3) for n, v in sorted(ms_per_frame.items())}}
 
 
-def _given_threads() -> dict:
-    choice = runtime.threads_choice()
-    if choice is not None:  # an earlier backend of this process measured it
-        return {**choice, "from": f"{choice['from']}; measured once per process"}
-    policy = runtime.applied_policy()
+def _given_threads(policy: runtime.ThreadPolicy | None) -> dict:
+    if policy is not None and policy.measured is not None:  # an earlier backend of this process measured it
+        return {**policy.measured, "from": f"{policy.measured['from']}; measured once per process"}
     return {"threads": torch.get_num_threads(), "from": policy.threads_from if policy else "as set in this process"}
 
 
-def _settle_threads(calls_at: Callable[[int], Callable[[], object]], on: str, measure: bool | None) -> dict:
-    """Measure 1 thread against all allowed ones and set the faster, where the count is left open."""
-    policy = runtime.applied_policy()
-    if measure is None:
-        # A caller that set its own count after the CLI entry (a runner's --threads, a worker) keeps it.
-        measure = runtime.threads_left_to_measure() and policy is not None and torch.get_num_threads() == policy.threads
-    cores = policy.threads if policy is not None else torch.get_num_threads()
-    if not measure or cores <= 1:
-        return _given_threads()
-    choice = threads_choice(measure_thread_counts({n: calls_at(n) for n in (1, cores)}), on)
+def _settle_threads(calls_at: Callable[[int], Callable[[], object]], on: str,
+                    policy: runtime.ThreadPolicy | None) -> dict:
+    """Measure 1 thread against all allowed ones and set the faster, where ``policy`` leaves the count
+    open; the choice is returned (the caller hands it on with ``policy.after``), never kept here."""
+    if policy is None or not policy.open_to_measure(torch.get_num_threads()):
+        return _given_threads(policy)
+    choice = threads_choice(measure_thread_counts({n: calls_at(n) for n in (1, policy.threads)}), on)
     runtime.set_threads(choice["threads"])
-    runtime.record_threads_choice(choice)
     return choice
 
 
@@ -316,32 +291,25 @@ def _exact_candidates() -> list[str]:
 def time_backends(built: dict[str, Backend], inputs, rounds: int = AUTO_ROUNDS) -> dict[str, float]:
     """Median ms per model-only forward of each backend, alternated (after one warm-up each)."""
     with torch.inference_mode():
-        for b in built.values():
-            b(*inputs)
-        times: dict[str, list[float]] = {n: [] for n in built}
-        for _ in range(rounds):
-            for n, b in built.items():
-                t0 = time.perf_counter()
-                b(*inputs)
-                times[n].append((time.perf_counter() - t0) * 1e3)
+        times = interleaved({n: (lambda b=b: b(*inputs)) for n, b in built.items()}, rounds, warmup=1)
     return {n: statistics.median(v) for n, v in times.items()}
 
 
-def _build_auto(model: nn.Module, onnx_path, measure_threads: bool | None, cache: Path | None) -> Backend:
+def _build_auto(model: nn.Module, onnx_path, policy: runtime.ThreadPolicy | None, cache: Path | None) -> Backend:
     start = time.perf_counter()
     net = fuse_for_inference(model)
     inputs = example_inputs(net.cfg)
     with torch.inference_mode():
-        threads = _settle_threads(lambda n: lambda: net(*inputs), "fused eager", measure_threads)
+        threads = _settle_threads(lambda n: lambda: net(*inputs), "fused eager", policy)
     fields = auto_key_fields(net.cfg, torch.get_num_threads())
     key, path = auto_key(fields), cache or auto_cache_path()
     entry = read_auto_cache(path).get(key)
     if isinstance(entry, dict) and entry.get("backend") in _exact_candidates():
-        backend = _build_one(model, entry["backend"], "fp32", True, None, onnx_path, None, False)
+        backend = _build_one(model, entry["backend"], "fp32", True, None, onnx_path, None, None)
         backend.auto = {"backend": entry["backend"], "reused": True, "ms_per_frame": entry.get("ms_per_frame"),
                         "measured_at": entry.get("measured_at"), "cache": str(path), "key": key}
     else:
-        built = {n: _build_one(model, n, "fp32", True, None, onnx_path, None, False) for n in _exact_candidates()}
+        built = {n: _build_one(model, n, "fp32", True, None, onnx_path, None, None) for n in _exact_candidates()}
         ms = time_backends(built, inputs)
         chosen = min(ms, key=ms.__getitem__)
         entry = {"backend": chosen, "ms_per_frame": {n: round(v, 3) for n, v in ms.items()}, "fields": fields,
@@ -360,15 +328,17 @@ def _build_auto(model: nn.Module, onnx_path, measure_threads: bool | None, cache
 
 def build_backend(model: nn.Module, name: str = "eager", precision: str = "fp32", fuse: bool = True,
                   channels_last: bool | None = None, onnx_path: str | Path | None = None,
-                  threads: int | None = None, measure_threads: bool | None = None,
+                  threads: int | None = None, policy: runtime.ThreadPolicy | None = None,
                   cache: str | Path | None = None) -> Backend:
     """Wrap a loaded (eval-mode, unfused) tracking network in a backend; ``model`` itself is not changed.
 
     ``channels_last`` defaults to on for bf16 (oneDNN's bf16 convs want it) and off for fp32 (see the
     README benchmark section). ``onnx_path``: where the onnxruntime backend writes its export (default:
-    a temporary file). ``threads``: the onnxruntime session's threads (default: torch's). Thread
-    measurement (module docstring): ``measure_threads`` None follows the process's thread policy,
-    True / False force it. ``cache``: the auto choice file (default :func:`auto_cache_path`).
+    a temporary file). ``threads``: the onnxruntime session's threads (default: torch's). ``policy``: the
+    process's thread policy (:func:`sbmvtrack.runtime.apply_policy`); where it leaves the count open, the
+    build measures it (module docstring) and reports the choice in ``threads_choice``, to be handed to
+    later builds as ``policy.after(choice)``. None (a library caller): the count in force is kept.
+    ``cache``: the auto choice file (default :func:`auto_cache_path`).
     """
     if name not in BACKENDS:
         raise BackendError(f"unknown backend '{name}' (known: {', '.join(BACKENDS)})")
@@ -382,12 +352,12 @@ def build_backend(model: nn.Module, name: str = "eager", precision: str = "fp32"
     if not fuse and (name != "eager" or precision != "fp32"):
         raise BackendError("the unfused training graph runs only as backend 'eager' in fp32")
     if name == "auto":
-        return _build_auto(model, onnx_path, measure_threads, Path(cache) if cache else None).eval()
-    return _build_one(model, name, precision, fuse, channels_last, onnx_path, threads, measure_threads)
+        return _build_auto(model, onnx_path, policy, Path(cache) if cache else None).eval()
+    return _build_one(model, name, precision, fuse, channels_last, onnx_path, threads, policy)
 
 
 def _build_one(model: nn.Module, name: str, precision: str, fuse: bool, channels_last: bool | None,
-               onnx_path: str | Path | None, threads: int | None, measure_threads: bool | None) -> Backend:
+               onnx_path: str | Path | None, threads: int | None, policy: runtime.ThreadPolicy | None) -> Backend:
     start = time.perf_counter()
     channels_last = precision == "bf16" if channels_last is None else channels_last
     info: dict = {}
@@ -404,7 +374,7 @@ def _build_one(model: nn.Module, name: str, precision: str, fuse: bool, channels
                     sessions[n] = OnnxRuntimeBackend(net, path, n)
                     return lambda: sessions[n](*inputs)
 
-                choice = _settle_threads(session_at, "onnxruntime", measure_threads)
+                choice = _settle_threads(session_at, "onnxruntime", policy)
                 backend: Backend = sessions.get(choice["threads"]) or OnnxRuntimeBackend(net, path,
                                                                                          choice["threads"])
             else:
@@ -413,7 +383,7 @@ def _build_one(model: nn.Module, name: str, precision: str, fuse: bool, channels
     else:
         with torch.inference_mode():
             choice = _settle_threads(lambda n: lambda: net(*inputs), "fused eager" if fuse else "unfused eager",
-                                     measure_threads)
+                                     policy)
         if precision == "bf16":
             info = check_bf16(net, fuse_for_inference(model))
         if name == "eager":

@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from sbmvtrack.config.schema import Config
+from sbmvtrack.runtime import ThreadPolicy
 from sbmvtrack.timing import interleaved, latency_stats, matmul_peak_gflops, measure_latency, probe_inputs
 from sbmvtrack.tracking.online import OnlineTracker
 
@@ -110,21 +111,26 @@ def time_side_by_side(entries: dict[str, tuple[Config, nn.Module]], runs: int, f
 
 
 def compare_backends(cfg: Config, model: nn.Module, backends: list[str], runs: int, frames: int,
-                     precision: str = "fp32", device: str = "cpu", extra: dict[str, nn.Module] | None = None) -> dict:
+                     precision: str = "fp32", device: str = "cpu", extra: dict[str, nn.Module] | None = None,
+                     policy: ThreadPolicy | None = None) -> dict:
     """Model-only and end-to-end latency of each backend beside the unfused eager baseline, interleaved.
 
     Returns ``{"baseline", "matmul_peak_gflops_fp32", "backends": {label: {...}}}``; each entry has
     ``model_latency``, ``model_fps`` (1000 / median), ``tracking_latency``, ``tracking_fps`` (1000 / mean,
     as :func:`tracking_latency`), the setup (compile / export) seconds and the speed-ups over the baseline.
     ``extra``: more networks timed in the same loop (label -> a built backend, or any module called like
-    the network, such as the ANN anchor of benchmarks/bench_anchor.py).
+    the network, such as the ANN anchor of benchmarks/bench_anchor.py). ``policy``: the process's thread
+    policy (where it leaves the count open, the first backend measures it).
     """
     from sbmvtrack.tracking.backends import build_backend
 
     # The named backends first: where the thread count is left to measurement, the first one measures
     # it on the network it runs, and the rest (the baseline too) run at that count.
-    named = {backend_label(name, precision): build_backend(model, name, precision) for name in backends}
-    built = {BASELINE: build_backend(model, "eager", fuse=False), **named, **(extra or {})}
+    named: dict[str, nn.Module] = {}
+    for name in backends:
+        named[backend_label(name, precision)] = backend = build_backend(model, name, precision, policy=policy)
+        policy = _after_build(policy, backend.threads_choice)
+    built = {BASELINE: build_backend(model, "eager", fuse=False, policy=policy), **named, **(extra or {})}
     rows = time_side_by_side({label: (cfg, b) for label, b in built.items()}, runs, frames, device)
     for label, b in built.items():
         described = b.describe() if hasattr(b, "describe") else {"setup_s": 0.0}
@@ -138,6 +144,12 @@ def compare_backends(cfg: Config, model: nn.Module, backends: list[str], runs: i
     return {"baseline": BASELINE, "matmul_peak_gflops_fp32": matmul_peak_gflops(), "backends": rows,
             "frame_size": list(FRAME_SIZE), "threads": torch.get_num_threads(),
             "threads_choice": first.threads_choice}
+
+
+def _after_build(policy: ThreadPolicy | None, choice: dict) -> ThreadPolicy | None:
+    """The policy for the next backend: once one measured the count, the rest run at its choice."""
+    measured_now = policy is not None and policy.measured is None and "ms_per_frame" in choice
+    return policy.after(choice) if measured_now else policy
 
 
 def _clip_stepper(tracker: OnlineTracker, clip: list[np.ndarray]):

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from sbmvtrack.data.datasets.textfiles import format_boxes
+from sbmvtrack.data.boxtext import format_boxes
 from sbmvtrack.fileio import default_file_mode
 from sbmvtrack.tracking.sources import FileSource, Frame, LiveSource, TrackSourceError
 

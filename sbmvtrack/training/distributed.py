@@ -1,5 +1,6 @@
-"""Process-group setup for DDP under ``torchrun`` (NCCL on GPU, gloo on CPU) and the few collectives
-the trainer needs. A plain ``python -m sbmvtrack train`` is a world of one and uses no collective.
+"""Process-group setup for DDP under ``torchrun`` (NCCL on GPU, gloo on CPU), the DDP wrapper, the few
+collectives the trainer needs and the host-side flags the ranks agree on (:class:`HostFlags`). A plain
+``python -m sbmvtrack train`` is a world of one and uses no collective.
 
 ``torchrun`` sets ``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK``, ``MASTER_ADDR`` and ``MASTER_PORT``; a
 multi-node job is the same code with ``--nnodes``/``--rdzv-endpoint``. Checkpoints are written by rank
@@ -14,6 +15,7 @@ from typing import Any
 
 import torch
 import torch.distributed as dist
+from torch import nn
 
 from sbmvtrack.runtime import available_cores, cap_threads, local_world_size, resolve_auto_device
 
@@ -69,6 +71,39 @@ def setup(device_name: str) -> DistInfo:
 def cleanup() -> None:
     if dist.is_available() and dist.is_initialized():
         dist.destroy_process_group()
+
+
+def wrap_ddp(module: nn.Module, info: DistInfo, find_unused_parameters: bool) -> nn.Module:
+    """``module`` under DistributedDataParallel (on this rank's GPU, if any); unchanged in a world of one."""
+    if not info.distributed:
+        return module
+    device_ids = [info.device.index] if info.device.type == "cuda" else None
+    return nn.parallel.DistributedDataParallel(module, device_ids=device_ids,
+                                               find_unused_parameters=find_unused_parameters)
+
+
+@dataclass(frozen=True)
+class HostFlags:
+    """The host-side conditions every rank must act on at the same step: a checkpoint is due or the
+    time is up (rank 0's clocks decide, so the ranks never disagree) and a stop signal (any rank's).
+
+    Under DDP they travel as :meth:`vector`, max-reduced with the log step's statistics (the one
+    collective that reads on the host) and read back with :meth:`from_vector`.
+    """
+
+    ckpt_due: bool = False
+    stop: bool = False
+    time_up: bool = False
+
+    def vector(self, info: DistInfo) -> list[float]:
+        """[checkpoint due, stop signal, time up] as floats for a max over the ranks."""
+        return [float(self.ckpt_due and info.is_main), float(self.stop), float(self.time_up and info.is_main)]
+
+    @classmethod
+    def from_vector(cls, values: list[float]) -> HostFlags:
+        """The flags agreed on: the first three values of a max-reduced :meth:`vector`."""
+        due, stop, time_up = (bool(v) for v in values[:3])
+        return cls(due, stop, time_up)
 
 
 def all_reduce_(tensor: torch.Tensor, info: DistInfo, op: str = "sum") -> torch.Tensor:

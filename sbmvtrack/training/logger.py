@@ -171,6 +171,14 @@ class TrainLog:
             self._tb.close()
 
 
+def open_logs(run_dir: Path, resume_step: int | None, tensorboard: bool,
+              validation: bool) -> tuple[TrainLog, TrainLog | None]:
+    """Rank 0's ``train_log.jsonl`` and, with a validation loader, ``val_log.jsonl`` (resumed past ``resume_step``)."""
+    train = TrainLog(run_dir, resume_step, tensorboard)
+    val = TrainLog(run_dir, resume_step, tensorboard, VAL_LOG_NAME, "val") if validation else None
+    return train, val
+
+
 def truncate_log(path: Path, last_step: int) -> None:
     """Keep the lines with ``step <= last_step``; a half-written last line (a kill) is dropped too."""
     if not path.exists():

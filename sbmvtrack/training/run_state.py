@@ -10,8 +10,8 @@ import torch
 from torch import nn
 
 from sbmvtrack import checkpoint as ckpt
+from sbmvtrack.errors import TrainingError
 from sbmvtrack.identity import diff_keys
-from sbmvtrack.training.errors import TrainingError
 
 # Config keys that may differ between a checkpoint and the run resuming it without a warning.
 RESUME_FREE_KEYS = ("name", "train.max_steps", "train.max_minutes", "train.epochs", "train.device", "train.log_every",

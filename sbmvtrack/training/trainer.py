@@ -43,15 +43,19 @@ the first undone batch. So on CPU, with the same thread count, a resumed run is 
 that was never stopped. ``train.deterministic`` asks for deterministic kernels on GPUs too.
 
 This module is the loop (:class:`Trainer`, :func:`train`). Its parts live beside it in training/:
-components.py (model, objective and data from the config), seeding.py (seeds, RNG isolation),
-batches.py (an epoch's batches from a resume position), run_state.py (run-folder refusal, resume
-config differences, rank fingerprints), checkpoint.py (resume-only checkpoint parts), summary.py (the
-printed summary) and command.py (``sbmvtrack train``).
+prepare.py (device checks, SyncBN, channels-last, compile, the DDP-wrapped step module, autocast),
+distributed.py (process group, DDP, collectives, the host flags the ranks agree on), resume.py
+(checkpoints: their contents, save, restore, pruning, RNG states), progress.py (the bar, the log
+line, the summary), logger.py (the log files, the device-side step statistics), validation.py (a
+validation pass), components.py (model, objective and data from the config), seeding.py (seeds, RNG
+isolation), batches.py (an epoch's batches from a resume position), run_state.py (run-folder refusal,
+resume config differences, rank fingerprints); the command is commands/train.py.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import itertools
 import json
 import math
@@ -59,45 +63,57 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import torch
-from torch import nn
 from tqdm import tqdm
 
-from sbmvtrack import checkpoint as ckpt
-from sbmvtrack.config.coerce import to_dict
-from sbmvtrack.config.errors import ConfigError
-from sbmvtrack.config.loading import config_from_tree, save_config
 from sbmvtrack.config.schema import Config
-from sbmvtrack.fileio import remove_stale_temp_files, write_text_atomic
-from sbmvtrack.losses.objective import STAT_KEYS
-from sbmvtrack.training import checkpoint as resume_ckpt
+from sbmvtrack.errors import TrainingError
+from sbmvtrack.fileio import write_text_atomic
 from sbmvtrack.training import distributed as ddp
-from sbmvtrack.training import scale
-from sbmvtrack.training.batches import epoch_batches, release_workers, to_device
+from sbmvtrack.training import prepare, progress, scale
+from sbmvtrack.training.batches import epoch_batches, release_workers
 from sbmvtrack.training.components import ComponentsFactory, build_components
-from sbmvtrack.training.errors import TrainingError
-from sbmvtrack.training.logger import VAL_LOG_NAME, StepMeter, TrainLog
+from sbmvtrack.training.logger import StepMeter, open_logs
 from sbmvtrack.training.optim import build_optimizer, step_unless
-from sbmvtrack.training.run_state import parameter_fingerprint, refuse_existing_run, resume_config_changes
-from sbmvtrack.training.schedule import BACKBONE_GROUP, HEAD_GROUP, WarmupStepSchedule
-from sbmvtrack.training.seeding import isolated_rng, rank_seed, seed_everything, shared_seed
-from sbmvtrack.training.summary import format_summary
+from sbmvtrack.training.resume import Checkpointer, RunProgress, TrainingParts
+from sbmvtrack.training.run_state import parameter_fingerprint
+from sbmvtrack.training.schedule import WarmupStepSchedule
+from sbmvtrack.training.seeding import rank_seed, seed_everything, shared_seed
+from sbmvtrack.training.validation import validation_losses
 
 
-class _ObjectiveStep(nn.Module):
-    """Model + objective as one module, so DDP synchronises the objective's parameters too."""
+class StopSignals:
+    """SIGTERM / SIGINT during a run: the first asks for a checkpoint at the end of the current step
+    and a stop; a second stops at once (KeyboardInterrupt, no checkpoint)."""
 
-    def __init__(self, model: nn.Module, objective: nn.Module) -> None:
-        super().__init__()
-        self.model = model
-        self.objective = objective
+    def __init__(self, announce: bool) -> None:
+        self.received = False
+        self._announce = announce  # rank 0 says what happens; the other ranks stay quiet
 
-    def forward(self, batch: dict) -> tuple[torch.Tensor, dict]:
-        return self.objective(self.model, batch)
+    def _handle(self, signum: int, _frame: Any) -> None:
+        if self.received:
+            raise KeyboardInterrupt
+        self.received = True
+        if self._announce:
+            print(f"\n{signal.Signals(signum).name}: saving a checkpoint after this step, then stopping "
+                  "(send it again to stop at once)", file=sys.stderr)
+
+    @contextlib.contextmanager
+    def handled(self) -> Iterator[None]:
+        """The handlers installed for the block (only the main thread may set them)."""
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        previous = {s: signal.signal(s, self._handle) for s in (signal.SIGTERM, signal.SIGINT)}
+        try:
+            yield
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
 
 
 class Trainer:
@@ -105,59 +121,22 @@ class Trainer:
 
     def __init__(self, cfg: Config, run_dir: str | Path, *, resume: bool = False, paths_file: str | None = None,
                  factory: ComponentsFactory = build_components, info: ddp.DistInfo | None = None) -> None:
-        self.cfg = cfg
-        self.tc = cfg.train
-        self.run_dir = Path(run_dir)
+        self.cfg, self.tc, self.run_dir = cfg, cfg.train, Path(run_dir)
         self.info = info or ddp.setup(self.tc.device)
         self.device = self.info.device
-        self._check_settings()
+        prepare.check_settings(cfg, self.info)
         self.plan = scale.plan_batches(self.tc, cfg.data.pairs_per_epoch, self.info.world_size)
-        self.batch_per_rank = self.tc.batch_size
-        self.global_batch = self.plan.global_batch
-        self.iters_per_epoch = self.plan.iters_per_epoch
         total = self.iters_per_epoch * self.tc.epochs
         self.total_steps = min(total, self.tc.max_steps) if self.tc.max_steps is not None else total
-
-        # Same init on every rank (DDP also broadcasts rank 0's weights), then per-rank training randomness.
-        seed_everything(self.tc.seed)
-        comps = factory(cfg, paths_file, self.info, self.batch_per_rank)
-        self.model = self._prepare_model(comps.model)
-        self.objective = comps.objective.to(self.device)
-        self.dataset, self.loader, self.val_loader = comps.dataset, comps.loader, comps.val_loader
-        if self.loader.generator is None:  # worker base seeds from a private stream, not the global one
-            self.loader.generator = torch.Generator().manual_seed(self.tc.seed)
-        seed_everything(rank_seed(self.tc.seed, self.info.rank))
-        if hasattr(self.objective, "set_seed"):  # its own mask / layout generator, different on every rank
-            self.objective.set_seed(rank_seed(self.tc.seed, self.info.rank))
-        if self.synced_bn and hasattr(self.objective, "share_orientations"):
-            self.objective.share_orientations(shared_seed(self.tc.seed))  # same sub-batches on every rank
-
-        self.optimizer = build_optimizer(self.model, self.objective, self.tc, self.plan.lr_factor)
-        self.schedule = WarmupStepSchedule(self.optimizer, self.iters_per_epoch, self.tc.warmup_epochs,
-                                           self.tc.lr_drop_epoch, self.tc.lr_gamma)
-        self.amp_dtype = {"off": None, "bf16": torch.bfloat16, "fp16": torch.float16}[self.tc.amp]
-        self.scaler = torch.amp.GradScaler(self.device.type, enabled=self.tc.amp == "fp16")
-        if self.tc.compile:
-            scale.compile_regions(self.model, self.tc.compile_backend, self.tc.compile_mode)
-        self.step_module: nn.Module = _ObjectiveStep(self.model, self.objective)
-        if self.info.distributed:
-            self.step_module = nn.parallel.DistributedDataParallel(
-                self.step_module, device_ids=[self.device.index] if self.device.type == "cuda" else None,
-                find_unused_parameters=self.tc.ddp_find_unused_parameters)
-        self.params = [p for g in self.optimizer.param_groups for p in g["params"]]
-
-        self.step = 0
-        self.epoch = 0
-        self.batch_in_epoch = 0
-        self.nan_total = 0
-        self.overflow_total = 0
+        # the order of these two fixes which draws the seeded RNGs give: keep it (same seed, same run)
+        self._build_components(factory, paths_file)
+        self._build_optimization()
+        self.progress = RunProgress()
         self.meter = StepMeter(self.device)
-        self.first_log: dict | None = None
-        self.last_log: dict | None = None
-        self.last_val: dict | None = None
-        self._stop_signal = False
-        self.resumed_from: Path | None = None
-        self.last_checkpoint: Path | None = None  # the newest one this run wrote or resumed from
+        self.checkpoints = Checkpointer(self.run_dir, cfg, self.info, self.plan)
+        self.signals = StopSignals(announce=self.info.is_main)
+        self.flags = ddp.HostFlags()
+        self.interval = progress.Interval()
         self._prepare_run_dir(resume)
         if self.info.is_main:
             print(f"training {cfg.name}: {self.plan.describe(self.tc)}", file=sys.stderr)
@@ -165,106 +144,60 @@ class Trainer:
     # -- setup ---------------------------------------------------------------------------------
 
     @property
-    def synced_bn(self) -> bool:
-        return self.tc.sync_bn and self.info.distributed
+    def global_batch(self) -> int:
+        return self.plan.global_batch
 
-    def _prepare_model(self, model: nn.Module) -> nn.Module:
-        if self.synced_bn:
-            from sbmvtrack.training.syncbn import convert_sync_batchnorm
+    @property
+    def iters_per_epoch(self) -> int:
+        return self.plan.iters_per_epoch
 
-            model = convert_sync_batchnorm(model, self.device)
-        elif self.tc.sync_bn and self.info.is_main:
-            print("train.sync_bn: one process, so BatchNorm already sees the whole batch; nothing converted",
-                  file=sys.stderr)
-        model = model.to(self.device)
-        if self.tc.channels_last:
-            scale.to_channels_last(model)
-        return model
+    @property
+    def step(self) -> int:
+        return self.progress.step
 
-    def _check_settings(self) -> None:
-        """What the config cannot check when it loads: the settings that depend on the device or the
-        number of processes (every value's own range is checked by config/schema.py)."""
+    def _build_components(self, factory: ComponentsFactory, paths_file: str | None) -> None:
+        """Model, objective and data: the same init on every rank (DDP also broadcasts rank 0's
+        weights), then the per-rank training randomness."""
+        seed, rank = self.tc.seed, self.info.rank
+        seed_everything(seed)
+        comps = factory(self.cfg, paths_file, self.info, self.tc.batch_size)
+        self.model = prepare.prepare_model(comps.model, self.tc, self.info)
+        self.objective = comps.objective.to(self.device)
+        self.dataset, self.loader, self.val_loader = comps.dataset, comps.loader, comps.val_loader
+        if self.loader.generator is None:  # worker base seeds from a private stream, not the global one
+            self.loader.generator = torch.Generator().manual_seed(seed)
+        seed_everything(rank_seed(seed, rank))
+        if hasattr(self.objective, "set_seed"):  # its own mask / layout generator, different on every rank
+            self.objective.set_seed(rank_seed(seed, rank))
+        if prepare.synced_bn(self.tc, self.info) and hasattr(self.objective, "share_orientations"):
+            self.objective.share_orientations(shared_seed(seed))  # same sub-batches on every rank
+
+    def _build_optimization(self) -> None:
+        """Optimizer, schedule, precision and the (compiled, DDP-wrapped) module a step runs."""
         tc = self.tc
-        if tc.amp == "fp16" and self.device.type != "cuda":
-            raise ConfigError("train.amp='fp16' needs CUDA; use 'bf16' or 'off' on CPU")
-        data = self.cfg.data
-        if data.val_datasets and data.val_pairs < tc.batch_size * self.info.world_size:
-            raise ConfigError(f"data.val_pairs={data.val_pairs} is smaller than one batch over all processes "
-                              f"({tc.batch_size} x {self.info.world_size})")
+        self.optimizer = build_optimizer(self.model, self.objective, tc, self.plan.lr_factor)
+        self.schedule = WarmupStepSchedule(self.optimizer, self.iters_per_epoch, tc.warmup_epochs,
+                                           tc.lr_drop_epoch, tc.lr_gamma)
+        self.placement = prepare.BatchPlacement.of(tc, self.device)
+        self.scaler = torch.amp.GradScaler(self.device.type, enabled=tc.amp == "fp16")
+        self.step_module = prepare.build_step_module(self.model, self.objective, tc, self.info)
+        self.params = [p for g in self.optimizer.param_groups for p in g["params"]]
+
+    def _parts(self) -> TrainingParts:
+        """What a checkpoint holds, as the trainer has it now."""
+        return TrainingParts(self.model, self.objective, self.optimizer, self.schedule, self.scaler, self.meter)
 
     def _prepare_run_dir(self, resume: bool) -> None:
-        refuse_existing_run(self.run_dir, resume)
-        loaded = resume_ckpt.load_latest(self.run_dir) if resume else None
+        loaded = self.checkpoints.find(resume)
         if loaded is not None:
-            self._restore(*loaded)
-        elif resume and self.info.is_main:
-            print(f"--resume: no checkpoint in {self.run_dir}; starting from scratch", file=sys.stderr)
+            self.progress = self.checkpoints.restore(*loaded, self._parts())
         ddp.barrier(self.info)  # every rank has read the checkpoint before rank 0 may prune it
         if self.info.is_main:
-            self.run_dir.mkdir(parents=True, exist_ok=True)
-            remove_stale_temp_files(self.run_dir / ckpt.CHECKPOINT_DIR)  # of a save killed half-way
-            save_config(self.cfg, self.run_dir / "config.yaml")
-            resume_step = self.step if loaded else None
-            self.log = TrainLog(self.run_dir, resume_step, self.tc.tensorboard)
-            self.val_log = (TrainLog(self.run_dir, resume_step, self.tc.tensorboard, VAL_LOG_NAME, "val")
-                            if self.val_loader is not None else None)
-
-    def _restore(self, path: Path, state: dict) -> None:
-        saved = state.get("config", {})
-        # a checkpoint written before a config key moved compares in today's layout
-        if isinstance(saved, dict) and saved:
-            saved = to_dict(config_from_tree(saved, str(path), validate=False))
-        changed = resume_config_changes(to_dict(self.cfg), saved)
-        if changed and self.info.is_main:
-            print(f"warning: resuming {path.name} with a config that differs in: {', '.join(changed)}",
-                  file=sys.stderr)
-        for name, module in (("model", self.model), ("objective", self.objective)):
-            problem = ckpt.weights_mismatch(module.state_dict(), state.get(name) or {})
-            if problem:  # one line, not torch's line per tensor
-                raise ckpt.CheckpointError(f"{path}: its {name} does not fit this config ({problem})"
-                                           f"{ckpt.config_difference(state.get('config'), self.cfg)}")
-        try:
-            self.model.load_state_dict(state["model"])
-            self.objective.load_state_dict(state["objective"])
-            self.optimizer.load_state_dict(state["optimizer"])
-        except (RuntimeError, ValueError, KeyError) as err:
-            raise ckpt.CheckpointError(f"{path}: does not match the network / objective of this config: {err}") from err
-        self.schedule.load_state_dict(state["scheduler"])
-        if state.get("scaler"):
-            self.scaler.load_state_dict(state["scaler"])
-        self.step = int(state["step"])
-        self.epoch = int(state["data_position"]["epoch"])
-        self.batch_in_epoch = int(state["data_position"]["batch"])
-        self.nan_total = int(state.get("nan_steps_total", 0))
-        self.overflow_total = int(state.get("overflow_steps_total", 0))
-        self.first_log, self.last_log = state.get("first_log"), state.get("last_log")
-        self.last_val = state.get("last_val")
-        ranks = state["ranks"]
-        if len(ranks) == self.info.world_size:
-            mine = ranks[self.info.rank]
-            resume_ckpt.restore_rng_state(mine["rng"])
-            for name, module in (("model", self.model), ("objective", self.objective)):
-                if mine["local_state"][name]:
-                    module.load_state_dict(mine["local_state"][name], strict=False)
-            if mine.get("meter"):
-                self.meter.load_state_dict(mine["meter"])
-        else:  # a different world size cannot replay the same per-rank streams
-            if self.info.is_main:
-                print(f"warning: {path.name} was written by {len(ranks)} processes, this run has "
-                      f"{self.info.world_size}: training continues, but not bit-exactly", file=sys.stderr)
-            seed_everything(rank_seed(self.tc.seed + self.step, self.info.rank))
-            if hasattr(self.objective, "set_seed"):
-                self.objective.set_seed(rank_seed(self.tc.seed + self.step, self.info.rank))
-        self.resumed_from = self.last_checkpoint = path
+            self.checkpoints.prepare_folder()
+            self.log, self.val_log = open_logs(self.run_dir, self.step if loaded else None, self.tc.tensorboard,
+                                               self.val_loader is not None)
 
     # -- one step ------------------------------------------------------------------------------
-
-    def _autocast(self) -> contextlib.AbstractContextManager:
-        return torch.autocast(self.device.type, dtype=self.amp_dtype, enabled=self.amp_dtype is not None)
-
-    def _device_batch(self, batch: Any) -> Any:
-        batch = to_device(batch, self.device)
-        return scale.channels_last_batch(batch) if self.tc.channels_last and isinstance(batch, dict) else batch
 
     def compute_gradients(self, batches: list[dict]) -> tuple[torch.Tensor, torch.Tensor]:
         """Forward and backward of one optimizer step's micro-batches (no host sync).
@@ -278,8 +211,8 @@ class Trainer:
         for i, batch in enumerate(batches):
             skip_sync = self.info.distributed and i < n - 1
             with self.step_module.no_sync() if skip_sync else contextlib.nullcontext():
-                with self._autocast():
-                    loss, stats = self.step_module(self._device_batch(batch))
+                with self.placement.autocast():
+                    loss, stats = self.step_module(self.placement.batch(batch))
                 loss = loss.float()
                 self.scaler.scale(loss / n if n > 1 else loss).backward()
             vec = self.meter.stats_vector(stats)
@@ -303,248 +236,153 @@ class Trainer:
         self.scaler.update()  # fp16: lowers the scale after an overflow, from unscale_'s own device check
         self.optimizer.zero_grad(set_to_none=True)
 
-    # -- host-side conditions (clocks, signals) --------------------------------------------------
+    def _next_step_batches(self, batches: Iterator[Any]) -> list[Any]:
+        waited = time.perf_counter()
+        micro = list(itertools.islice(batches, self.tc.accum_steps))
+        self.interval.data_wait += time.perf_counter() - waited
+        if len(micro) < self.tc.accum_steps:
+            raise TrainingError(
+                f"the loader ran out in epoch {self.progress.epoch} after {self.progress.batch_in_epoch} of "
+                f"{self.iters_per_epoch} steps (data.pairs_per_epoch / global batch {self.global_batch})")
+        return micro
 
-    def _host_flags(self) -> list[float]:
-        """[checkpoint due, stop signal, time up]: rank 0's clocks, any rank's signal."""
+    # -- stop conditions -----------------------------------------------------------------------
+
+    def _local_flags(self) -> ddp.HostFlags:
+        """This rank's clocks and signals (under DDP only rank 0's clocks count, see HostFlags)."""
         now = time.monotonic()
         due = self.tc.ckpt_every_minutes > 0 and now - self._last_ckpt >= 60 * self.tc.ckpt_every_minutes
         time_up = self.tc.max_minutes is not None and now - self._started >= 60 * self.tc.max_minutes
-        return [float(due and self.info.is_main), float(self._stop_signal), float(time_up and self.info.is_main)]
+        return ddp.HostFlags(due, self.signals.received, time_up)
 
-    def _apply_host_flags(self, flags: list[float]) -> None:
-        self._ckpt_due, self._stop_requested, self._time_up = (bool(f) for f in flags[:3])
+    def _stopping(self) -> bool:
+        return self.step >= self.total_steps or self.flags.stop or self.flags.time_up
 
-    # -- checkpoints and logs ------------------------------------------------------------------
+    def _stop_reason(self) -> str:
+        if self.step >= self.total_steps:
+            return "max_steps" if self.tc.max_steps is not None and self.step >= self.tc.max_steps else "completed"
+        return "signal" if self.flags.stop else "max_minutes" if self.flags.time_up else "completed"
 
-    def _data_position(self) -> dict:
-        if self.batch_in_epoch >= self.iters_per_epoch:
-            return {"epoch": self.epoch + 1, "batch": 0}
-        return {"epoch": self.epoch, "batch": self.batch_in_epoch}
+    def _check_nan_streak(self, streak: int, epoch: int) -> None:
+        if streak >= self.tc.max_nan_steps:
+            latest = self.checkpoints.newest_on_disk()
+            raise TrainingError(
+                f"stopping: {streak} consecutive steps had a NaN/Inf loss or gradient norm (by epoch "
+                f"{epoch}, step {self.step}; train.max_nan_steps={self.tc.max_nan_steps}). The weights were not "
+                f"updated by those steps; last checkpoint: {latest or 'none'}. Lower the learning rate, check the "
+                "data, or set train.amp=off.")
 
-    def _local_state(self) -> dict:
-        """Per-rank module state that DDP does not synchronise: the ``_extra_state`` entries (e.g. the
-        objective's mask generator). Parameters and buffers are rank 0's on every rank."""
-        return {name: {k: v for k, v in module.state_dict().items() if k.endswith("_extra_state")}
-                for name, module in (("model", self.model), ("objective", self.objective))}
+    # -- checkpoints, logs and validation ------------------------------------------------------
 
     def save_checkpoint(self) -> Path | None:
         """Collective: every rank contributes its RNG and meter state; rank 0 writes."""
-        ranks = ddp.all_gather_objects({"rng": resume_ckpt.capture_rng_state(), "meter": self.meter.state_dict(),
-                                        "local_state": self._local_state()}, self.info)
-        path = None
-        if self.info.is_main:
-            position = self._data_position()
-            state = {
-                "format": ckpt.TRAIN_FORMAT, "version": ckpt.FORMAT_VERSION,
-                "model": self.model.state_dict(), "objective": self.objective.state_dict(),
-                "optimizer": self.optimizer.state_dict(), "scheduler": self.schedule.state_dict(),
-                "scaler": self.scaler.state_dict(), "ranks": ranks,
-                "epoch": position["epoch"], "step": self.step, "data_position": position,
-                "nan_steps_total": self.nan_total, "overflow_steps_total": self.overflow_total,
-                "first_log": self.first_log, "last_log": self.last_log, "last_val": self.last_val,
-                "world_size": self.info.world_size, "global_batch": self.global_batch, "config": to_dict(self.cfg),
-            }
-            path = ckpt.save_atomic(state, ckpt.checkpoint_path(self.run_dir, position["epoch"], self.step))
-            resume_ckpt.prune_checkpoints(self.run_dir, self.tc.keep_checkpoints)
-            self.last_checkpoint = path
-        self._last_ckpt = time.monotonic()
-        self._last_ckpt_step = self.step
+        path = self.checkpoints.save(self._parts(), self.progress)
+        self._last_ckpt, self._last_ckpt_step = time.monotonic(), self.step
         return path
 
     def _log(self, epoch: int) -> dict:
         """One JSONL line: the interval's stats averaged over its finite steps and the ranks. The one
         host sync of the interval; under DDP it also agrees on the host-side conditions."""
         scale_t = self.scaler._get_scale_async() if self.scaler.is_enabled() else None  # noqa: SLF001
-        host = self._host_flags() if self.info.distributed else []
-        read = self.meter.read(self.info, [*host, self._data_wait], [] if scale_t is None else [scale_t])
+        host = self._local_flags().vector(self.info) if self.info.distributed else []
+        read = self.meter.read(self.info, [*host, self.interval.data_wait], [] if scale_t is None else [scale_t])
         if self.info.distributed:
-            self._apply_host_flags(read["host_max"])
-        steps = max(self._interval_steps, 1)
-        elapsed = max(time.monotonic() - self._interval_start, 1e-9)
-        self._interval_start, self._interval_steps, self._data_wait = time.monotonic(), 0, 0.0
-        self.nan_total += read["nan"]
-        self.overflow_total += read["overflow"]
-        stats, lrs = read["stats"], self.schedule.group_lrs()
-        record = {"epoch": epoch, "step": self.step}
-        record.update({k: stats.get(k, 0.0) for k in STAT_KEYS})
-        record.update({k: v for k, v in stats.items() if k not in record})
-        record.update({"lr_head": lrs[HEAD_GROUP], "lr_backbone": lrs[BACKBONE_GROUP],
-                       "pairs_per_s": steps * self.global_batch / elapsed, "global_batch": self.global_batch,
-                       "data_s": read["host_max"][-1] / steps, "step_s": elapsed / steps,
-                       "grad_norm": read["grad_norm"], "nan_steps": self.nan_total,
-                       "overflow_steps": self.overflow_total})
-        if scale_t is not None:
-            record["loss_scale"] = read["extra"][0]
+            self.flags = ddp.HostFlags.from_vector(read["host_max"])
+        steps, elapsed = self.interval.close()
+        run = self.progress
+        run.nan_total += read["nan"]
+        run.overflow_total += read["overflow"]
+        record = progress.log_record(epoch, run, read, self.schedule.group_lrs(), steps, elapsed, self.global_batch)
         if self.info.is_main:
             self.log.write(record)
-        self.last_log = {k: record[k] for k in ("step", "loss", "r_ew")}
-        self.first_log = self.first_log or self.last_log
-        if read["max_streak"] >= self.tc.max_nan_steps:
-            latest = ckpt.latest_checkpoint(self.run_dir)
-            raise TrainingError(
-                f"stopping: {read['max_streak']} consecutive steps had a NaN/Inf loss or gradient norm (by epoch "
-                f"{epoch}, step {self.step}; train.max_nan_steps={self.tc.max_nan_steps}). The weights were not "
-                f"updated by those steps; last checkpoint: {latest or 'none'}. Lower the learning rate, check the "
-                "data, or set train.amp=off.")
+        run.last_log = {k: record[k] for k in ("step", "loss", "r_ew")}
+        run.first_log = run.first_log or run.last_log
+        self._check_nan_streak(read["max_streak"], epoch)
         return record
 
-    @torch.no_grad()
     def validate(self) -> dict:
-        """Losses of the objective over the validation pairs (model in eval mode), to ``val_log.jsonl``.
-
-        The pairs are the same every pass (epoch 0 of the validation set) and so are the MVTM masks
-        (the objective's generator is reseeded for the pass and restored after it), so passes compare.
-        """
-        was_training = (self.model.training, self.objective.training)
-        generator = getattr(self.objective, "generator", None)
-        saved = generator.get_state() if generator is not None else None
-        meter, sums, batches = StepMeter(self.device), None, 0
-        self.model.eval()
-        self.objective.eval()
-        try:
-            with isolated_rng():
-                if generator is not None:
-                    generator.manual_seed(rank_seed(self.tc.seed + 1, self.info.rank))
-                for batch in epoch_batches(self.val_loader, getattr(self.val_loader, "dataset", None), 0, 0):
-                    with self._autocast():
-                        _, stats = self.objective(self.model, self._device_batch(batch))
-                    vec = meter.stats_vector(stats)
-                    sums = vec if sums is None else sums + vec
-                    batches += 1
-        finally:
-            if generator is not None:
-                generator.set_state(saved)
-            self.model.train(was_training[0])
-            self.objective.train(was_training[1])
-        if sums is None:
-            raise TrainingError("the validation loader gave no batch (data.val_pairs < one batch per process?)")
-        total = ddp.all_reduce_(torch.cat([sums, torch.full((1,), float(batches), dtype=sums.dtype,
-                                                            device=sums.device)]), self.info).tolist()
-        record = {"epoch": self.epoch, "step": self.step, "pairs": int(total[-1]) * self.batch_per_rank}
-        record.update({k: total[i] / total[-1] for i, k in enumerate(meter.keys)})
+        """Losses of the objective over the validation pairs (model in eval mode), to ``val_log.jsonl``."""
+        means, batches = validation_losses(self.model, self.objective, self.val_loader, self.placement,
+                                           self.tc.seed, self.info)
+        record = {"epoch": self.progress.epoch, "step": self.step, "pairs": batches * self.tc.batch_size, **means}
         if self.info.is_main and self.val_log is not None:
             self.val_log.write(record)
-        self.last_val = {k: record[k] for k in ("step", "loss", "r_ew") if k in record}
+        self.progress.last_val = {k: record[k] for k in ("step", "loss", "r_ew") if k in record}
         return record
 
     # -- the loop ------------------------------------------------------------------------------
 
-    def _install_signal_handlers(self) -> Callable[[], None]:
-        def request_stop(signum: int, _frame: Any) -> None:
-            if self._stop_signal:  # a second signal: stop now, without the checkpoint
-                raise KeyboardInterrupt
-            self._stop_signal = True
-            if self.info.is_main:
-                print(f"\n{signal.Signals(signum).name}: saving a checkpoint after this step, then stopping "
-                      "(send it again to stop at once)", file=sys.stderr)
-
-        if threading.current_thread() is not threading.main_thread():
-            return lambda: None  # signal handlers can only be set from the main thread
-        previous = {s: signal.signal(s, request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
-        return lambda: [signal.signal(s, h) for s, h in previous.items()]
-
     def run(self) -> dict:
         """Train to the end; returns the summary (also written to ``summary.json`` by rank 0)."""
-        restore_signals = self._install_signal_handlers()
         self.model.train()
         self.objective.train()
-        start_step = self.step
-        self._started = started = time.monotonic()
-        self._last_ckpt, self._last_ckpt_step = time.monotonic(), self.step
-        self._ckpt_due = self._stop_requested = self._time_up = False
-        self._interval_start, self._interval_steps, self._data_wait = time.monotonic(), 0, 0.0
-        bar = tqdm(total=self.total_steps, initial=self.step, desc=f"train {self.cfg.name}", unit="step",
-                   disable=not self.info.is_main, dynamic_ncols=True, mininterval=1.0)
+        start_step, started = self.step, time.monotonic()
+        self._started, self._last_ckpt, self._last_ckpt_step = started, time.monotonic(), self.step
+        self.flags, self.interval = ddp.HostFlags(), progress.Interval()
+        bar = progress.progress_bar(self.total_steps, self.step, self.cfg.name, self.info.is_main)
         try:
-            with scale.kernel_policy(self.tc.deterministic, self.device):
-                while (self.step < self.total_steps and self.epoch < self.tc.epochs and not self._stop_requested
-                       and not self._time_up):
+            with self.signals.handled(), scale.kernel_policy(self.tc.deterministic, self.device):
+                while self.progress.epoch < self.tc.epochs and not self._stopping():
                     self._run_epoch(bar)
                 if self._last_ckpt_step != self.step:
                     self.save_checkpoint()  # the end of the run (or a stop signal)
         finally:
             bar.close()
-            restore_signals()
             release_workers(self.loader)
         return self._finish(start_step, time.monotonic() - started)
 
-    def _next_step_batches(self, batches: Iterator[Any]) -> list[Any]:
-        waited = time.perf_counter()
-        micro = list(itertools.islice(batches, self.tc.accum_steps))
-        self._data_wait += time.perf_counter() - waited
-        if len(micro) < self.tc.accum_steps:
-            raise TrainingError(
-                f"the loader ran out in epoch {self.epoch} after {self.batch_in_epoch} of {self.iters_per_epoch} "
-                f"steps (data.pairs_per_epoch / global batch {self.global_batch})")
-        return micro
-
     def _run_epoch(self, bar: tqdm) -> None:
         """From the current data position to the end of the epoch, ``max_steps`` or a stop signal."""
-        every = self.tc.ckpt_every_epochs
-        batches = epoch_batches(self.loader, self.dataset, self.epoch, self.batch_in_epoch * self.tc.accum_steps)
+        run, every = self.progress, self.tc.ckpt_every_epochs
+        batches = epoch_batches(self.loader, self.dataset, run.epoch, run.batch_in_epoch * self.tc.accum_steps)
         while True:
             self._train_step(self._next_step_batches(batches))
-            self.step += 1
-            self.batch_in_epoch += 1
-            self._interval_steps += 1
+            run.step += 1
+            run.batch_in_epoch += 1
+            self.interval.steps += 1
             if not self.info.distributed:  # one process: its own clocks and signals, no collective needed
-                self._apply_host_flags(self._host_flags())
-            final = self.step >= self.total_steps or self._stop_requested or self._time_up
+                self.flags = self._local_flags()
+            final = self._stopping()
             if self.step % self.tc.log_every == 0 or final:
-                record = self._log(self.epoch)
-                final = self.step >= self.total_steps or self._stop_requested or self._time_up
-                bar.set_postfix(loss=f"{record['loss'] or math.nan:.4f}", r_ew=f"{record['r_ew'] or math.nan:.3f}",
-                                lr=f"{record['lr_head']:.2e}", refresh=False)
+                record = self._log(run.epoch)
+                final = self._stopping()  # under DDP the flags were agreed on just now
+                progress.show_record(bar, record)
             bar.update(1)
-            epoch_end = self.batch_in_epoch >= self.iters_per_epoch
-            if epoch_end and self.val_loader is not None and not self._stop_requested:
+            epoch_end = run.batch_in_epoch >= self.iters_per_epoch
+            if epoch_end and self.val_loader is not None and not self.flags.stop:
                 self.validate()
             if final:
                 return
-            if self._ckpt_due or (epoch_end and every > 0 and (self.epoch + 1) % every == 0):
+            if self.flags.ckpt_due or (epoch_end and every > 0 and (run.epoch + 1) % every == 0):
                 self.save_checkpoint()
-                self._ckpt_due = False
+                self.flags = dataclasses.replace(self.flags, ckpt_due=False)
             if epoch_end:
-                self.epoch += 1
-                self.batch_in_epoch = 0
+                run.epoch += 1
+                run.batch_in_epoch = 0
                 return
 
-    def _stop_reason(self) -> str:
-        if self.step >= self.total_steps:
-            return "max_steps" if self.tc.max_steps is not None and self.step >= self.tc.max_steps else "completed"
-        return "signal" if self._stop_requested else "max_minutes" if self._time_up else "completed"
-
     def _finish(self, start_step: int, seconds: float) -> dict:
-        steps = self.step - start_step
-        summary = {
-            "name": self.cfg.name, "run_dir": str(self.run_dir), "steps": self.step, "steps_this_session": steps,
-            "epochs_done": self.step / self.iters_per_epoch, "iters_per_epoch": self.iters_per_epoch,
-            "world_size": self.info.world_size, "batch_size": self.tc.batch_size,
-            "accum_steps": self.tc.accum_steps, "global_batch": self.global_batch, "lr_factor": self.plan.lr_factor,
-            "seconds": seconds, "pairs_per_s": steps * self.global_batch / seconds if seconds > 0 else 0.0,
-            "nan_steps": self.nan_total, "overflow_steps": self.overflow_total,
-            "interrupted": self._stop_requested and self.step < self.total_steps,
-            "stop_reason": self._stop_reason(),
-            "first_log": self.first_log, "last_log": self.last_log, "last_val": self.last_val,
-            # not latest_checkpoint(): a newer file may be one that --resume skipped as unreadable
-            "checkpoint": str(self.last_checkpoint) if self.last_checkpoint else None,
-            "resumed_from": str(self.resumed_from) if self.resumed_from else None,
-        }
+        interrupted = self.flags.stop and self.step < self.total_steps
+        summary = progress.run_summary(
+            self.cfg.name, self.run_dir, self.plan, self.progress, steps=self.step - start_step, seconds=seconds,
+            interrupted=interrupted, stop_reason=self._stop_reason(), checkpoint=self.checkpoints.last,
+            resumed_from=self.checkpoints.resumed_from)
         if self.device.type == "cuda":
             summary["peak_memory_gib"] = torch.cuda.max_memory_allocated(self.device) / 2**30
         summary["rank_fingerprints"] = ddp.all_gather_objects(parameter_fingerprint(self.step_module), self.info)
         if self.info.is_main:
-            if not summary["interrupted"]:
-                path = ckpt.save_inference_model(self.run_dir / ckpt.FINAL_MODEL, self.model, self.cfg,
-                                                 self._data_position()["epoch"], self.step)
-                summary["model"] = str(path)
-            write_text_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
-            self.log.close()
-            if self.val_log is not None:
-                self.val_log.close()
-            print(format_summary(summary), file=sys.stderr)
+            self._write_outputs(summary)
         return summary
+
+    def _write_outputs(self, summary: dict) -> None:
+        """Rank 0 at the end: ``model_final.pt`` (unless stopped by a signal), ``summary.json``, the logs closed."""
+        if not summary["interrupted"]:
+            summary["model"] = str(self.checkpoints.save_final_model(self.model, self.progress))
+        write_text_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+        self.log.close()
+        if self.val_log is not None:
+            self.val_log.close()
+        print(progress.format_summary(summary), file=sys.stderr)
 
 
 def train(cfg: Config, run_dir: str | Path, *, resume: bool = False, paths_file: str | None = None,

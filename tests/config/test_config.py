@@ -4,7 +4,8 @@ import pytest
 
 from sbmvtrack.config.coerce import to_dict
 from sbmvtrack.config.errors import ConfigError
-from sbmvtrack.config.loading import config_from_tree, load_config, save_config
+from sbmvtrack.config.loading import config_from_tree, load_config, model_preset, save_config
+from sbmvtrack.config.schema import MODEL_PRESETS
 
 
 def test_unknown_key_names_key_and_file(tmp_path):
@@ -220,3 +221,33 @@ def test_old_factor_keys_in_a_file_and_on_the_command_line(tmp_path):
     assert cfg.model.search_factor == 3.0
     with pytest.raises(ConfigError, match=r"--set data\.search_factor=-1: key 'model\.search_factor' must be > 0"):
         load_config(child, ["data.search_factor=-1"])
+
+
+# `model: {preset: <name>}`: a registered tracker's network, stated once (config/schema.py: MODEL_PRESETS)
+
+
+def test_a_preset_is_the_complete_model_section_and_the_file_keys_override_it(tmp_path):
+    tiny = to_dict(model_preset("sbmvtrack_tiny"))
+    assert to_dict(load_config("configs/sbmvtrack_tiny.yaml"))["model"] == tiny
+    base = tmp_path / "base.yaml"
+    base.write_text("model: {timesteps: 3, neuron_leak: 0.25}\n")
+    child = tmp_path / "child.yaml"
+    child.write_text("base: base.yaml\nmodel: {preset: sbmvtrack_tiny, timesteps: 2}\n")
+    # the preset replaces the base's model keys; the file's own keys beside it win
+    assert to_dict(load_config(child))["model"] == {**tiny, "timesteps": 2}
+    assert "preset" not in to_dict(load_config(child))["model"]  # a loading directive, like base
+
+
+def test_an_override_of_a_preset_list_leaves_the_preset_as_it_was():
+    load_config("configs/sbmvtrack_tiny.yaml", ["model.embed_dims.2=32"])
+    assert MODEL_PRESETS["sbmvtrack_tiny"]["embed_dims"] == [8, 16, 64, 96]
+    assert load_config("configs/sbmvtrack_tiny.yaml").model.embed_dims == [8, 16, 64, 96]
+
+
+def test_an_unknown_preset_fails_naming_the_file_and_the_trackers(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("model: {preset: sbmvtrack_xl}\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml: key 'model\.preset' must name a registered tracker "
+                                          r"\(sbmvtrack, sbmvtrack_s, sbmvtrack_tiny, sbmvtrack_release\), got "
+                                          r"'sbmvtrack_xl'"):
+        load_config(path)

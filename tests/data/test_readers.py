@@ -8,9 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sbmvtrack.data.boxtext import read_boxes
 from sbmvtrack.data.datasets import DATASET_NAMES, AnnotationError, DatasetLayoutError, build_dataset
 from sbmvtrack.data.datasets.lasot import LASOT_TEST
-from sbmvtrack.data.datasets.textfiles import FrameCountError, list_images, read_boxes
+from sbmvtrack.data.datasets.textfiles import FrameCountError, list_images
 from sbmvtrack.data.datasets.uav123_tables import UAV20L_TABLE, UAV123_10FPS_TABLE, UAV123_TABLE
 
 

@@ -15,10 +15,9 @@ import torch
 
 from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
-from sbmvtrack.config.coerce import to_dict
 from sbmvtrack.config.loading import load_config
 from sbmvtrack.evaluation.results import read_boxes, read_json, read_times
-from sbmvtrack.evaluation.runner import RunSpec, is_finished, run_benchmark, sequence_files, tracking_pool
+from sbmvtrack.evaluation.runner import is_finished, make_run_spec, run_benchmark, sequence_files, tracking_pool
 from sbmvtrack.models import build_model
 
 SEQS = {"seq_a": 6, "seq_b": 7, "seq_c": 5}
@@ -56,8 +55,7 @@ def bench(tmp_path_factory):
 
 
 def _spec(bench, out_dir):
-    return RunSpec(str(bench["ckpt"]), to_dict(bench["cfg"]), "synthetic", str(bench["root"]), str(out_dir),
-                   threads=1)
+    return make_run_spec(bench["cfg"], bench["ckpt"], "synthetic", bench["root"], out_dir, threads=1)
 
 
 def _test_args(bench, out_dir, *extra):

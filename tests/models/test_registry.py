@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from sbmvtrack.checkpoint import CheckpointError, load_inference_model, save_inference_model
+from sbmvtrack.checkpoint import CheckpointError, load_checkpoint, load_inference_model, save_inference_model
 from sbmvtrack.config.loading import derive, load_config
 from sbmvtrack.models import WeightsError, build_model, create_model, list_models
 from sbmvtrack.models.registry import BACKBONE_OF, model_config
@@ -148,3 +148,26 @@ def test_a_file_holding_code_is_refused(tmp_path):
     with pytest.raises(WeightsError, match=r"evil\.pt: refused: the file holds pickled code") as err:
         create_model("sbmvtrack_tiny", pretrained=tmp_path / "evil.pt")
     assert "weights_only=False" not in str(err.value)
+
+
+def _bad_files(tmp_path: Path) -> dict[str, tuple[Path, str]]:
+    """Bad weights files -> (file, what the message says)."""
+    torch.save({"model": {}, "hook": print}, tmp_path / "evil.pt")
+    (tmp_path / "damaged.pt").write_bytes(b"PK\x03\x04 a truncated zip")
+    torch.save({"weights": {}}, tmp_path / "foreign.pt")
+    return {"missing": (tmp_path / "gone.pt", "checkpoint not found: .*gone\\.pt"),
+            "code": (tmp_path / "evil.pt", "evil\\.pt: refused: the file holds pickled code .*it asks for print"),
+            "damaged": (tmp_path / "damaged.pt", "damaged\\.pt: cannot read checkpoint"),
+            "foreign": (tmp_path / "foreign.pt", "foreign\\.pt: not an sbmvtrack checkpoint \\(no 'model' entry\\)")}
+
+
+@pytest.mark.parametrize("kind", ["missing", "code", "damaged", "foreign"])
+def test_the_tracker_and_the_inference_loaders_read_files_alike(tmp_path, kind):
+    # One reader (models/checkpoint_file.py): the same refusal, each in its caller's error type.
+    path, says = _bad_files(tmp_path)[kind]
+    with pytest.raises(WeightsError, match=says) as by_registry:
+        create_model("sbmvtrack_tiny", pretrained=path)
+    with pytest.raises(CheckpointError, match=says) as by_checkpoint:
+        load_checkpoint(path)
+    assert str(by_registry.value) == str(by_checkpoint.value)
+    assert "weights_only=False" not in str(by_registry.value)

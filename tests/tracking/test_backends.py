@@ -243,11 +243,12 @@ def test_bad_backend_combinations_are_refused(calibrated):
 
 def test_profile_compares_backends_and_reports_the_measured_threads(capsys):
     pytest.importorskip("onnxruntime", reason="the onnx extra is part of `make` installs")
+    before = torch.get_num_threads()
     try:
         assert main(["profile", "configs/sbmvtrack_tiny.yaml", "--json", "--runs", "2", "--tracking-frames", "2",
                      "--backend", "eager", "onnxruntime"]) == 0
     finally:
-        _reset_thread_state()
+        runtime.set_threads(before)
     report = json.loads(capsys.readouterr().out)
     speed = report["speed"]
     assert set(speed["backends"]) == {"eager-unfused", "eager", "onnxruntime"}
@@ -268,21 +269,15 @@ def test_profile_compares_backends_and_reports_the_measured_threads(capsys):
 # -- threads: measured at build where the policy leaves them open --------------------------------------
 
 
-def _reset_thread_state():
-    runtime._applied = None
-    runtime._threads_choice = None
-
-
 @pytest.fixture
 def policy_of_4_cores(monkeypatch):
     """The CLI entry's policy on a 4-core mask, no --threads: the count is left to a backend's measurement."""
     before = torch.get_num_threads()
     monkeypatch.setattr(runtime, "available_cores", lambda: 4)
     policy = runtime.apply_policy(None, environ={})
-    assert policy.threads_measured and runtime.threads_left_to_measure()
+    assert policy.threads_measured and policy.open_to_measure(torch.get_num_threads())
     yield policy
-    _reset_thread_state()
-    torch.set_num_threads(before)
+    runtime.set_threads(before)
 
 
 def test_choose_threads_takes_the_measured_faster():
@@ -304,13 +299,14 @@ def test_backend_build_sets_the_measured_faster_thread_count(calibrated, policy_
         return timings
 
     monkeypatch.setattr(backends_mod, "measure_thread_counts", fake)
-    backend = build_backend(model, "eager")
+    backend = build_backend(model, "eager", policy=policy_of_4_cores)
     assert asked == [[1, 4]]  # 1 thread against all the policy's cores
     assert torch.get_num_threads() == expected == backend.threads_choice["threads"]
     assert backend.threads_choice["ms_per_frame"] == {str(n): v for n, v in timings.items()}
-    assert runtime.threads_choice()["threads"] == expected
-    # The process's count is settled: a second backend runs at it without measuring again.
-    second = build_backend(model, "eager", fuse=False)
+    # The choice is returned, not kept: the caller hands it on, and a second backend runs at it.
+    settled = policy_of_4_cores.after(backend.threads_choice)
+    assert settled.threads == expected and policy_of_4_cores.measured is None
+    second = build_backend(model, "eager", fuse=False, policy=settled)
     assert asked == [[1, 4]] and second.threads_choice["threads"] == expected
     assert "measured once per process" in second.threads_choice["from"]
 
@@ -322,17 +318,15 @@ def test_threads_given_by_the_user_are_not_measured(calibrated, monkeypatch):
     try:
         policy = runtime.apply_policy(1, environ={})
         assert not policy.threads_measured
-        backend = build_backend(model, "eager")
+        backend = build_backend(model, "eager", policy=policy)
         assert backend.threads_choice == {"threads": 1, "from": "--threads 1"}
-        runtime.apply_policy(None, environ={})
-        torch.set_num_threads(1)  # set by the caller after the CLI entry (as a runner's --threads): kept
-        assert build_backend(model, "eager").threads_choice["threads"] == 1
-        _reset_thread_state()  # a library caller (no CLI entry): its own count, never measured
-        backend = build_backend(model, "eager")
+        policy = runtime.apply_policy(None, environ={})
+        runtime.set_threads(1)  # set by the caller after the CLI entry (as a runner's --threads): kept
+        assert build_backend(model, "eager", policy=policy).threads_choice["threads"] == 1
+        backend = build_backend(model, "eager")  # a library caller (no policy): its own count, never measured
         assert backend.threads_choice["from"] == "as set in this process"
     finally:
-        _reset_thread_state()
-        torch.set_num_threads(before)
+        runtime.set_threads(before)
 
 
 def test_onnxruntime_threads_measured_on_its_own_sessions(calibrated, policy_of_4_cores, monkeypatch, onnx_spikes):
@@ -345,7 +339,7 @@ def test_onnxruntime_threads_measured_on_its_own_sessions(calibrated, policy_of_
         return {1: 2.0, 4: 5.0}
 
     monkeypatch.setattr(backends_mod, "measure_thread_counts", fake)
-    backend = build_backend(model, "onnxruntime")
+    backend = build_backend(model, "onnxruntime", policy=policy_of_4_cores)
     assert backend.threads_choice["threads"] == 1
     assert backend.session.get_session_options().intra_op_num_threads == 1
     _assert_backend_verified(backend, model, cfg, onnx_spikes)
@@ -376,7 +370,7 @@ def test_auto_picks_the_measured_fastest_and_reuses_the_cached_choice(calibrated
     cfg, model = calibrated
     cache, timings, calls, monkeypatch = auto_host
     timings.update({"eager": 4.0, "onnxruntime": 1.5})
-    first = build_backend(model, "auto", cache=cache, measure_threads=False)
+    first = build_backend(model, "auto", cache=cache)
     assert first.name == "onnxruntime" and calls == [["eager", "onnxruntime"]]
     assert first.auto["reused"] is False and first.auto["ms_per_frame"] == {"eager": 4.0, "onnxruntime": 1.5}
     stored = json.loads(cache.read_text())
@@ -385,11 +379,11 @@ def test_auto_picks_the_measured_fastest_and_reuses_the_cached_choice(calibrated
     _assert_backend_verified(first, model, cfg, onnx_spikes)
 
     timings.update({"eager": 1.0, "onnxruntime": 9.0})  # would change the choice, if it were measured
-    again = build_backend(model, "auto", cache=cache, measure_threads=False)
+    again = build_backend(model, "auto", cache=cache)
     assert again.name == "onnxruntime" and again.auto["reused"] is True and len(calls) == 1
 
     monkeypatch.setattr(backends_mod, "cpu_model", lambda: "Test CPU B")  # another host: its own entry
-    other = build_backend(model, "auto", cache=cache, measure_threads=False)
+    other = build_backend(model, "auto", cache=cache)
     assert other.name == "eager" and other.auto["reused"] is False and len(calls) == 2
     assert len(json.loads(cache.read_text())) == 2
 
@@ -414,7 +408,7 @@ def test_auto_rewrites_a_malformed_cache(calibrated, auto_host):
     cache.parent.mkdir(parents=True)
     cache.write_text("{not json")
     timings.update({"eager": 1.0, "onnxruntime": 2.0})
-    backend = build_backend(model, "auto", cache=cache, measure_threads=False)
+    backend = build_backend(model, "auto", cache=cache)
     assert backend.name == "eager" and not backend.auto["reused"]
     assert json.loads(cache.read_text())[backend.auto["key"]]["backend"] == "eager"
 
@@ -425,7 +419,7 @@ def test_auto_tracks_when_the_cache_cannot_be_written(calibrated, auto_host, tmp
     blocker = tmp_path / "a_file"
     blocker.write_text("")
     timings.update({"eager": 2.0, "onnxruntime": 1.0})
-    backend = build_backend(model, "auto", cache=blocker / "choice.json", measure_threads=False)
+    backend = build_backend(model, "auto", cache=blocker / "choice.json")
     assert backend.name == "onnxruntime" and "cache_error" in backend.auto
 
 

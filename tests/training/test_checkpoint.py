@@ -19,7 +19,7 @@ from sbmvtrack.config.coerce import to_dict
 from sbmvtrack.config.loading import load_config
 from sbmvtrack.fileio import remove_stale_temp_files
 from sbmvtrack.models import build_model
-from sbmvtrack.training import checkpoint as resume_ckpt
+from sbmvtrack.training import resume as resume_ckpt
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

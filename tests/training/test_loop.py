@@ -15,9 +15,9 @@ from torch.utils.data.distributed import DistributedSampler
 
 from sbmvtrack import checkpoint as ckpt
 from sbmvtrack.config.loading import load_config
+from sbmvtrack.errors import TrainingError
 from sbmvtrack.training.components import Components
 from sbmvtrack.training.distributed import DistInfo
-from sbmvtrack.training.errors import TrainingError
 from sbmvtrack.training.logger import LOG_KEYS, LOG_NAME, read_log
 from sbmvtrack.training.trainer import Trainer
 

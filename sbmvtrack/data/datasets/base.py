@@ -12,13 +12,11 @@ import numpy as np
 
 from sbmvtrack.errors import SbmvtrackError
 
+from ..boxtext import AnnotationError
+
 
 class DatasetLayoutError(SbmvtrackError, FileNotFoundError):
     """The folder given as a dataset root does not have that dataset's on-disk layout."""
-
-
-class AnnotationError(SbmvtrackError, ValueError):
-    """An annotation file is malformed; the message names the file and the line."""
 
 
 class DatasetChoiceError(SbmvtrackError, ValueError):
@@ -55,12 +53,19 @@ class Sequence:
 
 
 class SequenceDataset(ABC):
-    """A dataset is a named, ordered collection of sequences read lazily from ``root``."""
+    """A dataset is a named, ordered collection of sequences read lazily from ``root``.
+
+    A reader sets ``_names`` when it opens, and ``frame_dir`` where its layout keeps one frame folder
+    per sequence in one folder; a reader whose names or missing files follow other rules overrides
+    :meth:`sequence_names` / :meth:`missing_entries`.
+    """
 
     name: str = ""
     is_video: bool = True
     # Which on-disk layout was found under ``root`` (readers that accept several set it when they open).
     layout: str = "standard"
+    _names: list[str]  # the sequence names, in their stable order
+    frame_dir: Path | None = None  # <frame_dir>/<name>/ holds each sequence's frames
 
     def __init__(self, root: str | Path) -> None:
         self.root = Path(root)
@@ -68,9 +73,9 @@ class SequenceDataset(ABC):
             what = "is not a folder" if self.root.exists() else "does not exist"
             raise DatasetLayoutError(f"{self.name}: dataset root {what}: {self.root}")
 
-    @abstractmethod
     def sequence_names(self) -> list[str]:
-        """Names of the sequences, in a stable order."""
+        """Names of the sequences, in a stable order (a copy: the caller may change it)."""
+        return list(self._names)
 
     @abstractmethod
     def get_sequence(self, name: str) -> Sequence:
@@ -78,7 +83,9 @@ class SequenceDataset(ABC):
 
     def missing_entries(self) -> list[str]:
         """Files the layout promises but that are absent (e.g. table entries without annotation)."""
-        return []
+        if self.frame_dir is None:
+            return []
+        return missing_frame_folders(self.frame_dir, self._names)
 
     def __len__(self) -> int:
         return len(self.sequence_names())

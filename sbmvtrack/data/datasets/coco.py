@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .base import AnnotationError, DatasetLayoutError, Sequence, SequenceDataset
+from ..boxtext import AnnotationError
+from .base import DatasetLayoutError, Sequence, SequenceDataset
 
 
 class COCO(SequenceDataset):

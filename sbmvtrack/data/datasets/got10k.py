@@ -20,8 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .base import AnnotationError, DatasetLayoutError, Sequence, SequenceDataset
-from .textfiles import FrameCountError, list_images, numbered_frames, read_boxes, read_flags, valid_boxes
+from ..boxtext import AnnotationError, read_boxes, read_flags
+from .base import DatasetLayoutError, Sequence, SequenceDataset
+from .textfiles import FrameCountError, list_images, numbered_frames, valid_boxes
 
 # split name -> index file in sbmvtrack/data/splits/ (positions into the train/list.txt).
 POSITION_SPLITS = {"vottrain": "got10k_vot_train_split.txt", "votval": "got10k_vot_val_split.txt"}
@@ -85,9 +86,6 @@ class GOT10k(SequenceDataset):
                 f"go up to {max(positions)}), but {listing} has {len(self._names)}"
             )
         return [self._names[i] for i in positions]
-
-    def sequence_names(self) -> list[str]:
-        return list(self._names)
 
     def missing_entries(self) -> list[str]:
         return [str(self.base / n / "groundtruth.txt") for n in self._names

@@ -15,8 +15,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from .base import AnnotationError, DatasetChoiceError, DatasetLayoutError, Sequence, SequenceDataset
-from .textfiles import match_frames, read_boxes, read_flags, split_values, valid_boxes
+from ..boxtext import AnnotationError, read_boxes, read_flags, split_values
+from .base import DatasetChoiceError, DatasetLayoutError, Sequence, SequenceDataset
+from .textfiles import match_frames, valid_boxes
 
 SPLIT_FILES = {"train": "training_set.txt", "test": "testing_set.txt"}
 
@@ -92,9 +93,6 @@ class LaSOT(SequenceDataset):
                 f"lasot: {len(missing)} sequences of {path} are not under {self.root}, e.g. {missing[:3]}"
             )
         return wanted
-
-    def sequence_names(self) -> list[str]:
-        return list(self._names)
 
     def get_sequence(self, name: str) -> Sequence:
         folder = self.root / name.rsplit("-", 1)[0] / name

@@ -1,32 +1,22 @@
-"""The small text files of datasets and results: box tables, flag lists, frame folders.
+"""The readers' side of the small files of datasets: frame folders matched to annotation rows, and
+which rows are real boxes. The text format of the annotations themselves is :mod:`sbmvtrack.data.boxtext`.
 
-One box-file format for annotations and tracker results: values separated by commas, tabs,
-semicolons or blanks in any mix, UTF-8 with or without a byte-order mark, LF or CRLF line ends
-(:func:`numbered_lines`); boxes are written as one ``x,y,w,h`` line each (:func:`format_boxes`).
-Every parse error names the file and the 1-based line, so a user can open the file and fix it.
-
-Speed: a well-formed file is parsed by numpy's C reader (``np.loadtxt``) in one call; only a file it
-rejects goes through the line-by-line reader, which finds and names the bad line. Frame folders whose
-files follow a numbering pattern (``%08d.jpg`` from 1, ...) are built by formatting names, with two
-``stat`` calls instead of listing and sorting the folder.
+Speed: frame folders whose files follow a numbering pattern (``%08d.jpg`` from 1, ...) are built by
+formatting names, with two ``stat`` calls instead of listing and sorting the folder.
 """
 
 from __future__ import annotations
 
-import io
 import os
 import re
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
-from .base import AnnotationError, numeric_sort_key
+from ..boxtext import AnnotationError
+from .base import numeric_sort_key
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp")
-
-# Comma, tab, semicolon or blanks, in any mix ("12, 30\t8 9" is four values).
-_SEPARATORS = re.compile(r"[,;\s]+")
 
 
 class FrameCountError(AnnotationError):
@@ -39,109 +29,6 @@ class FrameCountError(AnnotationError):
 
     def __reduce__(self) -> tuple:  # raised in a worker process, re-raised in its parent
         return type(self), (str(self), self.expected, self.found)
-
-
-def split_values(line: str) -> list[str]:
-    return [t for t in _SEPARATORS.split(line.strip()) if t]
-
-
-def numbered_lines(path: str | Path) -> Iterator[tuple[int, str, list[str]]]:
-    """(1-based line number, the stripped line, its values) of every line of a text file (BOM and CRLF
-    removed); blank lines are yielded too (no values), for a reader to skip or refuse."""
-    with open(path, encoding="utf-8-sig") as f:
-        for lineno, line in enumerate(f, start=1):
-            text = line.strip()
-            yield lineno, text, split_values(text)
-
-
-def format_boxes(boxes: np.ndarray, int_boxes: bool = False) -> str:
-    """One ``x,y,w,h`` line per row: floats with 4 decimals, or truncated toward zero (OSTrack family)."""
-    boxes = np.asarray(boxes, dtype=np.float64)
-    if boxes.ndim != 2 or boxes.shape[1] != 4:
-        raise ValueError(f"boxes must be an (N, 4) array, got shape {boxes.shape}")
-    if int_boxes:
-        if not np.isfinite(boxes).all():
-            raise ValueError("int-truncated boxes cannot hold NaN or inf")
-        rows = (",".join(str(int(v)) for v in row) for row in np.trunc(boxes))
-    else:
-        rows = (",".join(f"{v:.4f}" for v in row) for row in boxes)
-    return "".join(f"{r}\n" for r in rows)
-
-
-def _to_float(token: str, path: Path, lineno: int) -> float:
-    try:
-        return float(token)
-    except ValueError:
-        raise AnnotationError(f"{path}:{lineno}: '{token}' is not a number") from None
-
-
-# The separators of split_values, mapped to blanks so that np.loadtxt's whitespace splitting applies.
-_TO_BLANKS = str.maketrans({",": " ", ";": " "})
-
-
-def _fast_table(path: Path) -> np.ndarray | None:
-    """The whole table through numpy's C parser; None when it is not a clean rectangle of numbers."""
-    with open(path, encoding="utf-8-sig") as f:
-        text = f.read().translate(_TO_BLANKS)
-    if not text.strip():
-        return None
-    try:
-        table = np.loadtxt(io.StringIO(text), dtype=np.float64, comments=None, ndmin=2)
-    except ValueError:  # a bad token or ragged rows: the slow reader names the line
-        return None
-    return table
-
-
-def read_table(path: str | Path, ncols: int | None = None) -> np.ndarray:
-    """Read a numeric table (one row per non-empty line); 'NaN' stays NaN.
-
-    With ``ncols`` set, every row must have exactly that many values.
-    """
-    path = Path(path)
-    fast = _fast_table(path)
-    if fast is not None and (ncols is None or fast.shape[1] == ncols):
-        return fast
-    return _slow_table(path, ncols)
-
-
-def _slow_table(path: Path, ncols: int | None) -> np.ndarray:
-    rows: list[list[float]] = []
-    width = ncols
-    for lineno, line, tokens in numbered_lines(path):
-        if not tokens:
-            continue
-        if width is None:
-            width = len(tokens)
-        if len(tokens) != width:
-            raise AnnotationError(f"{path}:{lineno}: expected {width} values, got {len(tokens)}: {line!r}")
-        rows.append([_to_float(t, path, lineno) for t in tokens])
-    if not rows:
-        return np.zeros((0, width or 0), dtype=np.float64)
-    return np.asarray(rows, dtype=np.float64)
-
-
-def read_boxes(path: str | Path) -> np.ndarray:
-    """x, y, w, h rows (comma, tab or space separated) as an (N, 4) float64 array."""
-    boxes = read_table(path)
-    if boxes.shape[1] != 4 and len(boxes):
-        raise AnnotationError(f"{path}:1: expected 4 values x,y,w,h per row, got {boxes.shape[1]}")
-    return boxes.reshape(-1, 4)
-
-
-def read_flags(path: str | Path) -> np.ndarray:
-    """Integer flags written one per line or comma-separated on one line, as an int64 array."""
-    path = Path(path)
-    fast = _fast_table(path)
-    if fast is not None and np.isfinite(fast).all():
-        return np.trunc(fast).astype(np.int64).reshape(-1)  # int(float(token)), as the slow reader
-    values: list[int] = []
-    for lineno, _, tokens in numbered_lines(path):
-        for token in tokens:
-            try:
-                values.append(int(float(token)))
-            except ValueError:
-                raise AnnotationError(f"{path}:{lineno}: flag '{token}' is not an integer") from None
-    return np.asarray(values, dtype=np.int64)
 
 
 def list_images(folder: str | Path) -> list[str]:

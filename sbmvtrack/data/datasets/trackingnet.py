@@ -11,8 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..boxtext import read_boxes
 from .base import DatasetLayoutError, Sequence, SequenceDataset
-from .textfiles import list_images, match_frames, read_boxes, valid_boxes
+from .textfiles import list_images, match_frames, valid_boxes
 
 
 class TrackingNet(SequenceDataset):
@@ -35,9 +36,6 @@ class TrackingNet(SequenceDataset):
             self._names.extend(f"{folder}/{v}" for v in videos)
         if not self._names:
             raise DatasetLayoutError(f"trackingnet: expected TRAIN_<k>/anno/*.txt under {self.root}")
-
-    def sequence_names(self) -> list[str]:
-        return list(self._names)
 
     def get_sequence(self, name: str) -> Sequence:
         chunk, video = name.split("/", 1)

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .base import DatasetLayoutError, Sequence, SequenceDataset, missing_frame_folders
-from .textfiles import match_frames, read_boxes, valid_boxes
+from ..boxtext import read_boxes
+from .base import DatasetLayoutError, Sequence, SequenceDataset
+from .textfiles import match_frames, valid_boxes
 from .uav123 import read_attribute_file
 
 # The 9 flags of the SOT toolkit's *_att.txt files, in file order.
@@ -47,12 +48,6 @@ class UAVDT(SequenceDataset):
         self.frame_dir = self.root / folder
         self.layout = f"{kind} ({folder}/<seq>/ + {self.anno_dir.relative_to(self.root)}/<seq>_gt.txt)"
         self._names = sorted(p.name[: -len("_gt.txt")] for p in self.anno_dir.glob("*_gt.txt"))
-
-    def sequence_names(self) -> list[str]:
-        return list(self._names)
-
-    def missing_entries(self) -> list[str]:
-        return missing_frame_folders(self.frame_dir, self._names)
 
     def get_sequence(self, name: str) -> Sequence:
         gt = self.anno_dir / f"{name}_gt.txt"

@@ -9,8 +9,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .base import AnnotationError, DatasetLayoutError, Sequence, SequenceDataset, missing_frame_folders
-from .textfiles import match_frames, read_boxes, read_flags, valid_boxes
+from ..boxtext import AnnotationError, read_boxes, read_flags
+from .base import DatasetLayoutError, Sequence, SequenceDataset
+from .textfiles import match_frames, valid_boxes
 
 # The 13 flags of att/<seq>.txt, in file order, as the benchmark's own README states it
 # (vision4robotics/SiamAPN, UAVTrack112/README.md): Fast Motion, Low Resolution, Long-term Tracking,
@@ -33,12 +34,6 @@ class UAVTrack112(SequenceDataset):
         if not self.frame_dir.is_dir():
             raise DatasetLayoutError(f"{self.name}: expected data_seq/<seq>/ under {self.root}")
         self._names = sorted(p.stem for p in self.anno_dir.glob("*.txt"))
-
-    def sequence_names(self) -> list[str]:
-        return list(self._names)
-
-    def missing_entries(self) -> list[str]:
-        return missing_frame_folders(self.frame_dir, self._names)
 
     def _attributes(self, name: str) -> dict[str, bool]:
         for sub in self.att_subdirs:

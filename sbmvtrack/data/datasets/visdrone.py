@@ -8,8 +8,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .base import AnnotationError, DatasetLayoutError, Sequence, SequenceDataset, missing_frame_folders
-from .textfiles import match_frames, read_table, valid_boxes
+from ..boxtext import AnnotationError, read_table
+from .base import DatasetLayoutError, Sequence, SequenceDataset
+from .textfiles import match_frames, valid_boxes
 
 MOT_COLUMNS = "frame,target_id,x,y,w,h,score,category,truncation,occlusion"
 
@@ -24,12 +25,6 @@ class VisDroneSOT(SequenceDataset):
         if not any(self.anno_dir.glob("*.txt")) or not self.frame_dir.is_dir():
             raise DatasetLayoutError(f"{self.name}: expected annotations/*.txt and sequences/<seq>/ under {self.root}")
         self._names = sorted(p.stem for p in self.anno_dir.glob("*.txt"))
-
-    def sequence_names(self) -> list[str]:
-        return list(self._names)
-
-    def missing_entries(self) -> list[str]:
-        return missing_frame_folders(self.frame_dir, self._names)
 
     def get_sequence(self, name: str) -> Sequence:
         gt = self.anno_dir / f"{name}.txt"

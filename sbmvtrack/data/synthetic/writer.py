@@ -15,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from sbmvtrack.data.boxtext import format_boxes
 from sbmvtrack.fileio import write_text_atomic
 from sbmvtrack.lifetime import die_with_parent
 
@@ -64,11 +65,6 @@ def write_jpeg(path: str, frame: np.ndarray) -> None:
         raise OSError(err.errno, err.strerror, path) from err
 
 
-def _box_lines(boxes: np.ndarray, fmt: str) -> str:
-    lines = ["NaN,NaN,NaN,NaN" if not np.isfinite(b).all() else ",".join(fmt % v for v in b) for b in boxes]
-    return "\n".join(lines) + "\n"
-
-
 def test_name(index: int, prefix: str = SYNTHETIC.prefix) -> str:
     return f"{prefix}_{index + 1:03d}"
 
@@ -91,7 +87,7 @@ def _make_task(out: Path, split: str, index: int, seed: int, frames: int, prefix
 def write_test_annotations(out: Path, split: str, index: int, result: dict, prefix: str) -> None:
     anno = out / split / "anno" / "UAV123"
     name = test_name(index, prefix)
-    write_text_atomic(anno / f"{name}.txt", _box_lines(result["truth"].box, "%d"))
+    write_text_atomic(anno / f"{name}.txt", format_boxes(result["truth"].box, int_boxes=True, absent_rows=True))
     flags = ",".join(str(int(result["attributes"][k])) for k in UAV123_ATTRIBUTES)
     write_text_atomic(anno / "att" / f"{name}.txt", flags + "\n")
 
@@ -102,7 +98,7 @@ def write_train_annotations(out: Path, index: int, result: dict) -> None:
     absent = ~np.isfinite(truth.box[:, 0])
     cover = np.where(absent, 0, np.clip(np.ceil(truth.unoccluded * 8), 1, 8)).astype(int)
     cut = (truth.in_frame < 0.999) & ~absent
-    write_text_atomic(folder / "groundtruth.txt", _box_lines(truth.box, "%.4f"))
+    write_text_atomic(folder / "groundtruth.txt", format_boxes(truth.box, absent_rows=True))
     write_text_atomic(folder / "absence.label", "".join(f"{int(a)}\n" for a in absent))
     write_text_atomic(folder / "cover.label", "".join(f"{c}\n" for c in cover))
     write_text_atomic(folder / "cut_by_image.label", "".join(f"{int(c)}\n" for c in cut))
