@@ -51,7 +51,7 @@ release-model: $(STAMP)
 # and as the committed resumable run (release/); then pin the printed sha256 in sbmvtrack/models/pretrained.py.
 RELEASE_NEWEST = $$(ls $(RELEASE_RUN)/checkpoints/ckpt_*.pt | sort | tail -1)
 ship-release: $(STAMP)
-	$(PY) -c 'import sys; from sbmvtrack.checkpoint import ship_weights; from sbmvtrack.models.pretrained import \
+	$(PY) -c 'import sys; from sbmvtrack.models.checkpoint import ship_weights; from sbmvtrack.models.pretrained import \
 		file_sha256; p = ship_weights(sys.argv[1]); print(p, file_sha256(p), p.stat().st_size, "bytes")' $(RELEASE_NEWEST)
 	rm -rf release/checkpoints && mkdir -p release/checkpoints
 	cp $(RELEASE_NEWEST) release/checkpoints/ && cp $(RELEASE_RUN)/train_log.jsonl release/

@@ -16,7 +16,7 @@ import tarfile
 from pathlib import Path
 
 try:  # a --baseline child runs older code, which may predate the thread policy
-    from sbmvtrack.runtime import apply_policy, set_wait_policy
+    from sbmvtrack.foundation.runtime import apply_policy, set_wait_policy
 except ImportError:
     apply_policy = set_wait_policy = None
 if set_wait_policy is not None:

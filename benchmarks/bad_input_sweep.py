@@ -35,8 +35,8 @@ from pathlib import Path
 import torch
 
 from sbmvtrack.data.synthetic.writer import BenchmarkPlan
-from sbmvtrack.lifetime import is_running, spawned_workers  # this checkout's, whichever --repo is swept
-from sbmvtrack.timing import host_stamp
+from sbmvtrack.foundation.lifetime import is_running, spawned_workers  # this checkout's, whichever --repo is swept
+from sbmvtrack.foundation.timing import host_stamp
 
 REPO = Path(__file__).resolve().parents[1]
 TIMEOUT = 180
@@ -125,10 +125,10 @@ def build_assets(ctx: Ctx) -> None:
     """Benchmark, checkpoints (good, other config, code, damaged), a finished test run, a trained run."""
     import pickle
 
-    from sbmvtrack.checkpoint import save_inference_model
-    from sbmvtrack.config.loading import load_config
     from sbmvtrack.data.synthetic import generate_synthetic
+    from sbmvtrack.foundation.config.loading import load_config
     from sbmvtrack.models import build_model
+    from sbmvtrack.models.checkpoint import save_inference_model
 
     assets = ctx.work / "assets"
     assets.mkdir(parents=True)
@@ -713,7 +713,7 @@ def run_case(case: Case, ctx: Ctx, index: int) -> dict:
 
 
 def main() -> int:
-    from sbmvtrack.runtime import set_threads
+    from sbmvtrack.foundation.runtime import set_threads
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repo", default=str(REPO), help="checkout whose sbmvtrack runs the cases")

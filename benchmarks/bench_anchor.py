@@ -28,7 +28,7 @@ import json
 import os
 from pathlib import Path
 
-from sbmvtrack.runtime import apply_policy, set_wait_policy
+from sbmvtrack.foundation.runtime import apply_policy, set_wait_policy
 
 if __name__ == "__main__":
     set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
@@ -37,9 +37,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from sbmvtrack.config.loading import load_config
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.timing import hardware_stamp
 from sbmvtrack.models import build_model
-from sbmvtrack.timing import hardware_stamp
 from sbmvtrack.tracking.speed import time_side_by_side
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"

@@ -9,7 +9,7 @@ or step that straddles a switch is not counted.
 
 Policies (each measured in a fresh process, so the OpenMP runtime reads its wait variables at load):
 
-- ``default``: what every ``sbmvtrack`` command does (:func:`sbmvtrack.runtime.apply_policy`: passive
+- ``default``: what every ``sbmvtrack`` command does (:func:`sbmvtrack.foundation.runtime.apply_policy`: passive
   wait, threads = the cores of the affinity mask, loader workers single-threaded, the main process
   leaving them a core each);
 - ``old``: the behaviour before it, forced through the user's environment: ``OMP_WAIT_POLICY=ACTIVE``,
@@ -88,12 +88,12 @@ def policies(cores: int, extra: bool = False) -> dict[str, dict]:
 def child_setup(threads: int | None, policy: bool) -> dict:
     """The thread policy of the run: sbmvtrack's (as at the CLI entry), or the old one (no policy)."""
     if policy:
-        from sbmvtrack.runtime import apply_policy
+        from sbmvtrack.foundation.runtime import apply_policy
 
         return apply_policy(threads).to_dict()
     import torch
 
-    from sbmvtrack.runtime import set_threads
+    from sbmvtrack.foundation.runtime import set_threads
 
     if threads:
         set_threads(threads)
@@ -105,7 +105,7 @@ def child_track(seconds: float, progress: Path) -> dict:
     """Track for ``seconds``, appending each frame's (start, end) monotonic time to ``progress``."""
     import torch
 
-    from sbmvtrack.config.loading import load_config
+    from sbmvtrack.foundation.config.loading import load_config
     from sbmvtrack.models import build_model
     from sbmvtrack.tracking.backends import build_backend
     from sbmvtrack.tracking.online import OnlineTracker
@@ -135,8 +135,8 @@ def child_train(data: Path, steps: int, run_dir: Path, main_threads: int | None,
     """The real trainer for ``steps`` steps (its log, one line per step, is the parent's progress file)."""
     import torch
 
-    from sbmvtrack.config.loading import load_config
-    from sbmvtrack.runtime import set_threads
+    from sbmvtrack.foundation.config.loading import load_config
+    from sbmvtrack.foundation.runtime import set_threads
     from sbmvtrack.training.components import build_components
     from sbmvtrack.training.trainer import train
 
@@ -159,7 +159,7 @@ def child_load(threads: int, seconds: float) -> None:
     """The background job: a torch matmul loop on ``threads`` threads for ``seconds`` (then it exits)."""
     import torch
 
-    from sbmvtrack.runtime import set_threads
+    from sbmvtrack.foundation.runtime import set_threads
 
     set_threads(threads)
     a = torch.randn(384, 384)
@@ -378,8 +378,8 @@ def threads_task(args: argparse.Namespace, cores: int, tmp: Path) -> dict:
 
 def run_parent(args: argparse.Namespace) -> dict:
     from sbmvtrack.data.synthetic import generate_synthetic
-    from sbmvtrack.runtime import available_cores, openmp_runtime
-    from sbmvtrack.timing import host_stamp
+    from sbmvtrack.foundation.runtime import available_cores, openmp_runtime
+    from sbmvtrack.foundation.timing import host_stamp
 
     cores = available_cores()
     result = {"benchmark": "contention", "cores": cores, "openmp": openmp_runtime(), "config": "sbmvtrack_tiny",

@@ -38,8 +38,8 @@ HERE = Path(__file__).resolve()
 
 
 def _dataset(root: str, t: int, s: int, pairs: int):
-    from sbmvtrack.config.schema import DataConfig, DatasetSpec, ModelConfig
     from sbmvtrack.data.loader import build_train_dataset
+    from sbmvtrack.foundation.config.schema import DataConfig, DatasetSpec, ModelConfig
 
     cfg = DataConfig(datasets=[DatasetSpec(name="synthetic_train", root=root)], pairs_per_epoch=pairs)
     return build_train_dataset(cfg, ModelConfig(template_size=t, search_size=s), seed=0)
@@ -133,14 +133,14 @@ def main() -> None:
         fn = {"single": lambda r, n: child_single(r, int(n)),
               "epochs": lambda r, n, w, e, pw: child_epochs(r, int(n), int(w), int(e), pw == "1"),
               "sequence_load": lambda r, k: child_sequence_load(r, int(k))}[kind]
-        from sbmvtrack.runtime import set_threads
+        from sbmvtrack.foundation.runtime import set_threads
 
         set_threads(1)
         print(json.dumps(fn(*rest)))
         return
     with tempfile.TemporaryDirectory(prefix="bench_data_") as tmp:
         from sbmvtrack.data.synthetic import generate_synthetic
-        from sbmvtrack.timing import host_stamp
+        from sbmvtrack.foundation.timing import host_stamp
 
         root = Path(args.root) if args.root else Path(tmp) / "synth"
         if args.root is None:

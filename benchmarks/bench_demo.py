@@ -19,17 +19,17 @@ import tempfile
 import time
 from pathlib import Path
 
-from sbmvtrack.runtime import apply_policy, set_wait_policy
+from sbmvtrack.foundation.runtime import apply_policy, set_wait_policy
 
 set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
 
 import torch
 
-from sbmvtrack.config.loading import load_config
-from sbmvtrack.demo import FULL, default_config_path, make_data, run_demo, training_config
+from sbmvtrack.apps.demo import FULL, default_config_path, make_data, run_demo, training_config
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.timing import cpu_flags, host_stamp
 from sbmvtrack.losses.objective import build_objective
 from sbmvtrack.models import build_model
-from sbmvtrack.timing import cpu_flags, host_stamp
 
 
 def training_step_seconds(data: dict[str, Path], rounds: int, steps: int) -> dict[str, float]:

@@ -22,7 +22,7 @@ import importlib.util
 import json
 import time
 
-from sbmvtrack.runtime import apply_policy, set_wait_policy
+from sbmvtrack.foundation.runtime import apply_policy, set_wait_policy
 
 set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
 
@@ -30,9 +30,9 @@ import cv2
 import numpy as np
 import torch
 
-from sbmvtrack.config.loading import load_config
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.timing import host_stamp
 from sbmvtrack.models import build_model
-from sbmvtrack.timing import host_stamp
 from sbmvtrack.tracking.api import Tracker
 from sbmvtrack.tracking.backend_options import BACKENDS
 from sbmvtrack.tracking.backends import BackendError, build_backend

@@ -10,16 +10,16 @@ from __future__ import annotations
 import argparse
 import json
 
-from sbmvtrack.runtime import apply_policy, set_wait_policy
+from sbmvtrack.foundation.runtime import apply_policy, set_wait_policy
 
 set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
 
 import torch
 
-from sbmvtrack.accounting import layer_table
-from sbmvtrack.config.loading import load_config
+from sbmvtrack.energy.accounting import layer_table
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.timing import hardware_stamp, matmul_peak_gflops, measure_latency, probe_inputs
 from sbmvtrack.models import build_model
-from sbmvtrack.timing import hardware_stamp, matmul_peak_gflops, measure_latency, probe_inputs
 
 
 def bench_config(path: str, runs: int) -> dict:

@@ -23,16 +23,16 @@ import statistics
 import time
 from collections.abc import Callable
 
-from sbmvtrack.runtime import apply_policy, set_wait_policy
+from sbmvtrack.foundation.runtime import apply_policy, set_wait_policy
 
 set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
 
 import torch
 
-from sbmvtrack.config.loading import load_config
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.timing import host_stamp
 from sbmvtrack.losses.objective import build_objective
 from sbmvtrack.models import build_model
-from sbmvtrack.timing import host_stamp
 
 # name -> (loss.ewsb.mode, loss.mvtm.mode); "ewsb_rates" (budget term only) isolates the recorder's rates.
 SETTINGS = {"track": ("off", "off"), "ewsb": ("full", "off"), "mvtm": ("off", "both"), "both": ("full", "both"),

@@ -33,7 +33,7 @@ import sys
 import time
 from pathlib import Path
 
-from sbmvtrack.runtime import apply_policy, set_wait_policy
+from sbmvtrack.foundation.runtime import apply_policy, set_wait_policy
 
 if __name__ == "__main__":
     set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
@@ -44,10 +44,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_anchor import build_anchors  # noqa: E402 - the benchmarks folder is not a package
 from bench_anchor import macs as anchor_macs  # noqa: E402
 
-from sbmvtrack.accounting import layer_table  # noqa: E402
-from sbmvtrack.config.loading import load_config  # noqa: E402
+from sbmvtrack.energy.accounting import layer_table  # noqa: E402
+from sbmvtrack.foundation.config.loading import load_config  # noqa: E402
+from sbmvtrack.foundation.timing import hardware_stamp, matmul_peak_gflops, probe_inputs  # noqa: E402
 from sbmvtrack.models import build_model  # noqa: E402
-from sbmvtrack.timing import hardware_stamp, matmul_peak_gflops, probe_inputs  # noqa: E402
 from sbmvtrack.tracking.backends import BackendError, bf16_hardware, build_backend, cpu_flags  # noqa: E402
 from sbmvtrack.tracking.speed import BASELINE, compare_backends  # noqa: E402
 

@@ -11,16 +11,16 @@ import json
 import statistics
 import time
 
-from sbmvtrack.runtime import apply_policy, set_wait_policy
+from sbmvtrack.foundation.runtime import apply_policy, set_wait_policy
 
 set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
 
 import numpy as np
 import torch
 
-from sbmvtrack.config.loading import load_config
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.timing import host_stamp
 from sbmvtrack.models import build_model
-from sbmvtrack.timing import host_stamp
 from sbmvtrack.tracking.online import OnlineTracker
 
 

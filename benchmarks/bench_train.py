@@ -57,8 +57,8 @@ def measure(args: argparse.Namespace, data: Path, run_dir: Path) -> dict:
     """Train ``warmup + steps`` steps with this process's ``sbmvtrack`` and summarize the log."""
     import torch
 
-    from sbmvtrack.config.loading import load_config
-    from sbmvtrack.runtime import set_threads
+    from sbmvtrack.foundation.config.loading import load_config
+    from sbmvtrack.foundation.runtime import set_threads
     from sbmvtrack.training.logger import LOG_NAME, read_log
     from sbmvtrack.training.trainer import train
 
@@ -107,8 +107,8 @@ def main() -> None:
     if args.child:  # one measurement with whatever sbmvtrack PYTHONPATH selects
         print(json.dumps(measure(args, Path(args.data), Path(args.run_dir))))
         return
-    from sbmvtrack.config.loading import load_config
-    from sbmvtrack.timing import host_stamp
+    from sbmvtrack.foundation.config.loading import load_config
+    from sbmvtrack.foundation.timing import host_stamp
 
     with tempfile.TemporaryDirectory(prefix="bench_train_") as tmp:
         data = Path(args.data) if args.data else None

@@ -43,14 +43,14 @@ import tempfile
 import time
 from pathlib import Path
 
-from sbmvtrack.runtime import set_wait_policy
+from sbmvtrack.foundation.runtime import set_wait_policy
 
 set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
 
 import torch  # noqa: E402
 
-from sbmvtrack.checkpoint import load_checkpoint  # noqa: E402
-from sbmvtrack.timing import DISPATCH_VARS, host_stamp  # noqa: E402
+from sbmvtrack.foundation.timing import DISPATCH_VARS, host_stamp  # noqa: E402
+from sbmvtrack.models.checkpoint import load_checkpoint  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 HERE = Path(__file__).resolve()
@@ -102,9 +102,9 @@ def max_abs_diff(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> floa
 def run_child(config: Path, run_dir: Path, warmup: int) -> dict:
     """Train ``config`` into ``run_dir`` as the demo does (``runtime.threads_for(TRAIN_THREADS)``: one thread) and
     summarize the log, with the CPU seconds of each optimizer step in this process."""
-    from sbmvtrack.config.loading import load_config
-    from sbmvtrack.experiments import FINAL_MODEL, TRAIN_THREADS
-    from sbmvtrack.runtime import threads_for
+    from sbmvtrack.apps.experiments import FINAL_MODEL, TRAIN_THREADS
+    from sbmvtrack.foundation.config.loading import load_config
+    from sbmvtrack.foundation.runtime import threads_for
     from sbmvtrack.training.logger import LOG_NAME, read_log
     from sbmvtrack.training.trainer import Trainer
 
@@ -136,10 +136,10 @@ def run_child(config: Path, run_dir: Path, warmup: int) -> dict:
 def generate(tmp: Path, steps: int) -> Path:
     """Small photo and synthetic training splits and the demo's training config on them, stopped after
     ``steps`` optimizer steps (the schedule is the demo's: max_steps only stops it)."""
-    from sbmvtrack.config.loading import save_config
+    from sbmvtrack.apps.demo import DemoSettings, default_config_path, make_data, training_config
+    from sbmvtrack.apps.experiments import SyntheticData
     from sbmvtrack.data.synthetic.writer import BenchmarkPlan
-    from sbmvtrack.demo import DemoSettings, default_config_path, make_data, training_config
-    from sbmvtrack.experiments import SyntheticData
+    from sbmvtrack.foundation.config.loading import save_config
 
     plan = BenchmarkPlan(n_train=6, n_test=0, seed=0, train_frames=40)
     settings = DemoSettings(photo=SyntheticData(plan, "photo"), synthetic=SyntheticData(plan), opencv=(), workers=1,

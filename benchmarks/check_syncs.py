@@ -17,8 +17,8 @@ from pathlib import Path
 
 import torch
 
-from sbmvtrack.config.loading import load_config
-from sbmvtrack.timing import hardware_stamp
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.timing import hardware_stamp
 from sbmvtrack.training.trainer import Trainer
 
 

@@ -15,14 +15,14 @@ import argparse
 import json
 from pathlib import Path
 
-from sbmvtrack.checkpoint import list_checkpoints, load_inference_model
+from sbmvtrack.apps.demo import FULL, make_data
+from sbmvtrack.apps.experiments import data_manifest, json_cache, run_split, score
 from sbmvtrack.data.datasets import build_dataset
-from sbmvtrack.demo import FULL, make_data
 from sbmvtrack.evaluation.diagnostics import one_step_tracking
-from sbmvtrack.experiments import data_manifest, json_cache, run_split, score
+from sbmvtrack.foundation.runtime import set_threads
+from sbmvtrack.foundation.timing import host_stamp
+from sbmvtrack.models.checkpoint import list_checkpoints, load_inference_model
 from sbmvtrack.models.pretrained import file_sha256
-from sbmvtrack.runtime import set_threads
-from sbmvtrack.timing import host_stamp
 
 ONE_STEP = {"photo_train": ("photo", "train"), "photo_val": ("photo", "val"), "synthetic_val": ("synthetic", "val")}
 AUC = {"photo_val": ("photo", "val"), "photo_test": ("photo", "test"),

@@ -21,18 +21,18 @@ import json
 import sys
 from pathlib import Path
 
-from sbmvtrack.runtime import apply_policy, set_wait_policy
+from sbmvtrack.foundation.runtime import apply_policy, set_wait_policy
 
 set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
 
 import torch  # noqa: E402
 
-from sbmvtrack.checkpoint import load_inference_model  # noqa: E402
 from sbmvtrack.data.datasets import build_dataset  # noqa: E402
 from sbmvtrack.evaluation.diagnostics import gt_crops  # noqa: E402
+from sbmvtrack.foundation.timing import host_stamp  # noqa: E402
+from sbmvtrack.models.checkpoint import load_inference_model  # noqa: E402
 from sbmvtrack.models.head import decode_boxes  # noqa: E402
 from sbmvtrack.models.neuron import NILIF  # noqa: E402
-from sbmvtrack.timing import host_stamp  # noqa: E402
 
 
 def run_mode(model: torch.nn.Module, inputs: tuple, spike_mode: bool) -> tuple[dict, list[torch.Tensor]]:

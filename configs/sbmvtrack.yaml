@@ -1,7 +1,7 @@
 # SBMVTrack (paper): E-SpikeFormer-10M backbone, 128/256 inputs, T=1, D=4.
-# Datasets: roots come from a user paths file (`--paths FILE`, see sbmvtrack/paths.py) or `--set`.
+# Datasets: roots come from a user paths file (`--paths FILE`, see sbmvtrack/foundation/paths.py) or `--set`.
 name: sbmvtrack
-# The network: registered tracker sbmvtrack, stated once in sbmvtrack/config/schema.py (MODEL_PRESETS: the
+# The network: registered tracker sbmvtrack, stated once in sbmvtrack/foundation/config/schema.py (MODEL_PRESETS: the
 # ModelConfig defaults, each key explained there); a model key given beside `preset` overrides it. Every key
 # is written out in a run's config.yaml.
 model: {preset: sbmvtrack}

@@ -9,7 +9,7 @@
 #   demo recipe's choices, see configs/sbmvtrack_tiny.yaml).
 base: sbmvtrack_tiny.yaml
 name: sbmvtrack_release
-model: {preset: sbmvtrack_release}  # the network, stated once: sbmvtrack/config/schema.py, MODEL_PRESETS
+model: {preset: sbmvtrack_release}  # the network, stated once: sbmvtrack/foundation/config/schema.py, MODEL_PRESETS
 data:
   datasets: []
   generators:

@@ -2,4 +2,4 @@
 # sbmvtrack.yaml's.
 base: sbmvtrack.yaml
 name: sbmvtrack_s
-model: {preset: sbmvtrack_s}  # the network, stated once: sbmvtrack/config/schema.py, MODEL_PRESETS
+model: {preset: sbmvtrack_s}  # the network, stated once: sbmvtrack/foundation/config/schema.py, MODEL_PRESETS

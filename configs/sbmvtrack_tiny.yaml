@@ -20,7 +20,7 @@
 # `synthetic`); the demo also writes a val split.
 name: sbmvtrack_tiny
 # The network (the widths, blocks, sizes above): registered tracker sbmvtrack_tiny, stated once in
-# sbmvtrack/config/schema.py (MODEL_PRESETS); every key is written out in a run's config.yaml.
+# sbmvtrack/foundation/config/schema.py (MODEL_PRESETS); every key is written out in a run's config.yaml.
 model: {preset: sbmvtrack_tiny}
 loss:
   tracking: {regress_at: target}

@@ -1,7 +1,7 @@
 """SBMVTrack: a spiking single-object tracker. ``from sbmvtrack import Tracker`` (see sbmvtrack.tracking.api).
 
 The public names load on first use, so ``import sbmvtrack`` stays free of torch: the command line sets
-its thread and wait policy (sbmvtrack.runtime) before torch loads.
+its thread and wait policy (sbmvtrack.foundation.runtime) before torch loads.
 """
 
 from __future__ import annotations

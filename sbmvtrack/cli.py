@@ -31,11 +31,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from sbmvtrack.data.datasets import TESTABLE_NAMES
-from sbmvtrack.errors import SbmvtrackError
+from sbmvtrack.foundation.errors import SbmvtrackError
 from sbmvtrack.tracking.backend_options import add_backend_arguments
 
 if TYPE_CHECKING:
-    from sbmvtrack.runtime import ThreadPolicy
+    from sbmvtrack.foundation.runtime import ThreadPolicy
 
 # command -> (module, function, options class); the function takes the options dataclass (built from the
 # parsed values by field name) and returns the exit status.
@@ -280,9 +280,9 @@ def _join_negative_values(argv: list[str]) -> list[str]:
 
 
 def apply_thread_policy(args: argparse.Namespace) -> ThreadPolicy | None:
-    """Wait and thread policy of this process (sbmvtrack.runtime), before a command imports torch; the
+    """Wait and thread policy of this process (sbmvtrack.foundation.runtime), before a command imports torch; the
     policy of a torch command, None for the others."""
-    from sbmvtrack import runtime
+    from sbmvtrack.foundation import runtime
 
     if args.command in TORCH_COMMANDS:
         return runtime.apply_policy(getattr(args, "threads", None))
@@ -341,7 +341,7 @@ def _show_warning(message: Warning | str, category: type, filename: str, lineno:
 
 def run_command(func: Callable[[argparse.Namespace], int], args: argparse.Namespace, argv: list[str]) -> int:
     """Run one command inside the error boundary (see the module docstring)."""
-    from sbmvtrack.fileio import describe_os_error
+    from sbmvtrack.foundation.fileio import describe_os_error
 
     debug = getattr(args, "debug", False) or os.environ.get(DEBUG_VAR, "") not in ("", "0")
     with warnings.catch_warnings():

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from sbmvtrack.checkpoint import save_inference_model
-from sbmvtrack.config.loading import load_config
+from sbmvtrack.foundation.config.loading import load_config
 from sbmvtrack.models import build_model
+from sbmvtrack.models.checkpoint import save_inference_model
 from tests.dispatch import LOWER_DISPATCH_ENV
 from tests.lowisa import LOWISA_FLAG
 

@@ -1,8 +1,8 @@
 import pytest
 import torch
 
-from sbmvtrack.accounting import LayerCost, SpikeRecorder, layer_table, neuron_costs
-from sbmvtrack.energy import estimate_energy
+from sbmvtrack.energy.accounting import LayerCost, SpikeRecorder, layer_table, neuron_costs
+from sbmvtrack.energy.formula import estimate_energy
 from sbmvtrack.models import build_model
 
 

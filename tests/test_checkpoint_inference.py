@@ -10,9 +10,9 @@ from pathlib import Path
 
 import torch
 
-from sbmvtrack.checkpoint import load_inference_model, save_inference_model
-from sbmvtrack.config.loading import load_config
+from sbmvtrack.foundation.config.loading import load_config
 from sbmvtrack.models import build_model
+from sbmvtrack.models.checkpoint import load_inference_model, save_inference_model
 
 TINY = str(Path(__file__).resolve().parents[1] / "configs" / "sbmvtrack_tiny.yaml")
 
@@ -44,8 +44,8 @@ def test_tracking_and_evaluation_do_not_import_the_trainer(tmp_path):
 import sys
 from sbmvtrack.evaluation import runner
 from sbmvtrack.tracking import video, online, speed
-from sbmvtrack import profile
-from sbmvtrack.checkpoint import load_inference_model
+from sbmvtrack.apps import profile_report as profile
+from sbmvtrack.models.checkpoint import load_inference_model
 model, cfg = load_inference_model({str(path)!r})
 spec = runner.make_run_spec(cfg, {str(path)!r}, "synthetic", ".", ".")
 tracker = runner.open_tracker(spec)

@@ -1,4 +1,4 @@
-"""The shared experiment pipeline's caches (sbmvtrack/experiments.py): reuse under an equal identity,
+"""The shared experiment pipeline's caches (sbmvtrack/apps/experiments.py): reuse under an equal identity,
 rebuild naming what changed, and the thread count restored after training."""
 
 import json
@@ -6,9 +6,7 @@ import json
 import pytest
 import torch
 
-from sbmvtrack.config.loading import load_config
-from sbmvtrack.data.synthetic.writer import BenchmarkPlan
-from sbmvtrack.experiments import (
+from sbmvtrack.apps.experiments import (
     IDENTITY,
     SyntheticData,
     folder_cache,
@@ -18,8 +16,10 @@ from sbmvtrack.experiments import (
     synthetic_data,
     training_identity,
 )
-from sbmvtrack.identity import identity_changes
-from sbmvtrack.runtime import threads_for
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.identity import identity_changes
+from sbmvtrack.foundation.runtime import threads_for
 
 
 def test_identity_changes_name_the_leaf_keys():

@@ -1,4 +1,4 @@
-"""The host stamp (sbmvtrack.timing.host_stamp) that every report and benchmark records: the CPU model from
+"""The host stamp (sbmvtrack.foundation.timing.host_stamp) that every report and benchmark records: the CPU model from
 /proc/cpuinfo, the dispatch-relevant ISA flags, torch's vectorization level and the dispatch variables in
 force, the library versions and the seed; and a metrics.json block of the demo carries it."""
 
@@ -14,11 +14,11 @@ import cv2
 import numpy as np
 import torch
 
+from sbmvtrack.apps.demo import STATIC, evaluate
+from sbmvtrack.apps.experiments import json_text
 from sbmvtrack.data.datasets import build_dataset
-from sbmvtrack.demo import STATIC, evaluate
 from sbmvtrack.evaluation.baselines import write_static_baseline
-from sbmvtrack.experiments import json_text
-from sbmvtrack.timing import DISPATCH_VARS, ISA_FLAGS, cpu_flags, hardware_stamp, host_stamp
+from sbmvtrack.foundation.timing import DISPATCH_VARS, ISA_FLAGS, cpu_flags, hardware_stamp, host_stamp
 from tests.evaluation.test_runner import write_uav123_layout
 
 HOST_KEYS = {"cpu", "machine", "isa_flags", "cpu_capability", "dispatch_env", "torch", "opencv", "numpy", "python",
@@ -59,7 +59,7 @@ def test_the_stamp_records_a_lowered_dispatch_level():
     """Under ATEN_CPU_CAPABILITY=default and a capped oneDNN the stamp says so: a result computed there is
     told apart from a native one."""
     env = {**os.environ, "ATEN_CPU_CAPABILITY": "default", "ONEDNN_MAX_CPU_ISA": "AVX2"}
-    out = subprocess.run([sys.executable, "-c", "import json; from sbmvtrack.timing import host_stamp; "
+    out = subprocess.run([sys.executable, "-c", "import json; from sbmvtrack.foundation.timing import host_stamp; "
                           "print(json.dumps(host_stamp(1)))"], env=env, capture_output=True, text=True, check=True)
     stamp = json.loads(out.stdout)
     assert stamp["cpu_capability"] == "DEFAULT"

@@ -1,12 +1,12 @@
 """The import graph between sbmvtrack's packages and between its modules: no cycle, and every import in
 the pipeline's direction.
 
-Nodes are the subpackages (``models``, ``losses``, ``data``, ``training``, ``tracking``, ``evaluation``)
-and the top-level modules (``config``, ``cli``, ...). Every ``import`` statement counts, function-level
+Nodes are the subpackages (``foundation``, ``models``, ``energy``, ``losses``, ``data``, ``training``,
+``tracking``, ``evaluation``, ``analysis``, ``apps``, ``commands``) and the top-level ``cli``. Every ``import`` statement counts, function-level
 ones included, read with :mod:`ast` (nothing is imported). ``ALLOWED`` is the intended direction of
 docs/architecture.md written out: models -> losses -> data -> training and models -> tracking ->
-evaluation -> analysis, the foundation modules below everything, the commands on top. The same edges between single
-modules (``sbmvtrack.analysis.report`` -> ``sbmvtrack.analysis.plots``) must hold no cycle either: a
+evaluation -> analysis, the foundation below everything, the apps and commands on top. The same edges between
+single modules (``sbmvtrack.analysis.report`` -> ``sbmvtrack.analysis.plots``) must hold no cycle either: a
 cycle hidden by an import inside a function is still one.
 """
 
@@ -24,19 +24,19 @@ import sbmvtrack
 ROOT = Path(sbmvtrack.__file__).parent
 PACKAGE = "sbmvtrack"
 
-_FOUNDATION = {"errors", "fileio", "lifetime", "runtime", "config", "preflight", "paths", "timing", "identity"}
-_MODEL_LEVEL = _FOUNDATION | {"models", "accounting", "energy", "checkpoint"}
-_PIPELINE = _MODEL_LEVEL | {"losses", "data", "training", "tracking", "evaluation", "analysis", "profile"}
+_FOUNDATION = {"foundation"}  # errors, config, paths, fileio, runtime, lifetime, preflight, timing, identity
+_MODEL_LEVEL = _FOUNDATION | {"models", "energy"}
+_PIPELINE = _MODEL_LEVEL | {"losses", "data", "training", "tracking", "evaluation", "analysis"}
 
-# node -> the nodes it may import. A node missing here fails the test: a new module gets its place.
-# Inside the foundation and inside the model level the order is left to the cycle check.
+# node -> the nodes it may import. A node missing here fails the test: a new package gets its place.
+# Inside a node (the foundation's modules, the apps) the order is left to the module-level cycle check.
 ALLOWED: dict[str, set[str]] = {
     "sbmvtrack": {"tracking"},  # the package's __init__: the public API, loaded lazily from tracking
-    # foundation: imported by everything, imports none of the packages
-    **{name: _FOUNDATION - {name} for name in _FOUNDATION},
-    # model level: the network, and what reads it without training it; models imports none of the others
+    "foundation": set(),  # imported by everything, imports none of the packages
+    # model level: the network (and its checkpoint format), and its energy accounting; models imports
+    # only the foundation
     "models": _FOUNDATION,
-    **{name: _MODEL_LEVEL - {name} for name in ("accounting", "energy", "checkpoint")},
+    "energy": _FOUNDATION | {"models"},
     # learning: models -> losses -> data -> training (data needs nothing from losses)
     "losses": _MODEL_LEVEL,
     "data": _FOUNDATION,
@@ -46,13 +46,11 @@ ALLOWED: dict[str, set[str]] = {
     "tracking": _MODEL_LEVEL | {"data"},
     "evaluation": _MODEL_LEVEL | {"data", "tracking"},
     "analysis": _MODEL_LEVEL | {"data", "evaluation"},
-    "profile": _MODEL_LEVEL | {"tracking"},
-    # the pipeline the demo and the study share, then the two experiments (the study reuses the demo's recipe)
-    "experiments": _PIPELINE,
-    "demo": _PIPELINE | {"experiments"},
-    "study": _PIPELINE | {"experiments", "demo"},
+    # the applications: the experiment steps the demo and the study share, the demo, the study (it reuses
+    # the demo's recipe) and the profile report
+    "apps": _PIPELINE,
     # the commands use everything below; the command line only parses, calls a command and reports errors
-    "commands": _PIPELINE | {"experiments", "demo", "study"},
+    "commands": _PIPELINE | {"apps"},
     "cli": _FOUNDATION | {"commands", "data", "tracking"},
 }
 
@@ -68,7 +66,7 @@ MODULES = {_module_of(p): p for p in sorted(ROOT.rglob("*.py"))}
 
 
 def node_of(module: str) -> str:
-    """'sbmvtrack.models.fuse' -> 'models', 'sbmvtrack.config' -> 'config', 'sbmvtrack' -> 'sbmvtrack'."""
+    """'sbmvtrack.models.fuse' -> 'models', 'sbmvtrack.foundation.config' -> 'config', 'sbmvtrack' -> 'sbmvtrack'."""
     parts = module.split(".")
     return parts[1] if len(parts) > 1 else parts[0]
 
@@ -253,9 +251,9 @@ def test_modules_named_for_a_lazy_import_follow_the_pipeline_direction():
 
 
 def test_the_graph_reader_sees_relative_function_level_and_named_imports():
-    source = "import torch\nfrom .. import config\n\ndef f():\n    from ..models.fuse import fuse_for_inference\n"
+    source = "import torch\nfrom ..foundation import config\n\ndef f():\n    from ..models.fuse import fuse_for_inference\n"
     assert import_targets(ast.parse(source), "sbmvtrack.data.loader") == [
-        (1, "torch"), (2, "sbmvtrack.config"), (5, "sbmvtrack.models.fuse")]
+        (1, "torch"), (2, "sbmvtrack.foundation.config"), (5, "sbmvtrack.models.fuse")]
     assert import_targets(ast.parse("from .writer import MANIFEST"), "sbmvtrack.data.synthetic", True) == [
         (1, "sbmvtrack.data.synthetic.writer")]
     assert ("training", "losses") in static_edges()

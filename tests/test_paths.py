@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from sbmvtrack.data.datasets import DATASET_NAMES
-from sbmvtrack.paths import ENV_VAR, PathsError, load_paths, resolve_root
+from sbmvtrack.foundation.paths import ENV_VAR, PathsError, load_paths, resolve_root
 
 KNOWN = DATASET_NAMES
 
@@ -54,7 +54,7 @@ def test_the_caller_names_the_known_datasets(tmp_path):
 def test_reading_a_paths_file_does_not_import_the_data_package(tmp_path):
     f = tmp_path / "paths.yaml"
     f.write_text("lasot: /data/LaSOT\n")
-    code = (f"import sys; from sbmvtrack.paths import load_paths; load_paths({str(f)!r}, known=['lasot']); "
+    code = (f"import sys; from sbmvtrack.foundation.paths import load_paths; load_paths({str(f)!r}, known=['lasot']); "
             "print(sorted(m for m in sys.modules if m.startswith('sbmvtrack.data')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"

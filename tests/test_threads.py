@@ -1,4 +1,4 @@
-"""Thread and wait policy (sbmvtrack.runtime): the CLI sets a passive OpenMP wait policy when the user
+"""Thread and wait policy (sbmvtrack.foundation.runtime): the CLI sets a passive OpenMP wait policy when the user
 has none and keeps the user's; loader and runner workers run one thread; no process runs more threads
 than its affinity mask holds. The CLI checks run `sbmvtrack profile` in subprocesses with a controlled
 environment, since the OpenMP runtime reads its variables once, when torch loads it."""
@@ -14,9 +14,9 @@ import cv2
 import pytest
 import torch
 
-from sbmvtrack import runtime
 from sbmvtrack.data.loader import LoaderSettings, build_train_loader
 from sbmvtrack.evaluation.runner import worker_pool
+from sbmvtrack.foundation import runtime
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = str(REPO / "configs" / "sbmvtrack_tiny.yaml")
@@ -215,7 +215,7 @@ def test_auto_device_is_cuda_exactly_when_a_gpu_is_visible(monkeypatch, visible,
     assert runtime.resolve_auto_device("cuda:1") == "cuda:1" and runtime.resolve_auto_device("cpu") == "cpu"
 
 
-# -- one writer: only sbmvtrack/runtime.py sets a thread count ------------------------------------------
+# -- one writer: only sbmvtrack/foundation/runtime.py sets a thread count ------------------------------------------
 
 THREAD_WRITERS = {"set_num_threads", "set_num_interop_threads", "setNumThreads"}
 WRITER_MODULE = REPO / "sbmvtrack" / "runtime.py"
@@ -231,7 +231,7 @@ def thread_writes(path: Path, root: Path = REPO) -> list[str]:
 def test_the_thread_count_is_written_in_one_module():
     sources = sorted([*(REPO / "sbmvtrack").rglob("*.py"), *(REPO / "benchmarks").glob("*.py")])
     others = [w for p in sources if p != WRITER_MODULE for w in thread_writes(p)]
-    assert others == [], f"thread counts are set only through sbmvtrack.runtime; found: {others}"
+    assert others == [], f"thread counts are set only through sbmvtrack.foundation.runtime; found: {others}"
     assert len(thread_writes(WRITER_MODULE)) == 2  # torch's and OpenCV's, in its one writer
 
 
@@ -243,7 +243,7 @@ def test_the_scan_finds_a_second_writer(tmp_path):
 
 def test_profile_sets_threads_only_through_the_writer(tmp_path):
     """At run time too: `profile` with the count left open (it measures 1 thread against the cores), every
-    torch.set_num_threads call comes from sbmvtrack/runtime.py."""
+    torch.set_num_threads call comes from sbmvtrack/foundation/runtime.py."""
     probe = tmp_path / "probe.py"
     probe.write_text(
         "import sys, traceback, torch\n"

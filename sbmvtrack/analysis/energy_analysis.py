@@ -11,7 +11,7 @@ What is reported, per dataset and per run:
   of the neuron that feeds each synaptic layer. The **Avg SFR** is the plain mean of the per-neuron
   rates. Scale: normalized 0..1, r = mean(S) where S in {0, 1/D, ..., 1}; SpikeTrack's hooks report
   D * r (0..D), which is printed beside it.
-- **Energy.** :data:`sbmvtrack.energy.FORMULA` via :func:`sbmvtrack.energy.estimate_energy`, with the
+- **Energy.** :data:`sbmvtrack.energy.formula.FORMULA` via :func:`sbmvtrack.energy.formula.estimate_energy`, with the
   constants of the run's config. E is linear in
   the rates, so E of the sequence-averaged rates equals the equal-weight mean of per-sequence E.
 - **Baseline.** The dense ANN-equivalent: every MAC of the same network at E_MAC.
@@ -33,13 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sbmvtrack.accounting import LayerCost
 from sbmvtrack.analysis.scoring import UAV_TAG_DATASETS, evaluate_results_dir
-from sbmvtrack.config.errors import ConfigError
-from sbmvtrack.config.loading import config_from_tree
-from sbmvtrack.config.schema import Config
-from sbmvtrack.energy import EnergyEstimate, average_firing_rate, estimate_energy
-from sbmvtrack.errors import SbmvtrackError
+from sbmvtrack.energy.accounting import LayerCost
+from sbmvtrack.energy.formula import EnergyEstimate, average_firing_rate, estimate_energy
 from sbmvtrack.evaluation.results import (
     RATES_SUFFIX,
     RUN_INFO,
@@ -48,6 +44,9 @@ from sbmvtrack.evaluation.results import (
     read_json,
     result_stem,
 )
+from sbmvtrack.foundation.config.loading import config_from_tree
+from sbmvtrack.foundation.config.schema import Config
+from sbmvtrack.foundation.errors import ConfigError, SbmvtrackError
 
 # Paper Table 1 (success AUC %, power mJ): reference points only, never measured here.
 PAPER_SUCCESS = {

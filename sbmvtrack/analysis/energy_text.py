@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 
 from sbmvtrack.analysis.energy_analysis import RunEnergy
-from sbmvtrack.energy import FORMULA, average_firing_rate
+from sbmvtrack.energy.formula import FORMULA, average_firing_rate
 
 RATE_SCALE = ("normalized 0..1: r = mean(S), S in {0, 1/D, ..., 1} (SpikeTrack's hooks report D*r, 0..D); "
               "averaged over the tracked frames of each sequence, then over sequences with equal weight")

@@ -25,7 +25,7 @@ from sbmvtrack.analysis.metrics import (
     NORM_PRECISION_THRESHOLDS,
     PRECISION_THRESHOLDS,
 )
-from sbmvtrack.fileio import write_bytes_atomic
+from sbmvtrack.foundation.fileio import write_bytes_atomic
 
 if TYPE_CHECKING:
     from sbmvtrack.analysis.energy_analysis import RunEnergy
@@ -161,7 +161,7 @@ def scatter_plot(
 
 def firing_rate_plot(run: RunEnergy, path: str | os.PathLike) -> None:
     """Bar chart of per-layer (per NI-LIF neuron) rates, coloured by stage, with the Avg SFR line."""
-    from sbmvtrack.accounting import stage_of  # imports torch: only for this plot, not for `sbmvtrack eval`
+    from sbmvtrack.energy.accounting import stage_of  # imports torch: only for this plot, not for `sbmvtrack eval`
 
     names = list(run.rates)  # the recorder's order: the order the neurons fire in the forward pass
     stages = [stage_of(n) for n in names]

@@ -20,7 +20,7 @@ from sbmvtrack.data.synthetic.writer import (
     generate_synthetic,
 )
 from sbmvtrack.data.verify import format_report, verify_dataset
-from sbmvtrack.preflight import check_output_dir
+from sbmvtrack.foundation.preflight import check_output_dir
 
 
 @dataclass(frozen=True)

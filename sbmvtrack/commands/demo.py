@@ -1,12 +1,12 @@
 """``sbmvtrack demo``: data, training, validation, test, evaluation and report on the embedded default
-data (the pipeline is :mod:`sbmvtrack.demo`)."""
+data (the pipeline is :mod:`sbmvtrack.apps.demo`)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
 
-from sbmvtrack.demo import FULL, SMOKE, default_config_path, run_demo
+from sbmvtrack.apps.demo import FULL, SMOKE, default_config_path, run_demo
 
 
 @dataclass(frozen=True)

@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 
 from sbmvtrack.analysis.scoring import UAV_TAG_DATASETS, convention_label, evaluate_results_dir
-from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.datasets import build_benchmark
 from sbmvtrack.data.datasets.base import DatasetChoiceError, Sequence, SequenceDataset, select_names
 from sbmvtrack.evaluation.results import folder_labels, is_finished, result_stem
-from sbmvtrack.preflight import check_device, check_output_dir
-from sbmvtrack.runtime import ThreadPolicy, resolve_auto_device
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.preflight import check_device, check_output_dir
+from sbmvtrack.foundation.runtime import ThreadPolicy, resolve_auto_device
 
 
 @dataclass(frozen=True)
@@ -50,8 +50,8 @@ def _selected(dataset: SequenceDataset, wanted: list[str] | None, name: str) -> 
 def test(opts: TestOptions) -> int:
     """Track every selected sequence not finished yet; the device, output folder, checkpoint and every
     annotation are checked before the first frame, so a bad row fails now rather than hours later."""
-    from sbmvtrack.checkpoint import CheckpointError, resolve_checkpoint  # torch
     from sbmvtrack.evaluation.runner import begin_run, make_run_spec, run_benchmark
+    from sbmvtrack.models.checkpoint import CheckpointError, resolve_checkpoint  # torch
 
     device = resolve_auto_device(check_device(opts.device))
     cfg = load_config(opts.config, opts.overrides)

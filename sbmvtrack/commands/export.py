@@ -11,10 +11,10 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from sbmvtrack.checkpoint import load_inference_model
-from sbmvtrack.config.loading import load_config
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.preflight import check_output_file
+from sbmvtrack.models.checkpoint import load_inference_model
 from sbmvtrack.models.fuse import fuse_for_inference
-from sbmvtrack.preflight import check_output_file
 from sbmvtrack.tracking.onnx_graph import check_onnx, export_onnx
 
 

@@ -1,7 +1,7 @@
 """``sbmvtrack profile`` (parameters, MACs, firing rates, energy and latency of a config) and
 ``sbmvtrack energy`` (firing rates and energy per frame of ``sbmvtrack test`` result folders).
 
-What they report: :mod:`sbmvtrack.profile` and :mod:`sbmvtrack.analysis.energy_analysis`.
+What they report: :mod:`sbmvtrack.apps.profile_report` and :mod:`sbmvtrack.analysis.energy_analysis`.
 """
 
 from __future__ import annotations
@@ -13,11 +13,11 @@ from pathlib import Path
 
 from sbmvtrack.analysis.energy_analysis import add_accuracy, analyze_run
 from sbmvtrack.analysis.energy_text import format_report, report_json
-from sbmvtrack.config.loading import load_config
-from sbmvtrack.errors import UsageError
 from sbmvtrack.evaluation.results import folder_labels, write_json
-from sbmvtrack.preflight import check_device, check_output_dir, check_output_file
-from sbmvtrack.runtime import ThreadPolicy, apply_policy
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.errors import UsageError
+from sbmvtrack.foundation.preflight import check_device, check_output_dir, check_output_file
+from sbmvtrack.foundation.runtime import ThreadPolicy, apply_policy
 
 
 @dataclass(frozen=True)
@@ -38,10 +38,10 @@ class ProfileOptions:
 def profile(opts: ProfileOptions) -> int:
     import torch  # start-up: the command line imports no torch before a command needs it
 
-    from sbmvtrack.checkpoint import load_inference_model
+    from sbmvtrack.apps.profile_report import format_profile, profile_model
+    from sbmvtrack.foundation.timing import probe_inputs
     from sbmvtrack.models import build_model, firing_init
-    from sbmvtrack.profile import format_profile, profile_model
-    from sbmvtrack.timing import probe_inputs
+    from sbmvtrack.models.checkpoint import load_inference_model
     from sbmvtrack.tracking.speed import backend_label, compare_backends, format_comparison
 
     check_device(opts.device)

@@ -1,12 +1,12 @@
 """``sbmvtrack study CONFIG_DIR``: train and test the ablation variants of a study plan (the study is
-:mod:`sbmvtrack.study`)."""
+:mod:`sbmvtrack.apps.study`)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
 
-from sbmvtrack.study import StudySettings, run_study
+from sbmvtrack.apps.study import StudySettings, run_study
 
 
 @dataclass(frozen=True)

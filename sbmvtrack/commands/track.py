@@ -30,7 +30,7 @@ camera or a stream; without ``--checkpoint``, with the weights this package ship
   boxes go to stdout as ``x,y,w,h`` lines.
 - **--out** gets an annotated video (mp4v; MJPG for .avi): the box, the windowed peak score and the
   frame's estimated energy, from that frame's firing rates through
-  :func:`sbmvtrack.energy.estimate_energy`. The first frame only builds the templates (a crop, no
+  :func:`sbmvtrack.energy.formula.estimate_energy`. The first frame only builds the templates (a crop, no
   forward pass), so it shows the init box and no energy. The video is written to a temp file and
   renamed when complete (also after a Ctrl-C / SIGTERM stop, so it is playable).
 - **Stopping.** The first SIGINT or SIGTERM ends the run after the current frame; results and video are
@@ -57,9 +57,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sbmvtrack.config.loading import load_config
-from sbmvtrack.preflight import PreflightError, check_device, check_output_file
-from sbmvtrack.runtime import ThreadPolicy, apply_policy
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.preflight import PreflightError, check_device, check_output_file
+from sbmvtrack.foundation.runtime import ThreadPolicy, apply_policy
 from sbmvtrack.tracking.sources import FileSource, LiveSource, open_source
 from sbmvtrack.tracking.video import STDOUT, TrackOutputs, TrackResult, check_init_box, parse_box, track_to_outputs
 

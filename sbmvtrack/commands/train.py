@@ -5,10 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sbmvtrack.checkpoint import CHECKPOINT_DIR
-from sbmvtrack.config.loading import load_config
-from sbmvtrack.errors import Interrupted
-from sbmvtrack.preflight import check_device, check_output_dir
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.errors import Interrupted
+from sbmvtrack.foundation.preflight import check_device, check_output_dir
+from sbmvtrack.models.checkpoint import CHECKPOINT_DIR
 from sbmvtrack.training.trainer import train as run_training
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sbmvtrack.errors import SbmvtrackError
+from sbmvtrack.foundation.errors import SbmvtrackError
 
 # Comma, tab, semicolon or blanks, in any mix ("12, 30\t8 9" is four values).
 _SEPARATORS = re.compile(r"[,;\s]+")

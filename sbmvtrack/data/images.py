@@ -21,7 +21,7 @@ import os
 import cv2
 import numpy as np
 
-from sbmvtrack.errors import SbmvtrackError
+from sbmvtrack.foundation.errors import SbmvtrackError
 
 log = logging.getLogger("sbmvtrack.data")
 

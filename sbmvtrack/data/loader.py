@@ -29,9 +29,9 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from sbmvtrack.config.schema import DataConfig, ModelConfig
-from sbmvtrack.paths import resolve_root
-from sbmvtrack.runtime import init_worker, share_cores_with_workers, single_thread_opencv
+from sbmvtrack.foundation.config.schema import DataConfig, ModelConfig
+from sbmvtrack.foundation.paths import resolve_root
+from sbmvtrack.foundation.runtime import init_worker, share_cores_with_workers, single_thread_opencv
 
 from .datasets import DATASET_NAMES, AnnotationError, Sequence, SequenceDataset, build_dataset
 from .images import ImageReader

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from sbmvtrack.config.schema import DataConfig, ModelConfig
+from sbmvtrack.foundation.config.schema import DataConfig, ModelConfig
 
 
 @dataclass

@@ -27,7 +27,7 @@ import numpy as np
 
 from sbmvtrack.data.datasets.base import Sequence
 from sbmvtrack.evaluation.results import write_boxes, write_times
-from sbmvtrack.runtime import single_thread_opencv
+from sbmvtrack.foundation.runtime import single_thread_opencv
 
 STATIC = "static_baseline"
 

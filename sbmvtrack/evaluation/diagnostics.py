@@ -20,10 +20,10 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from sbmvtrack.config.schema import Config
 from sbmvtrack.data.datasets.base import Sequence
 from sbmvtrack.data.images import read_image_rgb
 from sbmvtrack.data.processing import Crop, crop_square, normalize_image
+from sbmvtrack.foundation.config.schema import Config
 from sbmvtrack.models.head import decode_boxes
 from sbmvtrack.tracking.online import OnlineTracker, crop_box_to_image, hann_window
 

@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from sbmvtrack.data.boxtext import format_boxes, numbered_lines
-from sbmvtrack.errors import SbmvtrackError
-from sbmvtrack.fileio import write_text_atomic
+from sbmvtrack.foundation.errors import SbmvtrackError
+from sbmvtrack.foundation.fileio import write_text_atomic
 
 RUN_INFO = "run_info.json"
 RATES_SUFFIX = "_rates.json"

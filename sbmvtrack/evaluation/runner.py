@@ -8,14 +8,14 @@ after the folder). Everything is written atomically (temp file + ``os.replace``)
       {"format": "sbmvtrack-test", "version": 1,
        "dataset": str, "root": str,
        "checkpoint": str, "checkpoint_sha256": str,
-       "config": {...},              # the resolved config (sbmvtrack.config.to_dict)
+       "config": {...},              # the resolved config (sbmvtrack.foundation.config.to_dict)
        "int_boxes": bool,
        "result_names": "plain" | "pytracking",
        "rate_scale": "normalized",   # firing rates are mean(S) in 0..1 (D * rate gives SpikeTrack's 0..D)
        "neuron_levels": D, "timesteps": T,
        "layer_table": [{"name": str, "fed_by": str | null, "macs": int, "kind": str}, ...]}
 
-  ``layer_table`` is :func:`sbmvtrack.accounting.layer_table` of the model: dense MACs per frame of
+  ``layer_table`` is :func:`sbmvtrack.energy.accounting.layer_table` of the model: dense MACs per frame of
   every synaptic layer and the NI-LIF neuron feeding it (``fed_by`` null: the stem, charged as MAC).
   A folder whose ``run_info.json`` names another checkpoint (by hash), config, dataset, box format or
   result-name style is refused rather than mixed.
@@ -37,7 +37,7 @@ so an interrupted run resumes where it stopped, and stale temp files of a killed
 
 Before the first frame the device, the output folder and every selected sequence (annotation rows
 against frames) are checked. Worker processes (``--workers N``) die with the command: killed with
-SIGKILL, it leaves no worker running and writing (see :mod:`sbmvtrack.lifetime`).
+SIGKILL, it leaves no worker running and writing (see :mod:`sbmvtrack.foundation.lifetime`).
 """
 
 from __future__ import annotations
@@ -57,12 +57,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from sbmvtrack.config.coerce import to_dict
-from sbmvtrack.config.loading import config_from_tree
-from sbmvtrack.config.schema import Config
 from sbmvtrack.data.datasets.base import Sequence, SequenceDataset
 from sbmvtrack.data.images import read_image_rgb
-from sbmvtrack.errors import SbmvtrackError
 from sbmvtrack.evaluation.results import (
     RUN_INFO,
     is_finished,
@@ -73,10 +69,14 @@ from sbmvtrack.evaluation.results import (
     write_json,
     write_times,
 )
-from sbmvtrack.fileio import remove_stale_temp_files
-from sbmvtrack.identity import as_stored, file_sha256, identity_changes
-from sbmvtrack.lifetime import init_pool_worker
-from sbmvtrack.runtime import ThreadPolicy, cores_shared_with, init_worker, set_threads, threads_for
+from sbmvtrack.foundation.config.coerce import to_dict
+from sbmvtrack.foundation.config.loading import config_from_tree
+from sbmvtrack.foundation.config.schema import Config
+from sbmvtrack.foundation.errors import SbmvtrackError
+from sbmvtrack.foundation.fileio import remove_stale_temp_files
+from sbmvtrack.foundation.identity import as_stored, file_sha256, identity_changes
+from sbmvtrack.foundation.lifetime import init_pool_worker
+from sbmvtrack.foundation.runtime import ThreadPolicy, cores_shared_with, init_worker, set_threads, threads_for
 from sbmvtrack.tracking.api import Tracker
 
 RUN_FORMAT = "sbmvtrack-test"
@@ -285,7 +285,7 @@ def run_benchmark(spec: RunSpec, names: list[str], workers: int = 1, on_frame: F
 
 
 def build_run_info(spec: RunSpec, model: torch.nn.Module) -> dict:
-    from sbmvtrack.accounting import layer_table
+    from sbmvtrack.energy.accounting import layer_table
 
     model_cfg = spec.config.model
     return {

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from sbmvtrack.config.schema import EWSB_MODES, EWSBConfig
+from sbmvtrack.foundation.config.schema import EWSB_MODES, EWSBConfig
 
 
 def energy_weights(costs: Mapping[str, float], weighted: bool = True) -> dict[str, float]:

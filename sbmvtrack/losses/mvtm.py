@@ -61,8 +61,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
-from sbmvtrack.config.schema import MVTM_MODES
-from sbmvtrack.config.schema import MVTM_SEARCH_MASKS as SEARCH_MASKS
+from sbmvtrack.foundation.config.schema import MVTM_MODES
+from sbmvtrack.foundation.config.schema import MVTM_SEARCH_MASKS as SEARCH_MASKS
 
 VIEWS = ("z1", "z2", "x")
 

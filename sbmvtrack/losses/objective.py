@@ -40,8 +40,8 @@ from contextlib import contextmanager, nullcontext
 import torch
 from torch import Tensor, nn
 
-from sbmvtrack.accounting import SpikeRecorder, layer_table, neuron_costs
-from sbmvtrack.config.schema import MVTM_SEARCH_MASKS, LossConfig, MVTMConfig
+from sbmvtrack.energy.accounting import SpikeRecorder, layer_table, neuron_costs
+from sbmvtrack.foundation.config.schema import MVTM_SEARCH_MASKS, LossConfig, MVTMConfig
 from sbmvtrack.models.head import decode_at
 
 from .ewsb import EWSBLoss, EWSBTerms

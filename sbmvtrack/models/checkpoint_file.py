@@ -1,6 +1,6 @@
 """Reading a weights file: ``torch.load(weights_only=True)``, and every failure named with the file.
 
-The one reader of the project's checkpoints (``sbmvtrack.checkpoint.load_checkpoint``, the registry's
+The one reader of the project's checkpoints (``sbmvtrack.models.checkpoint.load_checkpoint``, the registry's
 ``pretrained``) and of the official E-SpikeFormer ImageNet files. It lives here, below the top-level
 ``checkpoint`` module, so that the network package needs nothing above it; each caller passes the error
 type it raises (``CheckpointError``, ``WeightsError``).

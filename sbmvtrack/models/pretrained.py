@@ -4,7 +4,7 @@
 from ``sbmvtrack/weights/`` through :func:`pretrained_path`, which refuses a file whose hash is not the
 pinned one (a corrupted checkout, a Git LFS pointer, or weights swapped without updating the pin). The
 files are inference checkpoints (``model`` and the ``config`` they were trained with, see
-sbmvtrack/checkpoint.py); how each was trained is in docs/model_card.md.
+sbmvtrack/models/checkpoint.py); how each was trained is in docs/model_card.md.
 """
 
 from __future__ import annotations

@@ -25,8 +25,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from sbmvtrack.config.loading import derive, model_preset
-from sbmvtrack.config.schema import MODEL_PRESETS, ModelConfig
+from sbmvtrack.foundation.config.loading import derive, model_preset
+from sbmvtrack.foundation.config.schema import MODEL_PRESETS, ModelConfig
 
 from .checkpoint_file import read_checkpoint
 from .espikeformer import ESpikeFormer, espikeformer_5m, espikeformer_10m, load_official_checkpoint

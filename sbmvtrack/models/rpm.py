@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from sbmvtrack.config.schema import RPM_LAYOUTS
+from sbmvtrack.foundation.config.schema import RPM_LAYOUTS
 
 STRIDE = 16
 

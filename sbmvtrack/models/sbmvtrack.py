@@ -16,7 +16,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from ..config.schema import ModelConfig
+from sbmvtrack.foundation.config.schema import ModelConfig
+
 from .espikeformer import ESpikeFormer, NeuronSpec, load_official_checkpoint
 from .head import SpikingCenterHead, decode_boxes
 from .neuron import set_spike_mode

@@ -15,7 +15,7 @@ from typing import Any
 
 from torch import nn
 
-from sbmvtrack.errors import SbmvtrackError
+from sbmvtrack.foundation.errors import SbmvtrackError
 
 log = logging.getLogger(__name__)
 

@@ -33,10 +33,10 @@ import cv2
 import numpy as np
 import torch
 
-from sbmvtrack.config.loading import load_config
-from sbmvtrack.config.schema import Config
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.config.schema import Config
+from sbmvtrack.foundation.runtime import ThreadPolicy, set_threads
 from sbmvtrack.models.pretrained import DEFAULT_TRACKER, pretrained_path
-from sbmvtrack.runtime import ThreadPolicy, set_threads
 from sbmvtrack.tracking.online import OnlineTracker
 
 OK_THRESHOLD = 0.3
@@ -83,10 +83,10 @@ class Tracker:
         ``config``: a Config or a YAML path (default: the one stored in the checkpoint).
         ``record_rates``: keep every neuron's firing rate per frame (eager backend only; costs time).
         ``threads``: torch and OpenCV threads of this process (clamped to its cores); ``thread_policy``: the
-        command line's policy (:func:`sbmvtrack.runtime.apply_policy`), under which the backend build
+        command line's policy (:func:`sbmvtrack.foundation.runtime.apply_policy`), under which the backend build
         measures the count where the policy leaves it open.
         """
-        from sbmvtrack.checkpoint import load_inference_model
+        from sbmvtrack.models.checkpoint import load_inference_model
         from sbmvtrack.tracking.backends import build_backend
 
         if threads is not None:

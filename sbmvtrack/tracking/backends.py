@@ -10,15 +10,15 @@ with ``score_map``, ``size_map``, ``offset_map`` (fp32 torch tensors) and ``pred
   time on inputs of the tracker's shapes, and the compile time is reported apart (``setup_s``).
 - ``onnxruntime``: the fused network exported to ONNX (:mod:`sbmvtrack.tracking.onnx_graph`), run by
   ONNX Runtime's CPU provider on the torch thread count, its idle threads not spinning (as the
-  passive OpenMP wait of sbmvtrack.runtime).
+  passive OpenMP wait of sbmvtrack.foundation.runtime).
 - ``auto``: the fastest of the three *exact* (fp32, parity-tested) backends as measured on this host
   (model-only forward, alternated), the choice cached per host and config (:func:`auto_cache_path`,
   keyed by CPU model and flags, torch / onnxruntime versions, the model config and the thread count);
   a later build with the same key reuses it without measuring (``auto["reused"]``).
 
 Threads: where the caller's thread policy leaves the count open (the CLI entry, no ``--threads``, no
-user variable: :meth:`sbmvtrack.runtime.ThreadPolicy.open_to_measure`), the build times the forward on 1 thread
-against all allowed cores, a few frames each, alternated, and keeps the faster (``threads_choice``).
+user variable: :meth:`sbmvtrack.foundation.runtime.ThreadPolicy.open_to_measure`), the build times the
+forward on 1 thread against all allowed cores, a few frames each, alternated, and keeps the faster (``threads_choice``).
 compile's kernels fix their thread count when compiled, so it is measured on the fused eager network
 first and compiled at the chosen count.
 
@@ -49,11 +49,11 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from sbmvtrack import runtime
-from sbmvtrack.errors import SbmvtrackError
-from sbmvtrack.fileio import atomic_open
+from sbmvtrack.foundation import runtime
+from sbmvtrack.foundation.errors import SbmvtrackError
+from sbmvtrack.foundation.fileio import atomic_open
+from sbmvtrack.foundation.timing import interleaved
 from sbmvtrack.models.fuse import fuse_for_inference
-from sbmvtrack.timing import interleaved
 from sbmvtrack.tracking.backend_options import BACKENDS, EXACT_BACKENDS, PRECISIONS
 from sbmvtrack.tracking.inference_net import MAP_KEYS, InferenceNet, example_inputs, with_boxes
 from sbmvtrack.tracking.onnx_graph import export_onnx, open_session, run_session
@@ -335,7 +335,7 @@ def build_backend(model: nn.Module, name: str = "eager", precision: str = "fp32"
     ``channels_last`` defaults to on for bf16 (oneDNN's bf16 convs want it) and off for fp32 (see the
     README benchmark section). ``onnx_path``: where the onnxruntime backend writes its export (default:
     a temporary file). ``threads``: the onnxruntime session's threads (default: torch's). ``policy``: the
-    process's thread policy (:func:`sbmvtrack.runtime.apply_policy`); where it leaves the count open, the
+    process's thread policy (:func:`sbmvtrack.foundation.runtime.apply_policy`); where it leaves the count open, the
     build measures it (module docstring) and reports the choice in ``threads_choice``, to be handed to
     later builds as ``policy.after(choice)``. None (a library caller): the count in force is kept.
     ``cache``: the auto choice file (default :func:`auto_cache_path`).

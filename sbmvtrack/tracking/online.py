@@ -35,7 +35,7 @@ Inference settings (paper, "Inference settings"; OSTrack's public tracker for th
 
 ``track`` returns the windowed peak as the score (the confidence the template update uses). After
 each frame, ``last_rates`` holds every NI-LIF neuron's firing rate on the normalized 0..1 scale (from
-:class:`sbmvtrack.accounting.SpikeRecorder`), and ``template_updates`` / ``update_frames`` count the
+:class:`sbmvtrack.energy.accounting.SpikeRecorder`), and ``template_updates`` / ``update_frames`` count the
 Z2 replacements. The rates stay on the device as one tensor (``last_rate_vector``, names in
 ``rate_names``) until ``last_rates`` is read, which copies them in one transfer.
 """
@@ -48,9 +48,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from sbmvtrack.accounting import SpikeRecorder
-from sbmvtrack.config.schema import ModelConfig, TrackerConfig
 from sbmvtrack.data.processing import Crop, box_from_crop, crop_square, normalize_image
+from sbmvtrack.energy.accounting import SpikeRecorder
+from sbmvtrack.foundation.config.schema import ModelConfig, TrackerConfig
 from sbmvtrack.models.head import decode_boxes
 
 

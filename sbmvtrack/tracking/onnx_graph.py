@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from sbmvtrack.fileio import atomic_open
+from sbmvtrack.foundation.fileio import atomic_open
 from sbmvtrack.tracking.inference_net import MAP_KEYS, InferenceNet, example_inputs
 
 INPUT_NAMES = ("z1", "z2", "x")
@@ -65,7 +65,7 @@ def open_session(path: str | Path, threads: int | None = None):
     options.inter_op_num_threads = 1
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     # ORT's pool spins between runs by default; like a spinning OpenMP team it then fights any other
-    # busy process for the cores (sbmvtrack.runtime sets passive OpenMP wait for the same reason).
+    # busy process for the cores (sbmvtrack.foundation.runtime sets passive OpenMP wait for the same reason).
     options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 

@@ -31,7 +31,7 @@ import numpy as np
 
 from sbmvtrack.data.datasets.textfiles import frame_number, list_images
 from sbmvtrack.data.images import decode_bgr
-from sbmvtrack.errors import SbmvtrackError
+from sbmvtrack.foundation.errors import SbmvtrackError
 
 DEFAULT_FPS = 30.0
 POLICIES = ("auto", "latest", "all")

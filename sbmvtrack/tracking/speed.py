@@ -17,9 +17,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from sbmvtrack.config.schema import Config
-from sbmvtrack.runtime import ThreadPolicy
-from sbmvtrack.timing import interleaved, latency_stats, matmul_peak_gflops, measure_latency, probe_inputs
+from sbmvtrack.foundation.config.schema import Config
+from sbmvtrack.foundation.runtime import ThreadPolicy
+from sbmvtrack.foundation.timing import interleaved, latency_stats, matmul_peak_gflops, measure_latency, probe_inputs
 from sbmvtrack.tracking.online import OnlineTracker
 
 FRAME_SIZE = (1280, 720)  # width, height

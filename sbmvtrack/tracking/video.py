@@ -22,11 +22,11 @@ import cv2
 import numpy as np
 
 from sbmvtrack.data.boxtext import format_boxes
-from sbmvtrack.fileio import default_file_mode
+from sbmvtrack.foundation.fileio import default_file_mode
 from sbmvtrack.tracking.sources import FileSource, Frame, LiveSource, TrackSourceError
 
 if TYPE_CHECKING:  # the API module loads torch; this one is imported before the thread policy is set
-    from sbmvtrack.config.schema import Config
+    from sbmvtrack.foundation.config.schema import Config
     from sbmvtrack.tracking.api import Tracker
 
 JSONL_SUFFIXES = (".jsonl", ".ndjson")
@@ -264,7 +264,7 @@ class LoopIO:
 
 def frame_energy(table: list, cfg: Config) -> Callable[[dict], float]:
     """Firing rates of one forward pass -> its estimated energy (mJ), by the config's energy convention."""
-    from sbmvtrack.energy import estimate_for_config  # loads torch (through sbmvtrack.accounting)
+    from sbmvtrack.energy.formula import estimate_for_config  # loads torch (through sbmvtrack.energy.accounting)
 
     return lambda rates: estimate_for_config(table, rates, cfg).energy_mj
 
@@ -348,7 +348,7 @@ def track_to_outputs(tracker: Tracker, source: FileSource | LiveSource, init_box
                      outputs: TrackOutputs) -> TrackResult:
     """Track ``source`` until it ends, ``max_frames`` or a signal, writing the box stream and the video;
     a failure keeps the boxes tracked so far (``.partial``) and never leaves a half-written video."""
-    from sbmvtrack.accounting import layer_table  # torch
+    from sbmvtrack.energy.accounting import layer_table  # torch
 
     energy = frame_energy(layer_table(tracker.network), tracker.config)
     sink = VideoSink(outputs.video, outputs.fps or source.fps, size) if outputs.video else None

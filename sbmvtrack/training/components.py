@@ -15,8 +15,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from sbmvtrack.config.loading import derive
-from sbmvtrack.config.schema import Config
+from sbmvtrack.foundation.config.loading import derive
+from sbmvtrack.foundation.config.schema import Config
 from sbmvtrack.training import scale
 from sbmvtrack.training.distributed import DistInfo
 

@@ -17,7 +17,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from sbmvtrack.runtime import available_cores, cap_threads, local_world_size, resolve_auto_device
+from sbmvtrack.foundation.runtime import available_cores, cap_threads, local_world_size, resolve_auto_device
 
 
 @dataclass(frozen=True)

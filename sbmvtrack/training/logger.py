@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from sbmvtrack.fileio import write_text_atomic
+from sbmvtrack.foundation.fileio import write_text_atomic
 from sbmvtrack.losses.objective import STAT_KEYS  # the objective's statistics, logged in this order
 from sbmvtrack.training.distributed import DistInfo, all_reduce_
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import nn, optim
 
-from sbmvtrack.config.schema import TrainConfig
+from sbmvtrack.foundation.config.schema import TrainConfig
 from sbmvtrack.training.schedule import BACKBONE_GROUP, HEAD_GROUP
 
 BACKBONE_PREFIX = "backbone."

@@ -13,8 +13,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from sbmvtrack.config.errors import ConfigError
-from sbmvtrack.config.schema import Config, TrainConfig
+from sbmvtrack.foundation.config.schema import Config, TrainConfig
+from sbmvtrack.foundation.errors import ConfigError
 from sbmvtrack.training import scale
 from sbmvtrack.training.batches import to_device
 from sbmvtrack.training.distributed import DistInfo, wrap_ddp

@@ -1,6 +1,6 @@
 """Checkpointing and resume: what a training checkpoint holds, writing it, and continuing a run from it.
 
-The file format, atomic writing, discovery and inference loading live in :mod:`sbmvtrack.checkpoint`;
+The file format, atomic writing, discovery and inference loading live in :mod:`sbmvtrack.models.checkpoint`;
 this module adds what only training needs: the training checkpoint's contents (:meth:`Checkpointer.save`),
 restoring a run from one (:meth:`Checkpointer.restore`), pruning, the newest *readable* training
 checkpoint, and the RNG states. Rank 0 writes; every rank contributes its own RNG, step-meter and
@@ -20,11 +20,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from sbmvtrack import checkpoint as ckpt
-from sbmvtrack.config.coerce import to_dict
-from sbmvtrack.config.loading import config_from_tree, save_config
-from sbmvtrack.config.schema import Config
-from sbmvtrack.fileio import remove_stale_temp_files
+from sbmvtrack.foundation.config.coerce import to_dict
+from sbmvtrack.foundation.config.loading import config_from_tree, save_config
+from sbmvtrack.foundation.config.schema import Config
+from sbmvtrack.foundation.fileio import remove_stale_temp_files
+from sbmvtrack.models import checkpoint as ckpt
 from sbmvtrack.training.distributed import DistInfo, all_gather_objects
 from sbmvtrack.training.logger import StepMeter
 from sbmvtrack.training.run_state import refuse_existing_run, resume_config_changes

@@ -9,9 +9,9 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from sbmvtrack import checkpoint as ckpt
-from sbmvtrack.errors import TrainingError
-from sbmvtrack.identity import diff_keys
+from sbmvtrack.foundation.errors import TrainingError
+from sbmvtrack.foundation.identity import diff_keys
+from sbmvtrack.models import checkpoint as ckpt
 
 # Config keys that may differ between a checkpoint and the run resuming it without a warning.
 RESUME_FREE_KEYS = ("name", "train.max_steps", "train.max_minutes", "train.epochs", "train.device", "train.log_every",

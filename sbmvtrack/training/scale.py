@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from sbmvtrack.config.errors import ConfigError
-from sbmvtrack.config.schema import TrainConfig
+from sbmvtrack.foundation.config.schema import TrainConfig
+from sbmvtrack.foundation.errors import ConfigError
 
 
 @dataclass(frozen=True)

@@ -70,9 +70,9 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from sbmvtrack.config.schema import Config
-from sbmvtrack.errors import TrainingError
-from sbmvtrack.fileio import write_text_atomic
+from sbmvtrack.foundation.config.schema import Config
+from sbmvtrack.foundation.errors import TrainingError
+from sbmvtrack.foundation.fileio import write_text_atomic
 from sbmvtrack.training import distributed as ddp
 from sbmvtrack.training import prepare, progress, scale
 from sbmvtrack.training.batches import epoch_batches, release_workers

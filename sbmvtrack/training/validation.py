@@ -13,7 +13,7 @@ from collections.abc import Iterator
 import torch
 from torch import nn
 
-from sbmvtrack.errors import TrainingError
+from sbmvtrack.foundation.errors import TrainingError
 from sbmvtrack.training.batches import epoch_batches
 from sbmvtrack.training.distributed import DistInfo, all_reduce_
 from sbmvtrack.training.logger import StepMeter

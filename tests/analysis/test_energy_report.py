@@ -6,15 +6,15 @@ import cv2
 import numpy as np
 import pytest
 
-from sbmvtrack.accounting import layer_table
 from sbmvtrack.analysis.energy_analysis import analyze_run, paper_points
 from sbmvtrack.analysis.plots import power_accuracy_plot, write_energy_plots
 from sbmvtrack.analysis.scoring import evaluate_results_dir
 from sbmvtrack.cli import main
-from sbmvtrack.config.coerce import to_dict
-from sbmvtrack.config.loading import load_config
-from sbmvtrack.energy import estimate_energy
+from sbmvtrack.energy.accounting import layer_table
+from sbmvtrack.energy.formula import estimate_energy
 from sbmvtrack.evaluation.results import read_json, write_boxes, write_json, write_times
+from sbmvtrack.foundation.config.coerce import to_dict
+from sbmvtrack.foundation.config.loading import load_config
 from sbmvtrack.tracking.online import OnlineTracker
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

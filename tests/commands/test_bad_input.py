@@ -27,15 +27,15 @@ import numpy as np
 import pytest
 import torch
 
-from sbmvtrack import fileio
-from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
-from sbmvtrack.config.loading import load_config
 from sbmvtrack.data import synthetic
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.synthetic.writer import BenchmarkPlan
-from sbmvtrack.lifetime import is_running, spawned_workers
+from sbmvtrack.foundation import fileio
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.lifetime import is_running, spawned_workers
 from sbmvtrack.models import build_model
+from sbmvtrack.models.checkpoint import save_inference_model
 
 TINY = "configs/sbmvtrack_tiny.yaml"
 REPO = Path(__file__).resolve().parents[2]
@@ -564,7 +564,7 @@ def test_synth_errors_go_to_stderr(tmp_path, capsys):
 
 
 def test_an_unexpected_error_prints_one_line_and_logs_the_traceback(capsys, monkeypatch, tmp_path):
-    from sbmvtrack import profile
+    from sbmvtrack.apps import profile_report as profile
 
     monkeypatch.setenv("SBMVTRACK_LOG_DIR", str(tmp_path / "logs"))
     monkeypatch.setattr(profile, "profile_model", lambda *a, **k: 1 / 0)
@@ -575,7 +575,7 @@ def test_an_unexpected_error_prints_one_line_and_logs_the_traceback(capsys, monk
 
 
 def test_debug_shows_the_traceback(monkeypatch):
-    from sbmvtrack import profile
+    from sbmvtrack.apps import profile_report as profile
 
     monkeypatch.setattr(profile, "profile_model", lambda *a, **k: 1 / 0)
     with pytest.raises(ZeroDivisionError):

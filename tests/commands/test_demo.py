@@ -9,9 +9,7 @@ import shutil
 import numpy as np
 import pytest
 
-from sbmvtrack.config.loading import load_config, with_overrides
-from sbmvtrack.data.datasets import build_dataset
-from sbmvtrack.demo import (
+from sbmvtrack.apps.demo import (
     README_END,
     README_START,
     SIZE_RATES,
@@ -24,9 +22,11 @@ from sbmvtrack.demo import (
     run_demo,
     training_config,
 )
+from sbmvtrack.apps.experiments import run_split, score, train_model
+from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.evaluation.baselines import track_opencv
 from sbmvtrack.evaluation.results import is_finished, read_boxes
-from sbmvtrack.experiments import run_split, score, train_model
+from sbmvtrack.foundation.config.loading import load_config, with_overrides
 
 SPLITS = ("photo_test", "synthetic_test")
 

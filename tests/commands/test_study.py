@@ -1,4 +1,4 @@
-"""The ablation study command (sbmvtrack/study.py) at its smoke setting: tables, logs, caches keyed by
+"""The ablation study command (sbmvtrack/apps/study.py) at its smoke setting: tables, logs, caches keyed by
 identity (reuse, rerun on a changed plan or recipe), bad plans, and the published tables."""
 
 import json
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from sbmvtrack.study import (
+from sbmvtrack.apps.study import (
     StudyError,
     StudySettings,
     aggregate,

@@ -2,10 +2,10 @@ import copy
 
 import pytest
 
-from sbmvtrack.config.coerce import to_dict
-from sbmvtrack.config.errors import ConfigError
-from sbmvtrack.config.loading import config_from_tree, load_config, model_preset, save_config
-from sbmvtrack.config.schema import MODEL_PRESETS
+from sbmvtrack.foundation.config.coerce import to_dict
+from sbmvtrack.foundation.config.loading import config_from_tree, load_config, model_preset, save_config
+from sbmvtrack.foundation.config.schema import MODEL_PRESETS
+from sbmvtrack.foundation.errors import ConfigError
 
 
 def test_unknown_key_names_key_and_file(tmp_path):

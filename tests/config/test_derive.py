@@ -2,9 +2,9 @@
 
 import pytest
 
-from sbmvtrack.config.errors import ConfigError
-from sbmvtrack.config.loading import derive, load_config, with_overrides
-from sbmvtrack.config.schema import Config, DatasetSpec
+from sbmvtrack.foundation.config.loading import derive, load_config, with_overrides
+from sbmvtrack.foundation.config.schema import Config, DatasetSpec
+from sbmvtrack.foundation.errors import ConfigError
 
 
 def test_derive_sets_the_key_and_leaves_the_original():

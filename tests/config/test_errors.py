@@ -8,8 +8,8 @@ import re
 import pytest
 import yaml
 
-from sbmvtrack.config.errors import ConfigError
-from sbmvtrack.config.loading import load_config
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.errors import ConfigError
 
 # dotted key, a bad value (YAML text), what the message says about it
 BAD_VALUES = [

@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 
 from sbmvtrack.cli import main
-from sbmvtrack.config.coerce import to_dict
-from sbmvtrack.config.errors import ConfigError
-from sbmvtrack.config.loading import load_config
+from sbmvtrack.foundation.config.coerce import to_dict
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.errors import ConfigError
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

@@ -281,7 +281,7 @@ def test_got10k_position_split_needs_the_full_list(tmp_path):
 
 
 def test_config_trains_on_got10k_vottrain():
-    from sbmvtrack.config.loading import load_config
+    from sbmvtrack.foundation.config.loading import load_config
 
     for name in ("sbmvtrack", "sbmvtrack_s"):
         specs = {s.name: s for s in load_config(f"configs/{name}.yaml").data.datasets}

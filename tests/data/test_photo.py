@@ -14,14 +14,14 @@ import cv2
 import numpy as np
 import pytest
 
+from sbmvtrack.apps.demo import FULL
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.photo import PHOTOS, SPLIT_SOURCES, PhotoSourceError, generate_photo_benchmark, sources
 from sbmvtrack.data.photo import sequence as photo_sequence
 from sbmvtrack.data.synthetic.sequence import SequenceTask, render_sequence
 from sbmvtrack.data.synthetic.writer import BenchmarkPlan, encode_jpeg
-from sbmvtrack.demo import FULL
 
-# The demo's test splits (sbmvtrack.demo.FULL, seed 0), pinned: per sequence the sha256 of its ground truth
+# The demo's test splits (sbmvtrack.apps.demo.FULL, seed 0), pinned: per sequence the sha256 of its ground truth
 # (boxes to 1e-3 px, UAV123 attributes) and the sha256 of every frame's file bytes (the JPEG the writer
 # writes), both exact. The generators compute no pixel through a CPU-dependent kernel (sbmvtrack/data/
 # synthetic/portable.py; tests/data/test_dispatch.py checks it under a lower dispatch level), so the bytes are

@@ -13,11 +13,11 @@ import cv2
 import numpy as np
 import pytest
 
-from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.loader import build_train_dataset
 from sbmvtrack.data.photo import sources
 from sbmvtrack.data.procedural import build_source
 from sbmvtrack.data.procedural.sprites import Sprite, place
+from sbmvtrack.foundation.config.loading import load_config
 from tests.dispatch import lower_dispatch_environ
 
 RELEASE_CONFIG = "configs/sbmvtrack_release.yaml"

@@ -8,7 +8,6 @@ import math
 import numpy as np
 import pytest
 
-from sbmvtrack.config.schema import DataConfig, ModelConfig
 from sbmvtrack.data.processing import (
     IMAGENET_MEAN,
     IMAGENET_STD,
@@ -22,6 +21,7 @@ from sbmvtrack.data.processing import (
     jitter_box,
     normalize_image,
 )
+from sbmvtrack.foundation.config.schema import DataConfig, ModelConfig
 
 
 def denormalize(x: np.ndarray) -> np.ndarray:

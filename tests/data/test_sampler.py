@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from sbmvtrack.config.schema import DataConfig, DatasetSpec, ModelConfig
 from sbmvtrack.data.images import BadImageRateError
 from sbmvtrack.data.loader import LoaderSettings, build_train_dataset, build_train_loader
 from sbmvtrack.data.sampler import dataset_probabilities, sample_frame_ids
 from sbmvtrack.data.synthetic import generate_synthetic
 from sbmvtrack.data.synthetic.writer import BenchmarkPlan
+from sbmvtrack.foundation.config.schema import DataConfig, DatasetSpec, ModelConfig
 
 GEOMETRY = ModelConfig(template_size=64, search_size=128)  # tiny crops keep the tests fast
 

@@ -13,9 +13,7 @@ import pytest
 import torch
 
 from sbmvtrack.analysis.energy_analysis import add_accuracy, analyze_run
-from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
-from sbmvtrack.config.loading import load_config
 from sbmvtrack.evaluation.results import (
     ResultFileError,
     find_box_file,
@@ -24,7 +22,9 @@ from sbmvtrack.evaluation.results import (
     result_stem,
     write_boxes,
 )
+from sbmvtrack.foundation.config.loading import load_config
 from sbmvtrack.models import build_model
+from sbmvtrack.models.checkpoint import save_inference_model
 
 TINY = "configs/sbmvtrack_tiny.yaml"
 SEQS = {"bike2": 553, "bike3": 433}  # UAV123 table lengths

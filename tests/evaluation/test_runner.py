@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import torch
 
-from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
-from sbmvtrack.config.loading import load_config
 from sbmvtrack.evaluation.results import read_boxes, read_json, read_times
 from sbmvtrack.evaluation.runner import is_finished, make_run_spec, run_benchmark, sequence_files, tracking_pool
+from sbmvtrack.foundation.config.loading import load_config
 from sbmvtrack.models import build_model
+from sbmvtrack.models.checkpoint import save_inference_model
 
 SEQS = {"seq_a": 6, "seq_b": 7, "seq_c": 5}
 TINY = "configs/sbmvtrack_tiny.yaml"

@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 import torch
 
-from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
-from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.datasets import TESTABLE_NAMES, build_benchmark
 from sbmvtrack.evaluation.results import read_boxes, result_stem
+from sbmvtrack.foundation.config.loading import load_config
 from sbmvtrack.models import build_model
+from sbmvtrack.models.checkpoint import save_inference_model
 from tests.data.test_readers import box_rows, make_got10k, make_lasot, touch_frames, write
 from tests.evaluation.test_runner import TINY, write_uav123_layout
 

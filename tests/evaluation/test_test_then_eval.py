@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 import torch
 
-from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
-from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.synthetic import generate_synthetic
 from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.evaluation.results import read_boxes, read_json
+from sbmvtrack.foundation.config.loading import load_config
 from sbmvtrack.models import build_model
+from sbmvtrack.models.checkpoint import save_inference_model
 
 TINY = "configs/sbmvtrack_tiny.yaml"
 

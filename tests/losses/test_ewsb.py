@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from sbmvtrack.config.schema import EWSBConfig
+from sbmvtrack.foundation.config.schema import EWSBConfig
 from sbmvtrack.losses.ewsb import EWSBLoss, energy_weights, saturation_fn
 
 COSTS = {"a": 100.0, "b": 300.0, "c": 600.0, "feeds_nothing": 0.0}

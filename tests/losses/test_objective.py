@@ -6,7 +6,7 @@ import io
 import pytest
 import torch
 
-from sbmvtrack.accounting import SpikeRecorder, layer_table, neuron_costs
+from sbmvtrack.energy.accounting import SpikeRecorder, layer_table, neuron_costs
 from sbmvtrack.losses.ewsb import EWSBLoss
 from sbmvtrack.losses.objective import STAT_KEYS, build_objective
 from sbmvtrack.models import build_model
@@ -34,7 +34,7 @@ def make_batch(cfg, batch: int = 2, seed: int = 0) -> dict:
 
 @pytest.fixture(scope="module")
 def pristine_tiny():
-    from sbmvtrack.config.loading import load_config
+    from sbmvtrack.foundation.config.loading import load_config
 
     cfg = load_config("configs/sbmvtrack_tiny.yaml")
     torch.manual_seed(0)

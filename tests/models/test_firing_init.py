@@ -3,11 +3,11 @@
 import pytest
 import torch
 
-from sbmvtrack.config.loading import load_config
+from sbmvtrack.apps.profile_report import profile_model
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.timing import probe_inputs
 from sbmvtrack.models import build_model
 from sbmvtrack.models.firing_init import applies, init_firing_band, shift_for_rate
-from sbmvtrack.profile import profile_model
-from sbmvtrack.timing import probe_inputs
 
 STAGES = {"stage1", "stage2", "stage3", "stage4", "stage5", "head"}
 

@@ -4,7 +4,7 @@ import pytest
 import torch
 from torch import nn
 
-from sbmvtrack.accounting import SpikeRecorder, layer_table
+from sbmvtrack.energy.accounting import SpikeRecorder, layer_table
 from sbmvtrack.models.fuse import FusedNILIF, fold_batchnorm, fuse_for_inference
 from sbmvtrack.models.layers import SynConv1d, SynConv2d
 from sbmvtrack.models.neuron import NILIF
@@ -21,7 +21,7 @@ def _inputs(cfg, batch=2, seed=0):
 
 @pytest.fixture(scope="module")
 def calibrated(calibrated_tiny_model):
-    from sbmvtrack.config.loading import load_config
+    from sbmvtrack.foundation.config.loading import load_config
 
     cfg = load_config("configs/sbmvtrack_tiny.yaml")
     return cfg, calibrated_tiny_model(cfg)

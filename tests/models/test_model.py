@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from sbmvtrack.cli import main
-from sbmvtrack.config.schema import ModelConfig
+from sbmvtrack.foundation.config.schema import ModelConfig
 from sbmvtrack.models import WeightsError, build_model
 from sbmvtrack.models.espikeformer import espikeformer_5m, load_official_checkpoint
 from sbmvtrack.models.rpm import LAYOUTS, STRIDE
@@ -33,7 +33,7 @@ def test_spike_mode_equals_integer_mode_on_full_model(tiny_cfg):
     model = build_model(tiny_cfg.model).double().eval()
     _activate(model)
     z1, z2, x = _inputs(tiny_cfg.model, dtype=torch.float64)
-    from sbmvtrack.accounting import SpikeRecorder
+    from sbmvtrack.energy.accounting import SpikeRecorder
 
     with torch.no_grad(), SpikeRecorder(model) as rec:
         ref = model(z1, z2, x)
@@ -189,7 +189,7 @@ def test_profile_json_keys_and_latency(capsys):
 
 
 def test_rpm_geometry_covers_exactly_the_config_layout_names():
-    from sbmvtrack.config.schema import RPM_LAYOUTS
+    from sbmvtrack.foundation.config.schema import RPM_LAYOUTS
     from sbmvtrack.models.rpm import _placements
 
     assert tuple(_placements(1, 2)) == RPM_LAYOUTS

@@ -79,7 +79,7 @@ def test_bf16_trained_weights_spike_alike_in_fp32_and_bf16_evaluation(tiny_cfg, 
     rates and energy are to be measured in fp32."""
     import copy
 
-    from sbmvtrack.timing import probe_inputs
+    from sbmvtrack.foundation.timing import probe_inputs
 
     model = calibrated_tiny_model(tiny_cfg).train()
     opt = torch.optim.AdamW(model.parameters(), lr=1e-3)

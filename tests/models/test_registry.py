@@ -5,9 +5,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from sbmvtrack.checkpoint import CheckpointError, load_checkpoint, load_inference_model, save_inference_model
-from sbmvtrack.config.loading import derive, load_config
+from sbmvtrack.foundation.config.loading import derive, load_config
 from sbmvtrack.models import WeightsError, build_model, create_model, list_models
+from sbmvtrack.models.checkpoint import CheckpointError, load_checkpoint, load_inference_model, save_inference_model
 from sbmvtrack.models.registry import BACKBONE_OF, model_config
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from sbmvtrack import runtime
-from sbmvtrack.checkpoint import save_inference_model
 from sbmvtrack.cli import main
-from sbmvtrack.config.loading import load_config
+from sbmvtrack.foundation import runtime
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.models.checkpoint import save_inference_model
 from sbmvtrack.models.neuron import NILIF
 from sbmvtrack.tracking import backends as backends_mod
 from sbmvtrack.tracking.backends import BackendError, build_backend

@@ -13,8 +13,8 @@ import pytest
 import torch
 from torch import nn
 
-from sbmvtrack.config.schema import ModelConfig, TrackerConfig
 from sbmvtrack.data.processing import box_to_crop, crop_square
+from sbmvtrack.foundation.config.schema import ModelConfig, TrackerConfig
 from sbmvtrack.losses.tracking import heatmap_params, target_heatmap
 from sbmvtrack.tracking.online import OnlineTracker
 

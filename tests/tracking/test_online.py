@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from sbmvtrack.config.schema import ModelConfig, TrackerConfig
 from sbmvtrack.data.processing import box_to_crop, crop_square, normalize_image
+from sbmvtrack.foundation.config.schema import ModelConfig, TrackerConfig
 from sbmvtrack.models import build_model
 from sbmvtrack.models.neuron import NILIF
 from sbmvtrack.tracking.online import OnlineTracker, as_rgb, clip_box, crop_box_to_image, damp_size, hann_window

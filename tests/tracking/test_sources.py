@@ -14,8 +14,8 @@ import cv2
 import numpy as np
 import pytest
 
-from sbmvtrack.accounting import layer_table
 from sbmvtrack.cli import main
+from sbmvtrack.energy.accounting import layer_table
 from sbmvtrack.tracking.api import Tracker
 from sbmvtrack.tracking.backends import build_backend
 from sbmvtrack.tracking.online import OnlineTracker

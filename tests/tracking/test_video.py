@@ -4,11 +4,11 @@ import cv2
 import numpy as np
 import pytest
 
-from sbmvtrack.accounting import layer_table
 from sbmvtrack.cli import main
-from sbmvtrack.energy import estimate_energy
+from sbmvtrack.energy.accounting import layer_table
+from sbmvtrack.energy.formula import estimate_energy
 from sbmvtrack.evaluation.results import read_boxes
-from sbmvtrack.runtime import available_cores
+from sbmvtrack.foundation.runtime import available_cores
 from sbmvtrack.tracking.api import Tracker
 from sbmvtrack.tracking.online import OnlineTracker
 from sbmvtrack.tracking.sources import open_source

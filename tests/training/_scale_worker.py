@@ -18,11 +18,11 @@ from torch import nn
 from torch.nn.modules.batchnorm import _BatchNorm
 from torch.utils.data import Dataset, default_collate
 
-from sbmvtrack import checkpoint as ckpt
-from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.loader import LoaderSettings, build_train_loader
+from sbmvtrack.foundation.config.loading import load_config
 from sbmvtrack.losses.objective import build_objective
 from sbmvtrack.models import build_model
+from sbmvtrack.models import checkpoint as ckpt
 from sbmvtrack.training import distributed as ddp
 from sbmvtrack.training.batches import epoch_batches, release_workers
 from sbmvtrack.training.components import Components

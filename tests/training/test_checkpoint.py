@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 import torch
 
-from sbmvtrack import checkpoint as ckpt
-from sbmvtrack.config.coerce import to_dict
-from sbmvtrack.config.loading import load_config
-from sbmvtrack.fileio import remove_stale_temp_files
+from sbmvtrack.foundation.config.coerce import to_dict
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.fileio import remove_stale_temp_files
 from sbmvtrack.models import build_model
+from sbmvtrack.models import checkpoint as ckpt
 from sbmvtrack.training import resume as resume_ckpt
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
@@ -82,8 +82,8 @@ def test_discovery_orders_by_step_and_prunes(tmp_path):
 # point and waits to be killed, so each kill lands at one known moment of the atomic write.
 WRITER = textwrap.dedent("""
     import os, signal, sys, torch
-    from sbmvtrack import fileio
-    from sbmvtrack.checkpoint import save_atomic
+    from sbmvtrack.foundation import fileio
+    from sbmvtrack.models.checkpoint import save_atomic
 
     path, point = sys.argv[1], sys.argv[2]
 

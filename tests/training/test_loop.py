@@ -13,9 +13,9 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 from torch.utils.data.distributed import DistributedSampler
 
-from sbmvtrack import checkpoint as ckpt
-from sbmvtrack.config.loading import load_config
-from sbmvtrack.errors import TrainingError
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.errors import TrainingError
+from sbmvtrack.models import checkpoint as ckpt
 from sbmvtrack.training.components import Components
 from sbmvtrack.training.distributed import DistInfo
 from sbmvtrack.training.logger import LOG_KEYS, LOG_NAME, read_log

@@ -27,10 +27,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from sbmvtrack import checkpoint as ckpt
-from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.synthetic import generate_synthetic
 from sbmvtrack.data.synthetic.writer import BenchmarkPlan
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.models import checkpoint as ckpt
 from sbmvtrack.training.logger import LOG_KEYS, LOG_NAME, read_log
 from sbmvtrack.training.trainer import train
 

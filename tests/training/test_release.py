@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import torch
 
-from sbmvtrack import checkpoint as ckpt
-from sbmvtrack.config.loading import load_config
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.models import checkpoint as ckpt
 from sbmvtrack.training.trainer import train
 
 RELEASE = "configs/sbmvtrack_release.yaml"

@@ -16,10 +16,10 @@ import pytest
 import torch
 from torch import nn
 
-from sbmvtrack import checkpoint as ckpt
-from sbmvtrack.config.loading import load_config
 from sbmvtrack.data.synthetic import generate_synthetic
 from sbmvtrack.data.synthetic.writer import BenchmarkPlan
+from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.models import checkpoint as ckpt
 from sbmvtrack.training.components import Components
 from sbmvtrack.training.distributed import DistInfo
 from sbmvtrack.training.logger import LOG_NAME, VAL_LOG_NAME, StepMeter, read_log

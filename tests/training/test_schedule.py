@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from sbmvtrack.config.loading import load_config
+from sbmvtrack.foundation.config.loading import load_config
 from sbmvtrack.losses.objective import build_objective
 from sbmvtrack.models import build_model
 from sbmvtrack.training.optim import build_optimizer, build_param_groups

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from sbmvtrack.config.schema import DATASET_NAMES
+from sbmvtrack.foundation.config.schema import DATASET_NAMES
 
 if TYPE_CHECKING:
     from .base import SequenceDataset

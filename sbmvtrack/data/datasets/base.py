@@ -10,9 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sbmvtrack.errors import SbmvtrackError
-
-from ..boxtext import AnnotationError
+from sbmvtrack.data.boxtext import AnnotationError
+from sbmvtrack.foundation.errors import SbmvtrackError
 
 
 class DatasetLayoutError(SbmvtrackError, FileNotFoundError):

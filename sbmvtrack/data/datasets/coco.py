@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..boxtext import AnnotationError
+from sbmvtrack.data.boxtext import AnnotationError
+
 from .base import DatasetLayoutError, Sequence, SequenceDataset
 
 

@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..boxtext import AnnotationError, read_boxes, read_flags
+from sbmvtrack.data.boxtext import AnnotationError, read_boxes, read_flags
+
 from .base import DatasetLayoutError, Sequence, SequenceDataset
 from .textfiles import FrameCountError, list_images, numbered_frames, valid_boxes
 

@@ -15,7 +15,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from ..boxtext import AnnotationError, read_boxes, read_flags, split_values
+from sbmvtrack.data.boxtext import AnnotationError, read_boxes, read_flags, split_values
+
 from .base import DatasetChoiceError, DatasetLayoutError, Sequence, SequenceDataset
 from .textfiles import match_frames, valid_boxes
 

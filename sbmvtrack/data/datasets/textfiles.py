@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..boxtext import AnnotationError
+from sbmvtrack.data.boxtext import AnnotationError
+
 from .base import numeric_sort_key
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp")

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..boxtext import read_boxes
+from sbmvtrack.data.boxtext import read_boxes
+
 from .base import DatasetLayoutError, Sequence, SequenceDataset
 from .textfiles import list_images, match_frames, valid_boxes
 

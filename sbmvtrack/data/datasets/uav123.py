@@ -19,7 +19,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..boxtext import AnnotationError, read_boxes, read_flags
+from sbmvtrack.data.boxtext import AnnotationError, read_boxes, read_flags
+
 from .base import DatasetLayoutError, Sequence, SequenceDataset
 from .textfiles import FrameCountError, frame_number, list_images, match_frames, valid_boxes
 from .uav123_tables import UAV20L_TABLE, UAV123_10FPS_TABLE, UAV123_ATTRIBUTES, UAV123_TABLE

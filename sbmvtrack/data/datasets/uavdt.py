@@ -15,7 +15,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..boxtext import read_boxes
+from sbmvtrack.data.boxtext import read_boxes
+
 from .base import DatasetLayoutError, Sequence, SequenceDataset
 from .textfiles import match_frames, valid_boxes
 from .uav123 import read_attribute_file

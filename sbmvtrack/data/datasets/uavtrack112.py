@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..boxtext import AnnotationError, read_boxes, read_flags
+from sbmvtrack.data.boxtext import AnnotationError, read_boxes, read_flags
+
 from .base import DatasetLayoutError, Sequence, SequenceDataset
 from .textfiles import match_frames, valid_boxes
 

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..boxtext import AnnotationError, read_table
+from sbmvtrack.data.boxtext import AnnotationError, read_table
+
 from .base import DatasetLayoutError, Sequence, SequenceDataset
 from .textfiles import match_frames, valid_boxes
 

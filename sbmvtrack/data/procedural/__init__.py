@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sbmvtrack.config.schema import GENERATOR_NAMES
+from sbmvtrack.foundation.config.schema import GENERATOR_NAMES
 
 from .scenes import SceneSettings, draw_scene
 

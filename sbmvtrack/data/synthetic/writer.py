@@ -16,8 +16,8 @@ import cv2
 import numpy as np
 
 from sbmvtrack.data.boxtext import format_boxes
-from sbmvtrack.fileio import write_text_atomic
-from sbmvtrack.lifetime import die_with_parent
+from sbmvtrack.foundation.fileio import write_text_atomic
+from sbmvtrack.foundation.lifetime import die_with_parent
 
 from .sequence import FrameWriter, SequenceTask, render_sequence
 from .truth import UAV123_ATTRIBUTES

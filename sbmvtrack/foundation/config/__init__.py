@@ -5,5 +5,5 @@
 - ``rules``: the rule language (``checked``, ``at_least``, ``one_of``, ...) and the check of a section;
 - ``coerce``: the strict conversion between plain trees and dataclasses (types, unknown keys);
 - ``loading``: YAML files, ``base:``, ``--set``, key migration, and the checked ways to derive a config;
-- ``errors``: :class:`~sbmvtrack.config.errors.ConfigError`, which names the key and the file.
+- ``errors``: :class:`~sbmvtrack.foundation.errors.ConfigError`, which names the key and the file.
 """

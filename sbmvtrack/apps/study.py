@@ -14,7 +14,7 @@ the recipe, plus overrides) and the tables that list them. For every variant and
 and writes ``tables.md`` (one table per paper table, mean +- sample s.d. over seeds), ``study.json`` (strict
 JSON: an undefined number is null) and ``power_accuracy.png``.
 
-Every output is cached under its identity (sbmvtrack/experiments.py): the data, the lambda calibration
+Every output is cached under its identity (sbmvtrack/apps/experiments.py): the data, the lambda calibration
 (``ewsb_lambda.json``), and per (variant, seed) the training run, the test results and ``result.json``.
 Each is reused only when the config (seeds included), the data manifest, the package version and, for
 results, the checkpoint's hash are unchanged; otherwise it is rebuilt, with one line naming what changed
@@ -43,20 +43,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from sbmvtrack.errors import SbmvtrackError
-
-from .accounting import LayerCost, layer_table
-from .analysis.energy_analysis import analyze_run
-from .analysis.metrics import summarize
-from .analysis.plots import scatter_plot
-from .config.coerce import from_dict, to_dict
-from .config.errors import ConfigError
-from .config.loading import apply_overrides, config_from_tree, derive, load_config, merge_tree, read_yaml
-from .config.rules import above, at_least, checked, list_of, one_of
-from .config.schema import Config
-from .demo import FULL, SMOKE
-from .energy import estimate_for_config
-from .experiments import (
+from sbmvtrack.analysis.energy_analysis import analyze_run
+from sbmvtrack.analysis.metrics import summarize
+from sbmvtrack.analysis.plots import scatter_plot
+from sbmvtrack.apps.demo import FULL, SMOKE
+from sbmvtrack.apps.experiments import (
     TRAIN_THREADS,
     CacheCheck,
     json_cache,
@@ -67,15 +58,29 @@ from .experiments import (
     train_model,
     training_identity,
 )
-from .fileio import write_text_atomic
-from .identity import json_sha256
-from .models import build_model
-from .runtime import threads_for
-from .training.batches import epoch_batches
-from .training.components import build_components
-from .training.distributed import DistInfo
-from .training.logger import LOG_NAME, read_log
-from .training.seeding import rank_seed, seed_everything
+from sbmvtrack.energy.accounting import LayerCost, layer_table
+from sbmvtrack.energy.formula import estimate_for_config
+from sbmvtrack.foundation.config.coerce import from_dict, to_dict
+from sbmvtrack.foundation.config.loading import (
+    apply_overrides,
+    config_from_tree,
+    derive,
+    load_config,
+    merge_tree,
+    read_yaml,
+)
+from sbmvtrack.foundation.config.rules import above, at_least, checked, list_of, one_of
+from sbmvtrack.foundation.config.schema import Config
+from sbmvtrack.foundation.errors import ConfigError, SbmvtrackError
+from sbmvtrack.foundation.fileio import write_text_atomic
+from sbmvtrack.foundation.identity import json_sha256
+from sbmvtrack.foundation.runtime import threads_for
+from sbmvtrack.models import build_model
+from sbmvtrack.training.batches import epoch_batches
+from sbmvtrack.training.components import build_components
+from sbmvtrack.training.distributed import DistInfo
+from sbmvtrack.training.logger import LOG_NAME, read_log
+from sbmvtrack.training.seeding import rank_seed, seed_everything
 
 PLAN_FILE = "study.yaml"
 RESULT = "result.json"

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from dataclasses import MISSING, field
 from typing import Any
 
-from sbmvtrack.config.errors import bad_value
+from sbmvtrack.foundation.errors import bad_value
 
 Rule = Callable[[Any, Any], "str | None"]
 

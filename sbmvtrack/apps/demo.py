@@ -11,7 +11,7 @@
    (1.0), beside OpenCV's CSRT, KCF and MIL and a "box stays where it started" baseline, and score all
    of them with the same OPE code (``ostrack`` convention);
 5. write a report folder under ``OUTPUT/report``: ``metrics.json`` (one block per test split, each with the
-   host stamp of :func:`sbmvtrack.timing.host_stamp`, as ``demo.json`` has), plots and
+   host stamp of :func:`sbmvtrack.foundation.timing.host_stamp`, as ``demo.json`` has), plots and
    energy report per split, the size and aspect bias, the validation sweep, an annotated video of a photo
    test sequence and ``summary.md``.
 
@@ -33,20 +33,11 @@ from pathlib import Path
 
 import cv2
 
-from .analysis.energy_analysis import add_accuracy, analyze_run
-from .analysis.energy_text import format_report, report_json
-from .analysis.plots import write_energy_plots
-from .analysis.report import to_json, write_plots
-from .checkpoint import load_inference_model
-from .config.loading import derive, load_config, save_config
-from .config.schema import Config
-from .data.datasets import build_dataset
-from .data.synthetic.writer import BenchmarkPlan
-from .energy import FORMULA
-from .evaluation.baselines import opencv_name, results_fps, run_opencv, write_static_baseline
-from .evaluation.diagnostics import bias_on_gt_crops, bias_on_training_pairs, one_step_tracking
-from .evaluation.runner import tracking_pool
-from .experiments import (
+from sbmvtrack.analysis.energy_analysis import add_accuracy, analyze_run
+from sbmvtrack.analysis.energy_text import format_report, report_json
+from sbmvtrack.analysis.plots import write_energy_plots
+from sbmvtrack.analysis.report import to_json, write_plots
+from sbmvtrack.apps.experiments import (
     CacheCheck,
     SyntheticData,
     data_manifest,
@@ -57,12 +48,21 @@ from .experiments import (
     synthetic_data,
     train_model,
 )
-from .fileio import write_text_atomic
-from .identity import package_version
-from .timing import host_stamp
-from .tracking.api import Tracker
-from .tracking.sources import open_source
-from .tracking.video import TrackOutputs, track_to_outputs
+from sbmvtrack.data.datasets import build_dataset
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
+from sbmvtrack.energy.formula import FORMULA
+from sbmvtrack.evaluation.baselines import opencv_name, results_fps, run_opencv, write_static_baseline
+from sbmvtrack.evaluation.diagnostics import bias_on_gt_crops, bias_on_training_pairs, one_step_tracking
+from sbmvtrack.evaluation.runner import tracking_pool
+from sbmvtrack.foundation.config.loading import derive, load_config, save_config
+from sbmvtrack.foundation.config.schema import Config
+from sbmvtrack.foundation.fileio import write_text_atomic
+from sbmvtrack.foundation.identity import package_version
+from sbmvtrack.foundation.timing import host_stamp
+from sbmvtrack.models.checkpoint import load_inference_model
+from sbmvtrack.tracking.api import Tracker
+from sbmvtrack.tracking.sources import open_source
+from sbmvtrack.tracking.video import TrackOutputs, track_to_outputs
 
 TINY = "sbmvtrack_tiny"
 PAPER_INFERENCE = "sbmvtrack_tiny_paper_inference"  # the same weights, size_update_rate 1.0 (OSTrack, the paper)
@@ -242,7 +242,7 @@ class DemoReport:
     checkpoint: str  # the trained weights
     times_reused: bool  # the phase times are those of the earlier run whose model this one reused
     seed: int  # train.seed
-    host: dict  # sbmvtrack.timing.host_stamp: CPU, ISA, versions, seed
+    host: dict  # sbmvtrack.foundation.timing.host_stamp: CPU, ISA, versions, seed
     size_rate: float  # tracker.size_update_rate chosen on validation
     val_sweep: dict  # rate -> {benchmark: validation success AUC}
     size_bias: dict  # where -> mean log(pred/GT) of w / h / aspect, and the IoU

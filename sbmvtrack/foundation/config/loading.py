@@ -22,10 +22,10 @@ from typing import Any
 
 import yaml
 
-from sbmvtrack.config.coerce import from_dict, to_dict
-from sbmvtrack.config.errors import ConfigError, bad_value
-from sbmvtrack.config.schema import CROSS_SECTION_RULES, MODEL_PRESETS, Config, ModelConfig
-from sbmvtrack.fileio import write_text_atomic
+from sbmvtrack.foundation.config.coerce import from_dict, to_dict
+from sbmvtrack.foundation.config.schema import CROSS_SECTION_RULES, MODEL_PRESETS, Config, ModelConfig
+from sbmvtrack.foundation.errors import ConfigError, bad_value
+from sbmvtrack.foundation.fileio import write_text_atomic
 
 
 def read_yaml(path: str | os.PathLike, error: type[Exception] = ValueError, missing: str | None = None) -> Any:

@@ -16,8 +16,8 @@ from typing import TypeVar
 import numpy as np
 import torch
 
-from sbmvtrack.config.schema import Config
-from sbmvtrack.runtime import ThreadPolicy, current_policy
+from sbmvtrack.foundation.config.schema import Config
+from sbmvtrack.foundation.runtime import ThreadPolicy, current_policy
 
 K = TypeVar("K")  # a timed entry's key
 

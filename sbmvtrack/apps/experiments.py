@@ -1,7 +1,7 @@
 """The experiment pipeline that ``sbmvtrack demo`` and ``sbmvtrack study`` share: the synthetic data,
 training at a fixed thread count, tracking a split and scoring it, each output cached under an identity.
 
-Every cache keeps its identity (:mod:`sbmvtrack.identity`: the resolved config with its seeds, the data
+Every cache keeps its identity (:mod:`sbmvtrack.foundation.identity`: the resolved config with its seeds, the data
 manifest's hash, the package version and, for tracking results, the checkpoint's hash) beside it:
 ``identity.json`` in a cached folder, ``<name>.identity.json`` beside a cached JSON file. A run reuses a
 cache only when the identity it would write is equal; otherwise it rebuilds the cache and prints one line
@@ -29,15 +29,15 @@ from pathlib import Path
 from typing import Any
 
 from sbmvtrack.analysis.scoring import UAV_TAG_DATASETS, evaluate_results_dir
-from sbmvtrack.config.coerce import to_dict
-from sbmvtrack.config.schema import Config
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.synthetic import MANIFEST, generate_synthetic
 from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.evaluation.results import is_finished
 from sbmvtrack.evaluation.runner import begin_run, make_run_spec, run_benchmark
-from sbmvtrack.fileio import write_text_atomic
-from sbmvtrack.identity import (
+from sbmvtrack.foundation.config.coerce import to_dict
+from sbmvtrack.foundation.config.schema import Config
+from sbmvtrack.foundation.fileio import write_text_atomic
+from sbmvtrack.foundation.identity import (
     as_stored,
     file_sha256,
     identity_changes,
@@ -45,7 +45,7 @@ from sbmvtrack.identity import (
     read_identity,
     write_identity,
 )
-from sbmvtrack.runtime import threads_for
+from sbmvtrack.foundation.runtime import threads_for
 from sbmvtrack.training.trainer import train
 
 # Training runs one torch thread (beside at most one loader worker): the same on every machine with

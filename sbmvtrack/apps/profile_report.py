@@ -10,12 +10,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .accounting import SpikeRecorder, layer_table, stage_of
-from .config.schema import Config
-from .energy import average_firing_rate, estimate_for_config
-from .runtime import ThreadPolicy
-from .timing import hardware_stamp, measure_latency, probe_inputs
-from .tracking.speed import format_threads_choice
+from sbmvtrack.energy.accounting import SpikeRecorder, layer_table, stage_of
+from sbmvtrack.energy.formula import average_firing_rate, estimate_for_config
+from sbmvtrack.foundation.config.schema import Config
+from sbmvtrack.foundation.runtime import ThreadPolicy
+from sbmvtrack.foundation.timing import hardware_stamp, measure_latency, probe_inputs
+from sbmvtrack.tracking.speed import format_threads_choice
 
 
 def stage_firing_rates(rates: dict[str, float]) -> dict[str, float]:

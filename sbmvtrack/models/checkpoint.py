@@ -26,12 +26,11 @@ from typing import Any
 import torch
 from torch import nn
 
-from sbmvtrack.config.coerce import to_dict
-from sbmvtrack.config.errors import ConfigError
-from sbmvtrack.config.loading import config_from_tree, derive
-from sbmvtrack.config.schema import Config
-from sbmvtrack.errors import SbmvtrackError
-from sbmvtrack.fileio import atomic_open
+from sbmvtrack.foundation.config.coerce import to_dict
+from sbmvtrack.foundation.config.loading import config_from_tree, derive
+from sbmvtrack.foundation.config.schema import Config
+from sbmvtrack.foundation.errors import ConfigError, SbmvtrackError
+from sbmvtrack.foundation.fileio import atomic_open
 
 CHECKPOINT_DIR = "checkpoints"
 FINAL_MODEL = "model_final.pt"

@@ -5,7 +5,7 @@ An *identity* is a JSON-able dict naming everything an output depends on: the re
 checkpoint's hash. It is stored beside the output; a later run reuses the output only when the
 identity it would write is equal, else it rebuilds and names the fields that differ. The benchmark
 runner's ``run_info.json`` (:mod:`sbmvtrack.evaluation.runner`) and the experiment caches
-(:mod:`sbmvtrack.experiments`) both compare identities with :func:`identity_changes`.
+(:mod:`sbmvtrack.apps.experiments`) both compare identities with :func:`identity_changes`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from sbmvtrack.fileio import write_text_atomic
+from sbmvtrack.foundation.fileio import write_text_atomic
 
 PACKAGE = "sbmvtrack"
 

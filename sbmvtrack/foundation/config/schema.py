@@ -12,7 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from sbmvtrack.config.rules import (
+from sbmvtrack.foundation.config.rules import (
     above,
     at_least,
     between,
@@ -181,7 +181,7 @@ def _trackingnet_chunks(value: list[int], spec: Any) -> str | None:
 @dataclass
 class DatasetSpec:
     name: str = checked("synthetic_train", one_of(*DATASET_NAMES))
-    # Root folder of the dataset; null means: look it up in the user's paths file (see sbmvtrack/paths.py).
+    # Root folder of the dataset; null means: look it up in the user's paths file (see sbmvtrack/foundation/paths.py).
     root: str | None = checked(None, optional(non_empty))
     split: str | None = None
     ratio: float = checked(1.0, above(0))

@@ -14,8 +14,8 @@ import types
 import typing
 from typing import Any
 
-from sbmvtrack.config.errors import ConfigError, bad_value
-from sbmvtrack.config.rules import check_rules, choices_of
+from sbmvtrack.foundation.config.rules import check_rules, choices_of
+from sbmvtrack.foundation.errors import ConfigError, bad_value
 
 # The words PyYAML's YAML 1.1 resolver reads as booleans, in lower case (it takes them in any case).
 _BOOLEAN_WORDS = {True: ("true", "yes", "on"), False: ("false", "no", "off")}

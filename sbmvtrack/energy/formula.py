@@ -13,8 +13,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .accounting import LayerCost
-from .config.schema import Config, EnergyConfig
+from sbmvtrack.energy.accounting import LayerCost
+from sbmvtrack.foundation.config.schema import Config, EnergyConfig
 
 PJ_TO_MJ = 1e-9
 _PAPER = EnergyConfig()  # the paper's 45 nm constants (E_MAC, E_AC in pJ): defined once, in the config

@@ -11,8 +11,8 @@ import os
 import tempfile
 from pathlib import Path
 
-from sbmvtrack.errors import SbmvtrackError
-from sbmvtrack.fileio import os_error_reason
+from sbmvtrack.foundation.errors import SbmvtrackError
+from sbmvtrack.foundation.fileio import os_error_reason
 
 
 class PreflightError(SbmvtrackError, ValueError):

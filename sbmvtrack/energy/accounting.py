@@ -19,9 +19,9 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import Tensor, nn
 
-from .models.espikeformer import STAGE_OF_PREFIX
-from .models.layers import KeyValueProduct, QueryProduct, SynConv1d, SynConv2d, feeder_map
-from .models.neuron import NILIF
+from sbmvtrack.models.espikeformer import STAGE_OF_PREFIX
+from sbmvtrack.models.layers import KeyValueProduct, QueryProduct, SynConv1d, SynConv2d, feeder_map
+from sbmvtrack.models.neuron import NILIF
 
 
 @dataclass(frozen=True)

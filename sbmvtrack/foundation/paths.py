@@ -20,8 +20,8 @@ import os
 from collections.abc import Collection
 from pathlib import Path
 
-from sbmvtrack.config.loading import read_yaml
-from sbmvtrack.errors import SbmvtrackError
+from sbmvtrack.foundation.config.loading import read_yaml
+from sbmvtrack.foundation.errors import SbmvtrackError
 
 ENV_VAR = "SBMVTRACK_PATHS"
 
