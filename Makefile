@@ -3,7 +3,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sbmvtrack-installed
 
-.PHONY: demo demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model ship-release
+.PHONY: demo demo-scratch demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model ship-release
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -17,6 +17,11 @@ $(STAMP): pyproject.toml
 # Writes only under runs/demo/ (the report is runs/demo/report/summary.md).
 demo: $(STAMP)
 	$(VENV)/bin/sbmvtrack demo --output runs/demo
+
+# The demo with the tiny network trained here from scratch (500 steps) beside the shipped tracker; writes only
+# under runs/demo_scratch/.
+demo-scratch: $(STAMP)
+	$(VENV)/bin/sbmvtrack demo --from-scratch --output runs/demo_scratch
 
 # The demo recipe trained 8x its steps (4000, seed 42; about 50 minutes of training on 2 cores), with the same
 # data, sweep and report; writes only under runs/demo_long/ (report: runs/demo_long/x8/seed42/report/).

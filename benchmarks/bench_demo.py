@@ -81,7 +81,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench_demo_") as tmp:
         out = Path(args.output) if args.output else Path(tmp) / "demo"
         if not args.skip_demo:
-            run_demo(out, FULL, default_config_path())
+            run_demo(out, FULL, default_config_path(), from_scratch=True)
             demo = json.loads((out / "report" / "demo.json").read_text())
             result["phase_seconds"] = demo["seconds"]
             result["train_steps"] = demo["train"].get("steps")

@@ -46,7 +46,7 @@ def one_run(out: Path, data: Path, seed: int, scale: int, first: Path | None) ->
     pairs = load_config(default_config_path()).data.pairs_per_epoch * scale
     settings = dataclasses.replace(FULL, overrides=(*FULL.overrides, f"train.seed={seed}",
                                                     f"data.pairs_per_epoch={pairs}"))
-    run_demo(out, settings, default_config_path(), data_dir=data)
+    run_demo(out, settings, default_config_path(), data_dir=data, from_scratch=True)
     metrics = json.loads((out / "report" / "metrics.json").read_text())
     demo = json.loads((out / "report" / "demo.json").read_text())
     # the host that trained and tracked: a reused run may come from another machine (None: before the stamp)

@@ -212,10 +212,14 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="synthetic data -> train tiny -> test -> eval -> report")
+    p = sub.add_parser("demo", help="benchmarks -> the shipped tracker and the references -> eval -> report "
+                                    "(--from-scratch: also train tiny here)")
     p.add_argument("--output", type=Path, default=Path("runs/demo"))
     p.add_argument("--smoke", action="store_true", help="a seconds-long run at a tiny setting (tests)")
-    p.add_argument("--config", type=Path, default=None, help="config to train (default configs/demo.yaml)")
+    p.add_argument("--config", type=Path, default=None,
+                   help="with --from-scratch: the config to train (default configs/demo.yaml)")
+    p.add_argument("--from-scratch", action="store_true",
+                   help="also train the tiny network here in its fixed steps and report it beside the shipped one")
     p.add_argument("--readme", type=Path, default=None,
                    help="maintainers: also publish the measured summary into this README's demo section")
     p.add_argument("--threads", type=positive_int, default=None,

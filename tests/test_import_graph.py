@@ -2,11 +2,12 @@
 the pipeline's direction.
 
 Nodes are the subpackages (``foundation``, ``models``, ``energy``, ``losses``, ``data``, ``training``,
-``tracking``, ``evaluation``, ``analysis``, ``apps``, ``commands``) and the top-level ``cli``. Every ``import`` statement counts, function-level
-ones included, read with :mod:`ast` (nothing is imported). ``ALLOWED`` is the intended direction of
-docs/architecture.md written out: models -> losses -> data -> training and models -> tracking ->
-evaluation -> analysis, the foundation below everything, the apps and commands on top. The same edges between
-single modules (``sbmvtrack.analysis.report`` -> ``sbmvtrack.analysis.plots``) must hold no cycle either: a
+``tracking``, ``evaluation``, ``analysis``, ``apps``, ``commands``) and the top-level ``cli``. Every
+``import`` statement counts, function-level ones included, read with :mod:`ast` (nothing is imported).
+``ALLOWED`` is the intended direction of docs/architecture.md written out: models -> losses -> data ->
+training and models -> tracking -> evaluation -> analysis, the foundation below everything, the apps and
+commands on top. The same edges between single modules (``sbmvtrack.analysis.report`` ->
+``sbmvtrack.analysis.plots``) must hold no cycle either: a
 cycle hidden by an import inside a function is still one.
 """
 
@@ -251,7 +252,8 @@ def test_modules_named_for_a_lazy_import_follow_the_pipeline_direction():
 
 
 def test_the_graph_reader_sees_relative_function_level_and_named_imports():
-    source = "import torch\nfrom ..foundation import config\n\ndef f():\n    from ..models.fuse import fuse_for_inference\n"
+    source = ("import torch\nfrom ..foundation import config\n\n"
+              "def f():\n    from ..models.fuse import fuse_for_inference\n")
     assert import_targets(ast.parse(source), "sbmvtrack.data.loader") == [
         (1, "torch"), (2, "sbmvtrack.foundation.config"), (5, "sbmvtrack.models.fuse")]
     assert import_targets(ast.parse("from .writer import MANIFEST"), "sbmvtrack.data.synthetic", True) == [

@@ -4,16 +4,19 @@
    the **photo** benchmark (real photographs, held out by source photo: a test photo is never seen in
    training or validation, :mod:`sbmvtrack.data.photo`) and the **synthetic** one (its test split keeps
    the generator settings it always had, :mod:`sbmvtrack.data.synthetic`);
-2. train ``configs/demo.yaml`` (the tiny config on half photo, half synthetic pairs) for a fixed number of
-   optimizer steps, so the same seed gives the same weights on a busy machine as on a quiet one;
-3. choose the tracker's scale damping (``tracker.size_update_rate``) on the two **validation** splits;
-4. run the tracker on both **test** splits with the chosen setting and with the paper's inference setting
-   (1.0), beside OpenCV's CSRT, KCF and MIL and a "box stays where it started" baseline, and score all
-   of them with the same OPE code (``ostrack`` convention);
-5. write a report folder under ``OUTPUT/report``: ``metrics.json`` (one block per test split, each with the
+2. only with ``--from-scratch`` (``make demo-scratch``): train ``configs/demo.yaml`` (the tiny config on
+   half photo, half synthetic pairs) for a fixed number of optimizer steps, so the same seed gives the same
+   weights on a busy machine as on a quiet one, and choose its scale damping (``tracker.size_update_rate``)
+   on the two **validation** splits;
+3. run the shipped tracker (``sbmvtrack_release``, the weights of sbmvtrack/models/pretrained.py, at the
+   paper's inference: size rate 1.0) on both **test** splits, and with ``--from-scratch`` the tiny network
+   with its chosen setting and with the paper's, beside OpenCV's CSRT, KCF and MIL and a "box stays where it
+   started" baseline, and score all of them with the same OPE code (``ostrack`` convention);
+4. write a report folder under ``OUTPUT/report``: ``metrics.json`` (one block per test split, each with the
    host stamp of :func:`sbmvtrack.foundation.timing.host_stamp`, as ``demo.json`` has), plots and
-   energy report per split, the size and aspect bias, the validation sweep, an annotated video of a photo
-   test sequence and ``summary.md``.
+   energy report per split, the size and aspect bias and one-step check of the lead spiking tracker (the
+   from-scratch one when trained), the validation sweep, an annotated video of a photo test sequence and
+   ``summary.md``.
 
 The demo writes only under its output folder. ``--readme README.md`` (the maintainers' ``make readme-demo``)
 also publishes the measured summary into the README's demo section.
@@ -40,6 +43,7 @@ from sbmvtrack.analysis.report import to_json, write_plots
 from sbmvtrack.apps.experiments import (
     CacheCheck,
     SyntheticData,
+    Trained,
     data_manifest,
     folder_cache,
     json_text,
@@ -66,6 +70,7 @@ from sbmvtrack.tracking.video import TrackOutputs, track_to_outputs
 
 TINY = "sbmvtrack_tiny"
 PAPER_INFERENCE = "sbmvtrack_tiny_paper_inference"  # the same weights, size_update_rate 1.0 (OSTrack, the paper)
+RELEASE = "sbmvtrack_release"  # the shipped weights (sbmvtrack/models/pretrained.py), at the paper's inference
 STATIC = "static_baseline"
 SIZE_RATES = (1.0, 0.5, 0.25)  # candidates of tracker.size_update_rate, compared on validation
 BAR_TRACKER = "opencv_csrt"  # the tiny spiking tracker must beat this one's success AUC on each test split
@@ -190,14 +195,17 @@ def evaluate(result_dirs: dict[str, Path], test_root: Path, report: Path, label:
     return {**to_json(evals, sequences, label, "ostrack", False, attributes=True), "host": host}
 
 
-def energy(results: Path, test_root: Path, report: Path) -> dict:
-    run = analyze_run(results, TINY)
-    add_accuracy(run, "synthetic", str(test_root))
-    blob = report_json([run])
+def energy(results: Path, names: list[str], test_root: Path, report: Path) -> dict[str, dict]:
+    """The energy report of the spiking trackers ``names`` (result folders under ``results``) on one split:
+    one file set, one entry per tracker."""
+    runs = [analyze_run(results / name, name) for name in names]
+    for run in runs:
+        add_accuracy(run, "synthetic", str(test_root))
+    blob = report_json(runs)
     write_text_atomic(report / "energy.json", json.dumps(blob, indent=1) + "\n")
-    write_text_atomic(report / "energy.txt", format_report([run]) + "\n")
-    write_energy_plots([run], report)
-    return blob["datasets"][run.dataset]["runs"][run.name]
+    write_text_atomic(report / "energy.txt", format_report(runs) + "\n")
+    write_energy_plots(runs, report)
+    return {run.name: blob["datasets"][run.dataset]["runs"][run.name] for run in runs}
 
 
 def one_step_diagnostics(cfg: Config, checkpoint: Path, test_roots: dict[str, Path]) -> tuple[dict, dict]:
@@ -239,29 +247,34 @@ SPLIT_TITLES = {
 class DemoReport:
     """What the demo measured beside its metrics (``report/demo.json``, in this field order)."""
 
-    checkpoint: str  # the trained weights
+    checkpoint: str  # the weights the diagnostics ran on: the from-scratch model's, else the shipped ones
     times_reused: bool  # the phase times are those of the earlier run whose model this one reused
-    seed: int  # train.seed
+    seed: int  # train.seed of the weights above
     host: dict  # sbmvtrack.foundation.timing.host_stamp: CPU, ISA, versions, seed
-    size_rate: float  # tracker.size_update_rate chosen on validation
-    val_sweep: dict  # rate -> {benchmark: validation success AUC}
+    size_rate: float  # tracker.size_update_rate: chosen on validation (from scratch), else the paper's 1.0
+    val_sweep: dict  # rate -> {benchmark: validation success AUC} ({} without the from-scratch model)
     size_bias: dict  # where -> mean log(pred/GT) of w / h / aspect, and the IoU
     one_step: dict  # split -> one-step IoU and centre hits, against the box that stays put
-    train: dict  # the trainer's summary
+    train: dict  # the trainer's summary ({} without the from-scratch model)
     seconds: dict  # phase -> seconds
     n_val: str  # the validation sequences, in words
     reuse: dict  # output path -> "reused" or why it was rebuilt
     frames: dict  # test split -> frames per sequence
-    batch: int
+    batch: int | None  # of the from-scratch training (None without it)
     precision: str
     e_mac_pj: float
     e_ac_pj: float
+    release: dict  # the shipped weights: name, file, sha256, the step they were trained to
+    from_scratch: bool  # the tiny network was trained here (`sbmvtrack demo --from-scratch`)
 
 
-def split_table(split: str, block: dict, energy_run: dict, fps: dict[str, float], info: DemoReport) -> list[str]:
+def _energy_cells(run: dict, fps: float) -> str:
+    return f"{run['energy_mj']:.4f} | {run['dense_ann_mj']:.4f} | {run['avg_sfr']:.3f} | {fps:.1f}"
+
+
+def split_table(split: str, block: dict, energy_runs: dict, fps: dict[str, float], info: DemoReport) -> list[str]:
+    """One test split's table: the shipped tracker, the from-scratch rows when trained, the references."""
     t = block["trackers"]
-    rate = info.size_rate
-    mj, ann, sfr = energy_run["energy_mj"], energy_run["dense_ann_mj"], energy_run["avg_sfr"]
     lines = [
         f"{SPLIT_TITLES[split]} ({block['sequences']} sequences x {info.frames[split]} frames), OPE, "
         f"convention `{block['convention']}`:",
@@ -269,19 +282,27 @@ def split_table(split: str, block: dict, energy_run: dict, fps: dict[str, float]
         "| tracker | success AUC | precision@20 | norm. precision | mJ/frame | dense ANN mJ | Avg SFR "
         "| FPS (CPU, 1 thread) |",
         "|---|---|---|---|---|---|---|---|",
-        _row(f"{TINY} (trained here, seed {info.seed}; size_update_rate {rate:g}, chosen on validation)",
-             t[TINY], f"{mj:.4f} | {ann:.4f} | {sfr:.3f} | {fps[TINY]:.1f}"),
-        _row("same weights, size_update_rate 1.0 (paper inference)", t[PAPER_INFERENCE], "- | - | - | -"),
+        _row(f"{RELEASE} (the shipped weights; size_update_rate 1.0, paper inference)",
+             t[RELEASE], _energy_cells(energy_runs[RELEASE], fps[RELEASE])),
     ]
+    if info.from_scratch:
+        lines += [
+            _row(f"{TINY} (trained here from scratch, seed {info.seed}; size_update_rate {info.size_rate:g}, "
+                 "chosen on validation)", t[TINY], _energy_cells(energy_runs[TINY], fps[TINY])),
+            _row("same weights, size_update_rate 1.0 (paper inference)", t[PAPER_INFERENCE], "- | - | - | -"),
+        ]
     for name in sorted(k for k in t if k.startswith("opencv_")):
         lines.append(_row(f"OpenCV {name.removeprefix('opencv_').upper()}", t[name], f"- | - | - | {fps[name]:.1f}"))
     lines.append(_row("static baseline (initial box)", t[STATIC], "- | - | - | -"))
-    bar = t.get(BAR_TRACKER)
-    gap = t[TINY]["success_auc"] - bar["success_auc"] if bar else float("nan")
-    paper_gap = t[TINY]["success_auc"] - t[PAPER_INFERENCE]["success_auc"]
-    lines += ["", f"Bar (above OpenCV CSRT): {'met' if gap > 0 else 'NOT met'} ({gap:+.1f} AUC); paper inference "
-                  f"{paper_gap:+.1f} AUC below the chosen row.", ""]
+    lines += ["", "Bar (above OpenCV CSRT): " + "; ".join(
+        f"{name} {_bar_text(t, name)}" for name in ([RELEASE, TINY] if info.from_scratch else [RELEASE])) + ".", ""]
     return lines
+
+
+def _bar_text(trackers: dict, name: str) -> str:
+    bar = trackers.get(BAR_TRACKER)
+    gap = trackers[name]["success_auc"] - bar["success_auc"] if bar else float("nan")
+    return f"{'met' if gap > 0 else 'NOT met'} ({gap:+.1f} AUC)"
 
 
 def _bias_text(b: dict) -> str:
@@ -289,32 +310,42 @@ def _bias_text(b: dict) -> str:
 
 
 def summary_table(metrics: dict, energy_runs: dict, fps: dict[str, dict[str, float]], info: DemoReport) -> str:
-    lines = [f"One training seed (train.seed {info.seed}); the three-seed mean and s.d. are printed by "
-             "`benchmarks/bench_demo_seeds.py` (README).", ""]
+    lead = TINY if info.from_scratch else RELEASE
+    seeds = (f"One training seed (train.seed {info.seed}); the three-seed mean and s.d. are printed by "
+             "`benchmarks/bench_demo_seeds.py` (README)." if info.from_scratch else
+             f"The shipped weights ({info.release['file']}, sha256 {info.release['sha256'][:12]}..., "
+             f"{info.release['trained']}); the from-scratch model is `make demo-scratch`.")
+    lines = [seeds, ""]
     for split, block in metrics.items():
         lines += split_table(split, block, energy_runs[split], fps[split], info)
-    rows = ", ".join(f"{r:g}: " + " / ".join(f"{v:.1f}" for v in a.values()) for r, a in info.val_sweep.items())
-    cols = " / ".join(next(iter(info.val_sweep.values())))
-    bias = info.size_bias
+    if info.from_scratch:
+        rows = ", ".join(f"{r:g}: " + " / ".join(f"{v:.1f}" for v in a.values()) for r, a in info.val_sweep.items())
+        cols = " / ".join(next(iter(info.val_sweep.values())))
+        lines.append(f"Validation sweep of tracker.size_update_rate (success AUC, {cols}; {info.n_val}): {rows}; "
+                     f"chosen {info.size_rate:g}.")
     lines += [
-        f"Validation sweep of tracker.size_update_rate (success AUC, {cols}; {info.n_val}): {rows}; "
-        f"chosen {info.size_rate:g}.",
-        "Size bias, mean log(pred/GT) of w / h / aspect w:h: "
-        + "; ".join(f"{k.replace('_', ' ')} {_bias_text(v)}" for k, v in bias.items()) + ".",
+        f"Diagnostics of {lead}. Size bias, mean log(pred/GT) of w / h / aspect w:h: "
+        + "; ".join(f"{k.replace('_', ' ')} {_bias_text(v)}" for k, v in info.size_bias.items()) + ".",
         "One step from the ground truth (each search centred on the previous frame's true box; mean IoU / "
         "share of centres within half a box), tracker against the box staying where it was: "
         + "; ".join(f"{k.replace('_', ' ')} {v['iou']:.2f} / {100 * v['centre_hits']:.0f} % against "
                     f"{v['stay_iou']:.2f} / {100 * v['stay_centre_hits']:.0f} %" for k, v in info.one_step.items())
         + ".",
-        f"Training: {info.train.get('steps', '?')} steps (fixed), batch {info.batch}, {info.precision}, "
-        f"{info.seconds['train']:.0f} s; whole demo {info.seconds['total']:.0f} s (data "
-        f"{info.seconds['data']:.0f} s, validation {info.seconds['val']:.0f} s, test "
-        f"{info.seconds['test']:.0f} s, OpenCV beyond training {info.seconds['opencv']:.0f} s)"
-        + ("; times of the earlier run whose outputs this one reused." if info.times_reused else "."),
+        _times_text(info),
         f"Firing rates on the normalized 0..1 scale; energy {FORMULA} (E_MAC {info.e_mac_pj} pJ, "
         f"E_AC {info.e_ac_pj} pJ).",
     ]
     return "\n".join(lines)
+
+
+def _times_text(info: DemoReport) -> str:
+    s = info.seconds
+    phases = f"data {s['data']:.0f} s, test {s['test']:.0f} s, OpenCV beyond the rest {s['opencv']:.0f} s"
+    if info.from_scratch:
+        phases = (f"training {info.train.get('steps', '?')} steps (fixed), batch {info.batch}, {info.precision}, "
+                  f"{s['train']:.0f} s; validation {s['val']:.0f} s; {phases}")
+    reused = "; times of the earlier run whose outputs this one reused." if info.times_reused else "."
+    return f"Whole demo {s['total']:.0f} s ({phases}){reused}"
 
 
 def publish_readme(readme: Path, summary: str, plot: Path) -> None:
@@ -353,62 +384,94 @@ def _test_split(cfg: Config, chosen: Config, checkpoint: Path, root: Path, resul
     return checks
 
 
-def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | None = None,
-             data_dir: Path | None = None) -> dict:
-    """The whole demo into ``output`` (data under ``data_dir``, default ``output/data``)."""
+def shipped_tracker() -> tuple[Path, Config, dict]:
+    """The shipped weights (their pinned sha256 checked), their own config at the paper's inference (size
+    rate 1.0: nothing of them is chosen here), and what the report says of them."""
+    from sbmvtrack.models.pretrained import DEFAULT_TRACKER, SHIPPED, pretrained_path
 
+    path = pretrained_path(DEFAULT_TRACKER)
+    _, cfg = load_inference_model(path)
+    pin = SHIPPED[DEFAULT_TRACKER]
+    return path, with_size_rate(cfg, 1.0), {"name": DEFAULT_TRACKER, "file": path.name, "sha256": pin.sha256,
+                                            "trained": pin.trained}
+
+
+def _train_from_scratch(cfg: Config, output: Path, report: Path, data: dict[str, Path], pool,
+                        checks: list[CacheCheck], seconds: dict[str, float]) -> tuple[Config, Trained, dict]:
+    """The tiny network trained here in its fixed steps, and its size rate chosen on validation."""
+    t = _step(f"training {cfg.name} ({cfg.train.epochs} epochs x {cfg.data.pairs_per_epoch} pairs) -> "
+              f"{output / 'train'}")
+    trained = train_model(cfg, output / "train")
+    checks.append(trained.check)
+    seconds["train"] = time.perf_counter() - t
+    t = _step(f"choosing tracker.size_update_rate among {SIZE_RATES} on the validation splits")
+    rate, sweep = choose_size_rate(cfg, trained.checkpoint, {b: data[b] / "val" for b in BENCHMARKS}, output / "val",
+                                   pool, checks)
+    chosen = with_size_rate(cfg, rate)
+    save_config(chosen, report / "chosen_config.yaml")
+    seconds["val"] = time.perf_counter() - t
+    return chosen, trained, sweep
+
+
+def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | None = None,
+             data_dir: Path | None = None, from_scratch: bool = False) -> dict:
+    """The demo into ``output`` (data under ``data_dir``, default ``output/data``): the shipped tracker on the
+    test splits beside the OpenCV trackers and the static box; ``from_scratch`` also trains the tiny network
+    in its fixed steps (configs/demo.yaml), chooses its size rate on validation and adds its rows."""
     start = time.perf_counter()
     seconds: dict[str, float] = {}
     report = output / "report"
     report.mkdir(parents=True, exist_ok=True)
     data_dir = data_dir or output / "data"
-    t = _step(f"1/5 photo and synthetic benchmarks (train / val / test) -> {data_dir}")
+    _step(f"photo and synthetic benchmarks (train / val / test) -> {data_dir}")
+    t = time.perf_counter()
     data, checks = make_data(data_dir, settings)
     tests = {f"{b}_test": data[b] / "test" for b in BENCHMARKS}
     seconds["data"] = time.perf_counter() - t
-    cfg = training_config(config, data, settings)
-    # The OpenCV trackers need no training: they run on the core that training leaves to its one loader
-    # worker, in a process of their own, while the network trains (the weights do not depend on load).
+    release_ckpt, release_cfg, release = shipped_tracker()
+    # The OpenCV trackers need no network: they run in a process of their own beside the rest.
     opencv_pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
     opencv_job = opencv_pool.submit(run_opencv_trackers, settings.opencv, tests, output / "results", 1)
-    t = _step(f"2/5 training {config} ({cfg.train.epochs} epochs x {cfg.data.pairs_per_epoch} pairs) -> "
-              f"{output / 'train'}")
-    trained = train_model(cfg, output / "train")
-    # A run that reuses the trained model keeps the phase times of the run that computed it; a retrained
-    # model (its identity changed) reports its own.
-    reused = earlier_seconds(report, trained.checkpoint) if trained.check.reused else {}
-    checkpoint = trained.checkpoint
-    checks.append(trained.check)
-    seconds["train"] = time.perf_counter() - t
+    spiking = [RELEASE]
+    reused: dict = {}
     # one pool of tracking workers for the validation sweep and the test runs: its workers import torch once
     with tracking_pool(settings.workers) as pool:
-        t = _step(f"3/5 choosing tracker.size_update_rate among {SIZE_RATES} on the validation splits")
-        rate, sweep = choose_size_rate(cfg, checkpoint, {b: data[b] / "val" for b in BENCHMARKS}, output / "val",
-                                       pool, checks)
-        chosen = with_size_rate(cfg, rate)
-        save_config(chosen, report / "chosen_config.yaml")
-        seconds["val"] = time.perf_counter() - t
-        t = _step("4/5 the test splits: spiking tracker (chosen and paper inference), OpenCV trackers, static box")
+        if from_scratch:
+            cfg = training_config(config, data, settings)
+            chosen, trained, sweep = _train_from_scratch(cfg, output, report, data, pool, checks, seconds)
+            checkpoint, summary = trained.checkpoint, trained.summary
+            # A run that reuses the trained model keeps the phase times of the run that computed it.
+            reused = earlier_seconds(report, checkpoint) if trained.check.reused else {}
+            spiking += [TINY, PAPER_INFERENCE]
+        else:
+            cfg, chosen, checkpoint, sweep, summary = release_cfg, release_cfg, release_ckpt, {}, {}
+        t = _step("the test splits: spiking trackers, OpenCV trackers, static box")
         for split, root in tests.items():
-            checks += _test_split(cfg, chosen, checkpoint, root, output / "results" / split, pool)
+            results = output / "results" / split
+            checks.append(run_split(release_cfg, release_ckpt, root, results / RELEASE, pool=pool).check)
+            if from_scratch:
+                checks += _test_split(cfg, chosen, checkpoint, root, results, pool)
         seconds["test"] = time.perf_counter() - t
     t = time.perf_counter()
     fps, opencv_checks = opencv_job.result()
     opencv_pool.shutdown()
     checks += opencv_checks
-    seconds["opencv"] = time.perf_counter() - t  # what is left of it once training and testing are done
-    _step(f"5/5 evaluation, energy report, size bias and annotated video -> {report}")
+    seconds["opencv"] = time.perf_counter() - t  # what is left of it once the rest is done
+    _step(f"evaluation, energy report, size bias and annotated video -> {report}")
     metrics, energy_runs = {}, {}
-    host = host_stamp(cfg.train.seed)
+    host = host_stamp(chosen.train.seed)
     for split, root in tests.items():
         results = output / "results" / split
         sequences = list(build_dataset("synthetic", root))
-        fps[split][TINY] = results_fps(results / TINY, sequences)  # from the per-frame times, also when reused
+        for name in spiking[:2]:  # from the per-frame times, also when reused
+            fps[split][name] = results_fps(results / name, sequences)
         write_static_baseline(sequences, results / STATIC)
-        names = [TINY, PAPER_INFERENCE, *(k for k in fps[split] if k.startswith("opencv_")), STATIC]
+        names = [*spiking, *(k for k in fps[split] if k.startswith("opencv_")), STATIC]
         metrics[split] = evaluate({name: results / name for name in names}, root, report / split, split, host)
-        energy_runs[split] = energy(results / TINY, root, report / split)
+        energy_runs[split] = energy(results, spiking[:2], root, report / split)
     write_text_atomic(report / "metrics.json", json_text(metrics))
+    if not from_scratch:
+        save_config(chosen, report / "chosen_config.yaml")
     bias, one_step = one_step_diagnostics(chosen, checkpoint, tests)
     annotated_video(report / "chosen_config.yaml", checkpoint, tests["photo_test"], report)
     seconds["total"] = time.perf_counter() - start
@@ -417,18 +480,22 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     n_val = ", ".join(f"{settings.plan(b).n_val} x {settings.plan(b).val_length} "
                       f"{b}" for b in BENCHMARKS)
     info = DemoReport(
-        checkpoint=str(checkpoint), times_reused=bool(reused), seed=cfg.train.seed, host=host, size_rate=rate,
-        val_sweep=sweep, size_bias=bias, one_step=one_step, train=trained.summary, seconds=seconds,
-        n_val=f"validation sequences {n_val}", reuse={c.path: c.status for c in checks},
-        frames={f"{b}_test": settings.plan(b).test_frames for b in BENCHMARKS}, batch=cfg.train.batch_size,
+        checkpoint=str(checkpoint), times_reused=bool(reused), seed=chosen.train.seed, host=host,
+        size_rate=chosen.tracker.size_update_rate, val_sweep=sweep, size_bias=bias, one_step=one_step,
+        train=summary, seconds=seconds, n_val=f"validation sequences {n_val}", reuse={c.path: c.status for c in checks},
+        frames={f"{b}_test": settings.plan(b).test_frames for b in BENCHMARKS},
+        batch=cfg.train.batch_size if from_scratch else None,
         precision="fp32" if cfg.train.amp == "off" else f"{cfg.train.amp} autocast",
-        e_mac_pj=cfg.energy.e_mac_pj, e_ac_pj=cfg.energy.e_ac_pj)
+        e_mac_pj=cfg.energy.e_mac_pj, e_ac_pj=cfg.energy.e_ac_pj, release=release, from_scratch=from_scratch)
     write_text_atomic(report / "demo.json", json_text(dataclasses.asdict(info)))
-    summary = summary_table(metrics, energy_runs, fps, info)
-    write_text_atomic(report / "summary.md", summary + "\n")
+    summary_md = summary_table(metrics, energy_runs, fps, info)
+    write_text_atomic(report / "summary.md", summary_md + "\n")
     if readme is not None:
-        publish_readme(readme, summary, report / "photo_test" / "success.png")
-    print(summary)
-    return {"success_auc": {s: m["trackers"][TINY]["success_auc"] for s, m in metrics.items()},
+        publish_readme(readme, summary_md, report / "photo_test" / "success.png")
+    print(summary_md)
+    lead = TINY if from_scratch else RELEASE
+    return {"success_auc": {s: m["trackers"][lead]["success_auc"] for s, m in metrics.items()},
+            "release_success_auc": {s: m["trackers"][RELEASE]["success_auc"] for s, m in metrics.items()},
             "csrt_success_auc": {s: m["trackers"].get(BAR_TRACKER, {}).get("success_auc") for s, m in metrics.items()},
-            "size_rate": rate, "val_sweep": sweep, "seconds": seconds, "report": str(report), "checks": checks}
+            "size_rate": chosen.tracker.size_update_rate, "val_sweep": sweep, "seconds": seconds,
+            "report": str(report), "checks": checks}

@@ -16,8 +16,10 @@ class DemoOptions:
     config: Path | None = None  # default configs/demo.yaml
     readme: Path | None = None  # maintainers: also publish the summary into this README
     threads: int | None = None
+    from_scratch: bool = False  # also train the tiny network here (its fixed steps) and report it
 
 
 def demo(opts: DemoOptions) -> int:
-    run_demo(opts.output, SMOKE if opts.smoke else FULL, opts.config or default_config_path(), opts.readme)
+    run_demo(opts.output, SMOKE if opts.smoke else FULL, opts.config or default_config_path(), opts.readme,
+             from_scratch=opts.from_scratch)
     return 0

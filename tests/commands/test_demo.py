@@ -5,6 +5,7 @@ and training is a function of the seed on the demo's own loader path."""
 import dataclasses
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ import pytest
 from sbmvtrack.apps.demo import (
     README_END,
     README_START,
+    RELEASE,
     SIZE_RATES,
     SMOKE,
     STATIC,
@@ -27,6 +29,7 @@ from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.evaluation.baselines import track_opencv
 from sbmvtrack.evaluation.results import is_finished, read_boxes
 from sbmvtrack.foundation.config.loading import load_config, with_overrides
+from sbmvtrack.models.pretrained import DEFAULT_TRACKER, SHIPPED, file_sha256, pretrained_path
 
 SPLITS = ("photo_test", "synthetic_test")
 
@@ -36,7 +39,7 @@ def demo(tmp_path_factory):
     root = tmp_path_factory.mktemp("demo")
     readme = root / "README.md"
     readme.write_text(f"# title\n\n{README_START}\nold\n{README_END}\n\nrest\n")
-    result = run_demo(root / "out", SMOKE, default_config_path(), readme)
+    result = run_demo(root / "out", SMOKE, default_config_path(), readme, from_scratch=True)
     return root, result
 
 
@@ -50,15 +53,16 @@ def test_the_report_has_one_block_per_test_split(demo):
     metrics = _json(report / "metrics.json")
     assert set(metrics) == set(SPLITS)
     for block in metrics.values():
-        assert set(block["trackers"]) == {TINY, "sbmvtrack_tiny_paper_inference", "opencv_kcf", STATIC}
+        assert set(block["trackers"]) == {RELEASE, TINY, "sbmvtrack_tiny_paper_inference", "opencv_kcf", STATIC}
         for entry in block["trackers"].values():
             assert {"success_auc", "precision", "norm_precision"} <= set(entry)
         assert block["convention"] == "ostrack"
     for split in SPLITS:
         for name in ("success.png", "energy.json"):
             assert (report / split / name).is_file(), (split, name)
-        run = _json(report / split / "energy.json")["datasets"]["synthetic"]["runs"][TINY]
-        assert 0 < run["energy_mj"] < run["dense_ann_mj"]
+        runs = _json(report / split / "energy.json")["datasets"]["synthetic"]["runs"]
+        for name in (RELEASE, TINY):
+            assert 0 < runs[name]["energy_mj"] < runs[name]["dense_ann_mj"]
     assert list(report.glob("photo_*_tracked.mp4")), "annotated video of a photo test sequence missing"
     assert {"log_w", "log_h", "log_aspect"} <= set(_json(report / "demo.json")["size_bias"]["gt_crops_photo_test"])
     one_step = _json(report / "demo.json")["one_step"]
@@ -117,7 +121,7 @@ def test_the_baselines_get_what_the_tracker_gets(demo):
 def test_a_rerun_reuses_every_cache_and_a_tracker_change_reruns_the_results(demo, tmp_path):
     root, _ = demo
     out = root / "out"
-    again = run_demo(out, SMOKE, default_config_path())
+    again = run_demo(out, SMOKE, default_config_path(), from_scratch=True)
     assert {c.status for c in again["checks"]} == {"reused"}, [c.line() for c in again["checks"]]
     assert all(s == "reused" for s in _json(out / "report" / "demo.json")["reuse"].values())
     # the demo's results cache under a changed tracker setting: the folder is rerun, naming the key
@@ -185,3 +189,32 @@ def test_publish_readme_needs_the_markers(tmp_path):
     with pytest.raises(ValueError, match="demo-summary"):
         publish_readme(readme, "table", plot)
     assert readme.read_text() == "no markers here\n"
+
+
+@pytest.fixture(scope="module")
+def shipped_demo(tmp_path_factory):
+    """The default demo (`make demo`): the shipped tracker, no training."""
+    out = tmp_path_factory.mktemp("shipped") / "out"
+    return out, run_demo(out, SMOKE, default_config_path())
+
+
+def test_the_default_demo_reports_the_shipped_weights_without_training(shipped_demo):
+    out, result = shipped_demo
+    report = out / "report"
+    metrics = _json(report / "metrics.json")
+    for block in metrics.values():
+        assert set(block["trackers"]) == {RELEASE, "opencv_kcf", STATIC}
+        assert block["host"]["seed"] == 42 and block["host"]["cpu_capability"]  # seed, CPU and ISA per block
+    assert not (out / "train").exists() and not (out / "val").exists()  # nothing trained, nothing swept
+    info = _json(report / "demo.json")
+    assert info["from_scratch"] is False and info["size_rate"] == 1.0 and info["val_sweep"] == {}
+    pin = SHIPPED[DEFAULT_TRACKER]
+    assert info["release"]["sha256"] == pin.sha256 == file_sha256(pretrained_path(DEFAULT_TRACKER))
+    assert Path(info["checkpoint"]) == pretrained_path(DEFAULT_TRACKER)
+    summary = (report / "summary.md").read_text()
+    assert "the shipped weights" in summary and "make demo-scratch" in summary and "Validation sweep" not in summary
+    assert result["success_auc"] == result["release_success_auc"]
+    for split in SPLITS:  # the shipped tracker starts every test sequence on its ground-truth box
+        for seq in build_dataset("synthetic", out / "data" / split.split("_")[0] / "test"):
+            boxes = read_boxes(out / "results" / split / RELEASE / f"{seq.name}.txt")
+            np.testing.assert_allclose(boxes[0], seq.boxes[0], atol=1e-3)
