@@ -8,7 +8,7 @@ to the tracker as it arrives and the tracker is idle (no queueing): this is the 
 than the tracker sees; with a faster camera the latest-frame policy of `sbmvtrack track` adds at most one
 camera period of waiting.
 
-    .venv/bin/python benchmarks/bench_latency.py                       # tiny and S, eager and onnxruntime
+    .venv/bin/python benchmarks/bench_latency.py                       # tiny, release and S; eager, onnxruntime
     .venv/bin/python benchmarks/bench_latency.py --backends eager compile onnxruntime --threads 2
 
 The default leaves out ``compile``: its inductor build on a cold cache took 148 s of a 226 s run on the
@@ -38,7 +38,8 @@ from sbmvtrack.tracking.backend_options import BACKENDS
 from sbmvtrack.tracking.backends import BackendError, build_backend
 from sbmvtrack.tracking.online import OnlineTracker
 
-CONFIGS = {"tiny": "configs/sbmvtrack_tiny.yaml", "S": "configs/sbmvtrack_s.yaml"}
+CONFIGS = {"tiny": "configs/sbmvtrack_tiny.yaml", "release": "configs/sbmvtrack_release.yaml",
+           "S": "configs/sbmvtrack_s.yaml"}
 WIDTH, HEIGHT = 1280, 720
 WARMUP = 3  # frames tracked before timing: first-call allocations and caches
 
