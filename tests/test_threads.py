@@ -218,7 +218,7 @@ def test_auto_device_is_cuda_exactly_when_a_gpu_is_visible(monkeypatch, visible,
 # -- one writer: only sbmvtrack/foundation/runtime.py sets a thread count ------------------------------------------
 
 THREAD_WRITERS = {"set_num_threads", "set_num_interop_threads", "setNumThreads"}
-WRITER_MODULE = REPO / "sbmvtrack" / "runtime.py"
+WRITER_MODULE = REPO / "sbmvtrack" / "foundation" / "runtime.py"
 
 
 def thread_writes(path: Path, root: Path = REPO) -> list[str]:
