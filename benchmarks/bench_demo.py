@@ -25,7 +25,8 @@ set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, w
 
 import torch
 
-from sbmvtrack.apps.demo import FULL, default_config_path, make_data, run_demo, training_config
+from sbmvtrack.apps.demo import default_config_path, make_data, run_demo, training_config
+from sbmvtrack.apps.experiments import FULL
 from sbmvtrack.foundation.config.loading import load_config
 from sbmvtrack.foundation.timing import cpu_flags, host_stamp
 from sbmvtrack.losses.objective import build_objective

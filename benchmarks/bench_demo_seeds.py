@@ -26,7 +26,8 @@ from sbmvtrack.foundation.runtime import set_wait_policy
 
 set_wait_policy()  # first: torch's OpenMP runtime reads the wait policy once, when torch loads it
 
-from sbmvtrack.apps.demo import BAR_TRACKER, FULL, TINY, default_config_path, run_demo  # noqa: E402
+from sbmvtrack.apps.demo import BAR_TRACKER, TINY, default_config_path, run_demo  # noqa: E402
+from sbmvtrack.apps.experiments import FULL  # noqa: E402
 from sbmvtrack.foundation.config.loading import load_config  # noqa: E402
 from sbmvtrack.foundation.timing import host_stamp  # noqa: E402
 

@@ -136,8 +136,8 @@ def run_child(config: Path, run_dir: Path, warmup: int) -> dict:
 def generate(tmp: Path, steps: int) -> Path:
     """Small photo and synthetic training splits and the demo's training config on them, stopped after
     ``steps`` optimizer steps (the schedule is the demo's: max_steps only stops it)."""
-    from sbmvtrack.apps.demo import DemoSettings, default_config_path, make_data, training_config
-    from sbmvtrack.apps.experiments import SyntheticData
+    from sbmvtrack.apps.demo import default_config_path, make_data, training_config
+    from sbmvtrack.apps.experiments import DemoSettings, SyntheticData
     from sbmvtrack.data.synthetic.writer import BenchmarkPlan
     from sbmvtrack.foundation.config.loading import save_config
 

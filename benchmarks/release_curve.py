@@ -15,8 +15,8 @@ import argparse
 import json
 from pathlib import Path
 
-from sbmvtrack.apps.demo import FULL, make_data
-from sbmvtrack.apps.experiments import data_manifest, json_cache, run_split, score
+from sbmvtrack.apps.demo import make_data
+from sbmvtrack.apps.experiments import FULL, data_manifest, json_cache, run_split, score
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.evaluation.diagnostics import one_step_tracking
 from sbmvtrack.foundation.runtime import set_threads

@@ -42,7 +42,7 @@ from sbmvtrack.analysis.plots import write_energy_plots
 from sbmvtrack.analysis.report import to_json, write_plots
 from sbmvtrack.apps.experiments import (
     CacheCheck,
-    SyntheticData,
+    DemoSettings,
     Trained,
     data_manifest,
     folder_cache,
@@ -53,7 +53,6 @@ from sbmvtrack.apps.experiments import (
     train_model,
 )
 from sbmvtrack.data.datasets import build_dataset
-from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.energy.formula import FORMULA
 from sbmvtrack.evaluation.baselines import opencv_name, results_fps, run_opencv, write_static_baseline
 from sbmvtrack.evaluation.diagnostics import bias_on_gt_crops, bias_on_training_pairs, one_step_tracking
@@ -76,38 +75,6 @@ SIZE_RATES = (1.0, 0.5, 0.25)  # candidates of tracker.size_update_rate, compare
 BAR_TRACKER = "opencv_csrt"  # the tiny spiking tracker must beat this one's success AUC on each test split
 BENCHMARKS = ("photo", "synthetic")  # data/<benchmark>/{train,val,test}
 README_START, README_END = "<!-- demo-summary:start -->", "<!-- demo-summary:end -->"
-
-
-@dataclass(frozen=True)
-class DemoSettings:
-    photo: SyntheticData
-    synthetic: SyntheticData
-    opencv: tuple[str, ...]
-    workers: int  # tracking processes
-    overrides: tuple[str, ...]
-
-    def split(self, benchmark: str) -> SyntheticData:
-        return getattr(self, benchmark)
-
-    def plan(self, benchmark: str) -> BenchmarkPlan:
-        return self.split(benchmark).plan
-
-
-# The training budget is the demo config's schedule (epochs x pairs_per_epoch / batch optimizer steps), a
-# count, never a wall-clock time (benchmarks/bench_demo.py prints the phase times). The synthetic test split
-# is the one the demo always reported (8 x 250 frames, seed 0).
-FULL = DemoSettings(photo=SyntheticData(BenchmarkPlan(n_train=200, n_val=16, n_test=8, train_frames=50,
-                                                     test_frames=250, val_frames=150), "photo"),
-                    synthetic=SyntheticData(BenchmarkPlan(n_train=200, n_val=8, n_test=8, train_frames=50,
-                                                          test_frames=250)),
-                    opencv=("csrt", "kcf", "mil"), workers=2, overrides=())
-SMOKE = DemoSettings(photo=SyntheticData(BenchmarkPlan(n_train=3, n_val=2, n_test=2, train_frames=12, test_frames=16),
-                                         "photo"),
-                     synthetic=SyntheticData(BenchmarkPlan(n_train=3, n_val=1, n_test=2, train_frames=12,
-                                                           test_frames=16)),
-                     opencv=("kcf",), workers=1,
-                     overrides=("train.max_steps=2", "train.batch_size=4", "data.pairs_per_epoch=8",
-                                "data.num_workers=0", "data.max_gap=8", "train.log_every=1"))
 
 
 def default_config_path() -> Path:

@@ -199,6 +199,41 @@ class SyntheticData:
     generator: str = "synthetic"
 
 
+@dataclass(frozen=True)
+class DemoSettings:
+    """The recipe the demo and the study share: the benchmarks' sizes, the OpenCV references, the tracking
+    workers and the overrides of a smoke run."""
+
+    photo: SyntheticData
+    synthetic: SyntheticData
+    opencv: tuple[str, ...]
+    workers: int  # tracking processes
+    overrides: tuple[str, ...]
+
+    def split(self, benchmark: str) -> SyntheticData:
+        return getattr(self, benchmark)
+
+    def plan(self, benchmark: str) -> BenchmarkPlan:
+        return self.split(benchmark).plan
+
+
+# The training budget is the demo config's schedule (epochs x pairs_per_epoch / batch optimizer steps), a
+# count, never a wall-clock time (benchmarks/bench_demo.py prints the phase times). The synthetic test split
+# is the one the demo always reported (8 x 250 frames, seed 0).
+FULL = DemoSettings(photo=SyntheticData(BenchmarkPlan(n_train=200, n_val=16, n_test=8, train_frames=50,
+                                                     test_frames=250, val_frames=150), "photo"),
+                    synthetic=SyntheticData(BenchmarkPlan(n_train=200, n_val=8, n_test=8, train_frames=50,
+                                                          test_frames=250)),
+                    opencv=("csrt", "kcf", "mil"), workers=2, overrides=())
+SMOKE = DemoSettings(photo=SyntheticData(BenchmarkPlan(n_train=3, n_val=2, n_test=2, train_frames=12, test_frames=16),
+                                         "photo"),
+                     synthetic=SyntheticData(BenchmarkPlan(n_train=3, n_val=1, n_test=2, train_frames=12,
+                                                           test_frames=16)),
+                     opencv=("kcf",), workers=1,
+                     overrides=("train.max_steps=2", "train.batch_size=4", "data.pairs_per_epoch=8",
+                                "data.num_workers=0", "data.max_gap=8", "train.log_every=1"))
+
+
 def _generate(out: Path, spec: SyntheticData, workers: int | None) -> None:
     if spec.generator == "photo":
         from sbmvtrack.data.photo import PHOTO as kind

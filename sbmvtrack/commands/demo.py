@@ -6,7 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from sbmvtrack.apps.demo import FULL, SMOKE, default_config_path, run_demo
+from sbmvtrack.apps.demo import default_config_path, run_demo
+from sbmvtrack.apps.experiments import FULL, SMOKE
 
 
 @dataclass(frozen=True)

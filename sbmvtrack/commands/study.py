@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from sbmvtrack.apps.study import StudySettings, run_study
+from sbmvtrack.apps.study.run import StudySettings, run_study
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,6 @@ from sbmvtrack.apps.demo import (
     README_START,
     RELEASE,
     SIZE_RATES,
-    SMOKE,
     STATIC,
     TINY,
     default_config_path,
@@ -24,7 +23,7 @@ from sbmvtrack.apps.demo import (
     run_demo,
     training_config,
 )
-from sbmvtrack.apps.experiments import run_split, score, train_model
+from sbmvtrack.apps.experiments import SMOKE, run_split, score, train_model
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.evaluation.baselines import track_opencv
 from sbmvtrack.evaluation.results import is_finished, read_boxes

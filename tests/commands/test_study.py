@@ -1,4 +1,4 @@
-"""The ablation study command (sbmvtrack/apps/study.py) at its smoke setting: tables, logs, caches keyed by
+"""The ablation study command (sbmvtrack/apps/study/) at its smoke setting: tables, logs, caches keyed by
 identity (reuse, rerun on a changed plan or recipe), bad plans, and the published tables."""
 
 import json
@@ -8,16 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from sbmvtrack.apps.study import (
-    StudyError,
-    StudySettings,
-    aggregate,
-    format_tables,
-    mean_sd,
-    read_plan,
-    run_study,
-    variant_config,
-)
+from sbmvtrack.apps.study.plan import StudyError, read_plan, variant_config
+from sbmvtrack.apps.study.run import StudySettings, run_study
+from sbmvtrack.apps.study.tables import aggregate, format_tables, mean_sd
 from sbmvtrack.training.logger import LOG_NAME, read_log
 
 ABLATIONS = Path(__file__).resolve().parents[2] / "configs" / "ablations"

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from sbmvtrack.apps.demo import FULL
+from sbmvtrack.apps.experiments import FULL
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.photo import PHOTOS, SPLIT_SOURCES, PhotoSourceError, generate_photo_benchmark, sources
 from sbmvtrack.data.photo import sequence as photo_sequence
