@@ -28,8 +28,8 @@ class ShippedWeights:
 
 SHIPPED: dict[str, ShippedWeights] = {
     "sbmvtrack_release": ShippedWeights(
-        "sbmvtrack_release.pt", "a36255841899bf0c4b39d7a3ffa7ebbbe45b04393a45c3923eb69f3e3097d8cf",
-        "step 2954 of 16000 (2026-12-23, AMD EPYC AVX2, 1 thread): an intermediate stage, below the release bar"),
+        "sbmvtrack_release.pt", "4b56b5dd3455973aa15b5e7585d4cb1190c7f732d9358106faad7fcb18b120d2",
+        "step 6000 of 16000 (2026-12-23, AMD EPYC AVX2, 1 thread): an intermediate stage, below the release bar"),
 }
 
 
