@@ -33,7 +33,7 @@ from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.synthetic import MANIFEST, generate_synthetic
 from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.evaluation.results import is_finished
-from sbmvtrack.evaluation.runner import begin_run, make_run_spec, run_benchmark
+from sbmvtrack.evaluation.runner import begin_run, make_run_spec, run_benchmark, tracks_serially
 from sbmvtrack.foundation.config.coerce import to_dict
 from sbmvtrack.foundation.config.schema import Config
 from sbmvtrack.foundation.fileio import write_text_atomic
@@ -298,7 +298,7 @@ def run_split(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, workers:
     check = folder_cache(out_dir, identity, "results", lambda d: all(is_finished(d, spec.stem(n)) for n in names))
     if check.reused:  # every sequence finished under this identity: no model to load
         return SplitRun({}, identity, check)
-    tracker = begin_run(spec, serial=pool is None and workers <= 1)
+    tracker = begin_run(spec, serial=tracks_serially(workers, len(names), pool))
     return SplitRun(run_benchmark(spec, names, workers=workers, pool=pool, tracker=tracker), identity, check)
 
 

@@ -50,7 +50,7 @@ def _selected(dataset: SequenceDataset, wanted: list[str] | None, name: str) -> 
 def test(opts: TestOptions) -> int:
     """Track every selected sequence not finished yet; the device, output folder, checkpoint and every
     annotation are checked before the first frame, so a bad row fails now rather than hours later."""
-    from sbmvtrack.evaluation.runner import begin_run, make_run_spec, run_benchmark
+    from sbmvtrack.evaluation.runner import begin_run, make_run_spec, run_benchmark, tracks_serially
     from sbmvtrack.models.checkpoint import CheckpointError, resolve_checkpoint  # torch
 
     device = resolve_auto_device(check_device(opts.device))
@@ -68,8 +68,7 @@ def test(opts: TestOptions) -> int:
     spec = make_run_spec(cfg, checkpoint, opts.dataset, opts.root, out_dir, workers=opts.workers,
                          threads=opts.threads, int_boxes=opts.int_boxes, device=device,
                          result_names=opts.result_names, backend=opts.backend, precision=opts.precision)
-    serial = opts.workers <= 1 or len(names) <= 1
-    tracker = begin_run(spec, opts.thread_policy, serial=serial)
+    tracker = begin_run(spec, opts.thread_policy, serial=tracks_serially(opts.workers, len(names)))
     if spec.backend != "eager":
         print(f"note: backend {spec.backend} records no firing rates; `sbmvtrack energy` needs a run with "
               "--backend eager", file=sys.stderr)

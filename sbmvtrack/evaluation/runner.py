@@ -254,6 +254,11 @@ def _run_in_pool(pool: ProcessPoolExecutor, spec: RunSpec, pending: list[str],
         raise
 
 
+def tracks_serially(workers: int, sequences: int, pool: ProcessPoolExecutor | None = None) -> bool:
+    """Whether a run tracks in this process: no shared pool, and one worker or one sequence to run."""
+    return pool is None and (workers <= 1 or sequences <= 1)
+
+
 def run_benchmark(spec: RunSpec, names: list[str], workers: int = 1, on_frame: FrameHook | None = None,
                   show_progress: bool = True, pool: ProcessPoolExecutor | None = None,
                   tracker: Tracker | None = None, policy: ThreadPolicy | None = None) -> dict[str, float]:
@@ -274,7 +279,7 @@ def run_benchmark(spec: RunSpec, names: list[str], workers: int = 1, on_frame: F
     try:
         if pool is not None:
             _run_in_pool(pool, spec, pending, progress)
-        elif workers <= 1 or len(pending) <= 1:
+        elif tracks_serially(workers, len(pending)):
             run_sequences(spec, pending, tracker or open_tracker(spec, policy), on_frame, progress)
         else:
             with tracking_pool(workers, spec.threads) as own:
