@@ -3,7 +3,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sbmvtrack-installed
 
-.PHONY: demo demo-scratch demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model ship-release
+.PHONY: demo demo-scratch demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model ship-release save-release-run
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -52,12 +52,17 @@ release-model: $(STAMP)
 		echo "release-model: continuing the committed run (release/checkpoints)"; fi
 	$(VENV)/bin/sbmvtrack train configs/sbmvtrack_release.yaml --output $(RELEASE_RUN) --threads 1 --resume
 
-# Maintainers: the newest release checkpoint as the shipped weights (sbmvtrack/weights/sbmvtrack_release.pt)
-# and as the committed resumable run (release/); then pin the printed sha256 in sbmvtrack/models/pretrained.py.
+# Maintainers: a release checkpoint as the shipped weights (sbmvtrack/weights/sbmvtrack_release.pt):
+# SHIP=<checkpoint>, the one chosen on validation (docs/model_card.md), by default the newest; then pin the
+# printed sha256 in sbmvtrack/models/pretrained.py. save-release-run commits the newest checkpoint and the
+# log as the resumable run (release/), so that the next session continues it.
 RELEASE_NEWEST = $$(ls $(RELEASE_RUN)/checkpoints/ckpt_*.pt | sort | tail -1)
+SHIP ?= $(RELEASE_NEWEST)
 ship-release: $(STAMP)
 	$(PY) -c 'import sys; from sbmvtrack.models.checkpoint import ship_weights; from sbmvtrack.models.pretrained import \
-		file_sha256; p = ship_weights(sys.argv[1]); print(p, file_sha256(p), p.stat().st_size, "bytes")' $(RELEASE_NEWEST)
+		file_sha256; p = ship_weights(sys.argv[1]); print(p, file_sha256(p), p.stat().st_size, "bytes")' $(SHIP)
+
+save-release-run:
 	rm -rf release/checkpoints && mkdir -p release/checkpoints
 	cp $(RELEASE_NEWEST) release/checkpoints/ && cp $(RELEASE_RUN)/train_log.jsonl release/
 

@@ -68,6 +68,13 @@ class SpikingCenterHead(nn.Module):
                 "pred_boxes": decode_boxes(score, size, offset)}
 
 
+def score_logit_ceiling(head: SpikingCenterHead) -> float:
+    """The largest score logit ``head`` can emit: its output conv reads spikes in [0, 1], so the bias plus
+    the sum of the positive weights. Peaks at this ceiling tie, and no score exceeds its sigmoid."""
+    out = head.score.out
+    return float(out.bias.detach().sum() + out.weight.detach().clamp_min(0).sum())
+
+
 def decode_boxes(score: Tensor, size: Tensor, offset: Tensor) -> Tensor:
     """Normalized (cx, cy, w, h) at the argmax of ``score`` (B, 1, H, W)."""
     w = score.shape[-1]
