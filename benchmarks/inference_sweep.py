@@ -15,7 +15,7 @@ import json
 from pathlib import Path
 
 from sbmvtrack.apps.demo import make_data
-from sbmvtrack.apps.experiments import FULL, run_split, score
+from sbmvtrack.apps.experiments import FULL, split_success_auc
 from sbmvtrack.foundation.config.loading import derive
 from sbmvtrack.foundation.runtime import set_threads
 from sbmvtrack.foundation.timing import host_stamp
@@ -38,10 +38,8 @@ CANDIDATES: dict[str, dict] = {  # one setting changed at a time from the paper'
 BENCHMARKS = ("photo", "synthetic")
 
 
-def split_auc(cfg, ckpt: Path, root: Path, results: Path) -> float:
-    run_split(cfg, ckpt, root, results)
-    (ev,), _ = score({results.name: results}, root)
-    return round(100.0 * ev.summary.success_auc, 2)
+def _auc(cfg, ckpt: Path, root: Path, results: Path) -> float:
+    return round(split_success_auc(cfg, ckpt, root, results), 2)
 
 
 def main() -> int:
@@ -64,11 +62,11 @@ def main() -> int:
     val: dict[str, dict[str, float]] = {}
     for name in names:
         cfg = derive(base, CANDIDATES[name])
-        val[name] = {f"{b}_val": split_auc(cfg, args.checkpoint, data[b] / "val", out / name / f"{b}_val")
+        val[name] = {f"{b}_val": _auc(cfg, args.checkpoint, data[b] / "val", out / name / f"{b}_val")
                      for b in BENCHMARKS}
         val[name]["mean"] = round(sum(val[name].values()) / len(BENCHMARKS), 2)
     chosen = max(names, key=lambda n: (val[n]["mean"], n == PAPER))
-    test = {name: {f"{b}_test": split_auc(derive(base, CANDIDATES[name]), args.checkpoint, data[b] / "test",
+    test = {name: {f"{b}_test": _auc(derive(base, CANDIDATES[name]), args.checkpoint, data[b] / "test",
                                           out / name / f"{b}_test") for b in BENCHMARKS}
             for name in dict.fromkeys([PAPER, chosen])}
     print(json.dumps({"host": host_stamp(), "checkpoint": str(args.checkpoint),

@@ -16,7 +16,7 @@ import json
 from pathlib import Path
 
 from sbmvtrack.apps.demo import make_data
-from sbmvtrack.apps.experiments import FULL, data_manifest, json_cache, run_split, score
+from sbmvtrack.apps.experiments import FULL, data_manifest, json_cache, split_success_auc
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.evaluation.diagnostics import one_step_tracking
 from sbmvtrack.foundation.runtime import set_threads
@@ -46,10 +46,7 @@ def checkpoint_row(ckpt: Path, data: dict[str, Path], out: Path, auc_splits: lis
     for name in auc_splits:
         bench, split = AUC[name]
         root = _split_root(data, bench, split)
-        results = out / "results" / ckpt.stem / name
-        run_split(cfg, ckpt, root, results)
-        (ev,), _ = score({ckpt.stem: results}, root)
-        row["success_auc"][name] = round(100.0 * ev.summary.success_auc, 2)
+        row["success_auc"][name] = round(split_success_auc(cfg, ckpt, root, out / "results" / ckpt.stem / name), 2)
     return row
 
 

@@ -57,12 +57,12 @@ from sbmvtrack.energy.formula import FORMULA
 from sbmvtrack.evaluation.baselines import opencv_name, results_fps, run_opencv, write_static_baseline
 from sbmvtrack.evaluation.diagnostics import bias_on_gt_crops, bias_on_training_pairs, one_step_tracking
 from sbmvtrack.evaluation.runner import tracking_pool
-from sbmvtrack.foundation.config.loading import config_from_tree, derive, load_config, save_config
+from sbmvtrack.foundation.config.loading import derive, load_config, save_config
 from sbmvtrack.foundation.config.schema import Config
 from sbmvtrack.foundation.fileio import write_text_atomic
 from sbmvtrack.foundation.identity import package_version
 from sbmvtrack.foundation.timing import host_stamp
-from sbmvtrack.models.checkpoint import load_checkpoint, load_inference_model
+from sbmvtrack.models.checkpoint import load_checkpoint, load_inference_model, stored_config
 from sbmvtrack.tracking.api import Tracker
 from sbmvtrack.tracking.sources import open_source
 from sbmvtrack.tracking.video import TrackOutputs, track_to_outputs
@@ -357,7 +357,7 @@ def shipped_tracker() -> tuple[Path, Config, dict]:
     from sbmvtrack.models.pretrained import DEFAULT_TRACKER, SHIPPED, pretrained_path
 
     path = pretrained_path(DEFAULT_TRACKER)
-    cfg = config_from_tree(load_checkpoint(path)["config"], f"{path} (stored config)")  # no network built
+    cfg = stored_config(load_checkpoint(path), path)  # no network built
     pin = SHIPPED[DEFAULT_TRACKER]
     return path, with_size_rate(cfg, 1.0), {"name": DEFAULT_TRACKER, "file": path.name, "sha256": pin.sha256,
                                             "trained": pin.trained}

@@ -302,6 +302,13 @@ def run_split(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, workers:
     return SplitRun(run_benchmark(spec, names, workers=workers, pool=pool, tracker=tracker), identity, check)
 
 
+def split_success_auc(cfg: Config, checkpoint: Path, root: Path, out_dir: Path) -> float:
+    """:func:`run_split` then :func:`score`: the split's success AUC in percent."""
+    run_split(cfg, checkpoint, root, out_dir)
+    (ev,), _ = score({Path(out_dir).name: Path(out_dir)}, root)
+    return 100.0 * ev.summary.success_auc
+
+
 def score(result_dirs: dict[str, Path], root: Path, dataset: str = "synthetic",
           convention: str = "ostrack") -> tuple[list, list]:
     """(one TrackerEvaluation per named results folder, the split's sequences) on the split ``root``."""

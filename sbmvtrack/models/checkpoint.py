@@ -118,6 +118,17 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path:
     return path
 
 
+def stored_config(state: dict, path: str | os.PathLike) -> Config:
+    """The checked config stored in the checkpoint ``state`` read from ``path``; a missing or bad one fails
+    naming the file."""
+    if not isinstance(state.get("config"), dict):
+        raise CheckpointError(f"{path}: no config stored in the checkpoint; pass one explicitly")
+    try:
+        return config_from_tree(state["config"], f"{path} (stored config)")
+    except ConfigError as err:
+        raise CheckpointError(str(err)) from err
+
+
 def load_inference_model(checkpoint_path: str | os.PathLike, cfg: Config | None = None,
                          map_location: str | torch.device = "cpu", strict: bool = True) -> tuple[nn.Module, Config]:
     """Rebuild the tracking network from a training or inference checkpoint (or a run directory).
@@ -133,13 +144,7 @@ def load_inference_model(checkpoint_path: str | os.PathLike, cfg: Config | None 
 
     path = resolve_checkpoint(checkpoint_path)
     state = load_checkpoint(path, map_location)
-    if cfg is None:
-        if not isinstance(state.get("config"), dict):
-            raise CheckpointError(f"{path}: no config stored in the checkpoint; pass one explicitly")
-        try:
-            cfg = config_from_tree(state["config"], f"{path} (stored config)")
-        except ConfigError as err:
-            raise CheckpointError(str(err)) from err
+    cfg = cfg if cfg is not None else stored_config(state, path)
     model = build_model(derive(cfg.model, {"pretrained": None}, "model"))
     problem = weights_mismatch(model.state_dict(), state["model"])
     if problem and strict:  # one line, not torch's line per tensor
