@@ -4,6 +4,12 @@ run (``<out>/<checkpoint>.json``) and reused only under the same identity (check
 
     python benchmarks/release_curve.py --run runs/release            # every checkpoint in the run
     python benchmarks/release_curve.py --checkpoint sbmvtrack/weights/sbmvtrack_release.pt
+    python benchmarks/release_curve.py --run runs/release --large-val   # the choice of checkpoint
+
+``--large-val`` tracks only the larger validation splits (LARGE_VAL: 64 photo and 32 synthetic sequences
+of the same generators and seed, the demo's 16 and 8 among them), and prints each checkpoint's paired
+difference to the best one (mean +- standard error over sequences): the demo's validation splits are too
+small to tell the release run's checkpoints apart.
 
 Which split is which: the photo *train* split is made of the training photos (the release data draws its
 collages from the same photos); *val* is where settings are chosen; *test* is reported, never chosen on.
@@ -15,9 +21,21 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
+
 from sbmvtrack.apps.demo import make_data
-from sbmvtrack.apps.experiments import FULL, data_manifest, json_cache, split_success_auc
+from sbmvtrack.apps.experiments import (
+    FULL,
+    SyntheticData,
+    data_manifest,
+    json_cache,
+    run_split,
+    score,
+    split_success_auc,
+    synthetic_data,
+)
 from sbmvtrack.data.datasets import build_dataset
+from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.evaluation.diagnostics import one_step_tracking
 from sbmvtrack.foundation.runtime import set_threads
 from sbmvtrack.foundation.timing import host_stamp
@@ -28,6 +46,10 @@ ONE_STEP = {"photo_train": ("photo", "train"), "photo_val": ("photo", "val"), "s
 AUC = {"photo_val": ("photo", "val"), "photo_test": ("photo", "test"),
        "synthetic_val": ("synthetic", "val"), "synthetic_test": ("synthetic", "test")}
 TRAIN_SEQUENCES = 24  # photo training sequences in the one-step figure (of 200)
+# Validation sequences are drawn from (seed, split, index) alone, so these splits begin with the demo's
+# 16 photo and 8 synthetic validation sequences (FULL); lengths as there.
+LARGE_VAL = {"photo": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=64, val_frames=150), "photo"),
+             "synthetic": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=32, val_frames=250))}
 
 
 def _split_root(data: dict[str, Path], bench: str, split: str) -> Path:
@@ -50,6 +72,45 @@ def checkpoint_row(ckpt: Path, data: dict[str, Path], out: Path, auc_splits: lis
     return row
 
 
+def large_val_row(ckpt: Path, roots: dict[str, Path], out: Path) -> dict:
+    """Success AUC (%) of ``ckpt`` on each large validation split, in all and per sequence."""
+    _, cfg = load_inference_model(ckpt)
+    row: dict = {"checkpoint": ckpt.name, "success_auc": {}, "per_sequence": {}}
+    for bench, root in roots.items():
+        d = out / "results" / ckpt.stem / f"{bench}_val"
+        run_split(cfg, ckpt, root / "val", d)
+        (ev,), _ = score({d.name: d}, root / "val")
+        row["success_auc"][bench] = round(100.0 * ev.summary.success_auc, 2)
+        row["per_sequence"][bench] = {n: round(100.0 * s.success_auc, 3) for n, s in ev.sequences.items()}
+    row["success_auc"]["mean"] = round(sum(row["success_auc"][b] for b in roots) / len(roots), 2)
+    return row
+
+
+def paired_difference(a: dict[str, float], b: dict[str, float]) -> tuple[float, float]:
+    """Mean and standard error over sequences of a - b (the same sequences in both)."""
+    diffs = np.array([a[n] - b[n] for n in sorted(a)])
+    return float(diffs.mean()), float(diffs.std(ddof=1) / np.sqrt(len(diffs)))
+
+
+def large_val_rows(ckpts: list[Path], data_dir: Path, out: Path) -> dict:
+    """Every checkpoint's large-validation row, the best by mean AUC, and each one's paired difference to it."""
+    roots = {b: synthetic_data(data_dir / b, spec)[0] for b, spec in LARGE_VAL.items()}
+    manifests = {b: data_manifest(root) for b, root in roots.items()}
+    rows = []
+    for ckpt in ckpts:
+        identity = {"checkpoint_sha256": file_sha256(ckpt), "data": manifests}
+        row, _ = json_cache(out / f"{ckpt.stem}.large_val.json", identity, f"large-val row {ckpt.name}",
+                            lambda c=ckpt: large_val_row(c, roots, out))
+        rows.append(row)
+    best = max(rows, key=lambda r: r["success_auc"]["mean"])
+    for row in rows:
+        row["minus_best"] = {}
+        for b in roots:
+            mean, se = paired_difference(row["per_sequence"][b], best["per_sequence"][b])
+            row["minus_best"][b] = {"mean": round(mean, 2), "se": round(se, 2)}
+    return {"best": best["checkpoint"], "rows": rows}
+
+
 def main() -> int:
     set_threads(1)  # the figures are one-thread figures, as the tracker ships
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -58,6 +119,10 @@ def main() -> int:
     p.add_argument("--data", type=Path, default=Path("runs/demo/data"), help="the demo's benchmarks (made if missing)")
     p.add_argument("--out", type=Path, default=None, help="cache folder (default: <run>/curve or runs/curve)")
     p.add_argument("--auc", default=",".join(AUC), help=f"comma-separated splits to track ({', '.join(AUC)})")
+    p.add_argument("--large-val", action="store_true",
+                   help="track only the larger validation splits (LARGE_VAL), to choose a checkpoint")
+    p.add_argument("--large-val-data", type=Path, default=Path("runs/release_eval/large_val"),
+                   help="where the larger validation splits are made (reused when the same)")
     args = p.parse_args()
     ckpts = list(args.checkpoint) + (list_checkpoints(args.run) if args.run else [])
     if not ckpts:
@@ -67,6 +132,9 @@ def main() -> int:
     if unknown:
         p.error(f"unknown --auc split(s): {', '.join(unknown)}")
     out = args.out or ((args.run / "curve") if args.run else Path("runs/curve"))
+    if args.large_val:
+        print(json.dumps({"host": host_stamp(), **large_val_rows(ckpts, args.large_val_data, out)}, indent=1))
+        return 0
     data, _ = make_data(args.data, FULL)  # announces "reused" or "new" itself
     manifests = {b: data_manifest(root) for b, root in data.items()}
     rows = []

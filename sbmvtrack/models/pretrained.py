@@ -28,8 +28,8 @@ class ShippedWeights:
 
 SHIPPED: dict[str, ShippedWeights] = {
     "sbmvtrack_release": ShippedWeights(
-        "sbmvtrack_release.pt", "4b56b5dd3455973aa15b5e7585d4cb1190c7f732d9358106faad7fcb18b120d2",
-        "step 6000 of 16000 (2026-12-23, AMD EPYC AVX2, 1 thread): an intermediate stage, below the release bar"),
+        "sbmvtrack_release.pt", "59ff7d8130d78a6aacbe47439f4b170de36edcac644e421fe97e5abf3d9a9f42",
+        "step 13607 of 16000 (2026-12-24, AMD EPYC AVX2, 1 thread): an intermediate stage, below the release bar"),
 }
 
 

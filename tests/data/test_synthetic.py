@@ -99,6 +99,24 @@ def test_validation_sequences_have_their_own_length_and_the_manifest_says_so(tmp
     assert split_hash(out / "val") == split_hash(alone / "val")
 
 
+def test_a_larger_validation_split_begins_with_the_smaller_ones_sequences(small, tmp_path):
+    """benchmarks/release_curve.py's LARGE_VAL relies on it: more validation sequences of the same seed
+    keep the first ones, frames and boxes, whatever the other splits hold."""
+    larger = tmp_path / "val_larger"
+    generate_synthetic(larger, BenchmarkPlan(n_train=0, n_test=0, seed=3, test_frames=8, n_val=3), workers=1)
+    names = build_dataset("synthetic", small / "val").sequence_names()
+    assert len(build_dataset("synthetic", larger / "val").sequence_names()) == 3
+    for name in names:
+        for part in ("data_seq/UAV123", "anno/UAV123"):
+            mine = sorted((small / "val" / part).glob(f"{name}*"))
+            assert mine and [split_hash(p) if p.is_dir() else p.read_bytes() for p in mine] == [
+                split_hash(p) if p.is_dir() else p.read_bytes()
+                for p in (larger / "val" / part / q.name for q in mine)
+            ]
+    other = tmp_path / "val_other_seed"
+    generate_synthetic(other, BenchmarkPlan(n_train=0, n_test=0, seed=4, test_frames=8, n_val=2), workers=1)
+    assert split_hash(other / "val") != split_hash(small / "val")  # the check can fail
+
 def test_uav123_layout_reader_reads_the_test_set(synth):
     ds = build_dataset("synthetic", synth / "test")
     assert ds.sequence_names() == [f"synth_{k:03d}" for k in range(1, 7)]
