@@ -28,8 +28,8 @@ class ShippedWeights:
 
 SHIPPED: dict[str, ShippedWeights] = {
     "sbmvtrack_release": ShippedWeights(
-        "sbmvtrack_release.pt", "59ff7d8130d78a6aacbe47439f4b170de36edcac644e421fe97e5abf3d9a9f42",
-        "step 13607 of 16000 (2026-12-24, AMD EPYC AVX2, 1 thread): an intermediate stage, below the release bar"),
+        "sbmvtrack_release.pt", "67fe7fa568d9889d1ef6089efb84746fde8efff7a14f4ef5fe556eb9a4f16ba1",
+        "step 14000 of 16000 (2026-12-24, AMD EPYC AVX2, 1 thread): an intermediate stage, below the release bar"),
 }
 
 
