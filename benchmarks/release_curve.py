@@ -29,8 +29,7 @@ from sbmvtrack.apps.experiments import (
     SyntheticData,
     data_manifest,
     json_cache,
-    run_split,
-    score,
+    split_evaluation,
     split_success_auc,
     synthetic_data,
 )
@@ -77,9 +76,7 @@ def large_val_row(ckpt: Path, roots: dict[str, Path], out: Path) -> dict:
     _, cfg = load_inference_model(ckpt)
     row: dict = {"checkpoint": ckpt.name, "success_auc": {}, "per_sequence": {}}
     for bench, root in roots.items():
-        d = out / "results" / ckpt.stem / f"{bench}_val"
-        run_split(cfg, ckpt, root / "val", d)
-        (ev,), _ = score({d.name: d}, root / "val")
+        ev = split_evaluation(cfg, ckpt, root / "val", out / "results" / ckpt.stem / f"{bench}_val")
         row["success_auc"][bench] = round(100.0 * ev.summary.success_auc, 2)
         row["per_sequence"][bench] = {n: round(100.0 * s.success_auc, 3) for n, s in ev.sequences.items()}
     row["success_auc"]["mean"] = round(sum(row["success_auc"][b] for b in roots) / len(roots), 2)

@@ -302,11 +302,16 @@ def run_split(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, workers:
     return SplitRun(run_benchmark(spec, names, workers=workers, pool=pool, tracker=tracker), identity, check)
 
 
-def split_success_auc(cfg: Config, checkpoint: Path, root: Path, out_dir: Path) -> float:
-    """:func:`run_split` then :func:`score`: the split's success AUC in percent."""
+def split_evaluation(cfg: Config, checkpoint: Path, root: Path, out_dir: Path):
+    """:func:`run_split` then :func:`score`: the split's TrackerEvaluation (summary and per sequence)."""
     run_split(cfg, checkpoint, root, out_dir)
     (ev,), _ = score({Path(out_dir).name: Path(out_dir)}, root)
-    return 100.0 * ev.summary.success_auc
+    return ev
+
+
+def split_success_auc(cfg: Config, checkpoint: Path, root: Path, out_dir: Path) -> float:
+    """The split's success AUC in percent (:func:`split_evaluation`)."""
+    return 100.0 * split_evaluation(cfg, checkpoint, root, out_dir).summary.success_auc
 
 
 def score(result_dirs: dict[str, Path], root: Path, dataset: str = "synthetic",

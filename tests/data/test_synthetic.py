@@ -107,15 +107,14 @@ def test_a_larger_validation_split_begins_with_the_smaller_ones_sequences(small,
     names = build_dataset("synthetic", small / "val").sequence_names()
     assert len(build_dataset("synthetic", larger / "val").sequence_names()) == 3
     for name in names:
-        for part in ("data_seq/UAV123", "anno/UAV123"):
-            mine = sorted((small / "val" / part).glob(f"{name}*"))
-            assert mine and [split_hash(p) if p.is_dir() else p.read_bytes() for p in mine] == [
-                split_hash(p) if p.is_dir() else p.read_bytes()
-                for p in (larger / "val" / part / q.name for q in mine)
-            ]
+        assert split_hash(small / "val/data_seq/UAV123" / name) == split_hash(larger / "val/data_seq/UAV123" / name)
+        annotations = sorted((small / "val/anno/UAV123").glob(f"{name}*"))
+        assert annotations and all(a.read_bytes() == (larger / "val/anno/UAV123" / a.name).read_bytes()
+                                   for a in annotations)
     other = tmp_path / "val_other_seed"
     generate_synthetic(other, BenchmarkPlan(n_train=0, n_test=0, seed=4, test_frames=8, n_val=2), workers=1)
     assert split_hash(other / "val") != split_hash(small / "val")  # the check can fail
+
 
 def test_uav123_layout_reader_reads_the_test_set(synth):
     ds = build_dataset("synthetic", synth / "test")
