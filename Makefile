@@ -43,8 +43,9 @@ publish-study:
 	cp runs/study/tables.md runs/study/study.json runs/study/power_accuracy.png runs/study/ewsb_lambda.json docs/study/
 
 # The release model's training (configs/sbmvtrack_release.yaml; docs/model_card.md): one torch thread, deterministic
-# in steps, resumable. A fresh runs/release starts from the committed checkpoint in release/ (the run so far),
-# so the training continues across sessions; stop it at any time (Ctrl-C saves a checkpoint) and run again.
+# in steps, resumable; stop it at any time (Ctrl-C saves a checkpoint) and run again. While a run spans sessions
+# its checkpoint is committed in release/ (make save-release-run) and a fresh runs/release continues from it; the
+# shipped run is finished (release/ keeps its log and summary only), so on a fresh clone this trains from scratch.
 RELEASE_RUN := runs/release
 release-model: $(STAMP)
 	@if [ ! -d $(RELEASE_RUN)/checkpoints ] && ls release/checkpoints/ckpt_*.pt >/dev/null 2>&1; then \
@@ -60,7 +61,7 @@ RELEASE_NEWEST = $$(ls $(RELEASE_RUN)/checkpoints/ckpt_*.pt | sort | tail -1)
 SHIP ?= $(RELEASE_NEWEST)
 ship-release: $(STAMP)
 	$(PY) -c 'import sys; from sbmvtrack.models.checkpoint import ship_weights; from sbmvtrack.models.pretrained import \
-		file_sha256; p = ship_weights(sys.argv[1]); print(p, file_sha256(p), p.stat().st_size, "bytes")' $(SHIP)
+		file_sha256; p = ship_weights(sys.argv[1:]); print(p, file_sha256(p), p.stat().st_size, "bytes")' $(SHIP)
 
 save-release-run:
 	rm -rf release/checkpoints && mkdir -p release/checkpoints

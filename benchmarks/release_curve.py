@@ -21,8 +21,7 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-
+from sbmvtrack.analysis.metrics import paired_difference
 from sbmvtrack.apps.demo import make_data
 from sbmvtrack.apps.experiments import (
     FULL,
@@ -81,12 +80,6 @@ def large_val_row(ckpt: Path, roots: dict[str, Path], out: Path) -> dict:
         row["per_sequence"][bench] = {n: round(100.0 * s.success_auc, 3) for n, s in ev.sequences.items()}
     row["success_auc"]["mean"] = round(sum(row["success_auc"][b] for b in roots) / len(roots), 2)
     return row
-
-
-def paired_difference(a: dict[str, float], b: dict[str, float]) -> tuple[float, float]:
-    """Mean and standard error over sequences of a - b (the same sequences in both)."""
-    diffs = np.array([a[n] - b[n] for n in sorted(a)])
-    return float(diffs.mean()), float(diffs.std(ddof=1) / np.sqrt(len(diffs)))
 
 
 def large_val_rows(ckpts: list[Path], data_dir: Path, out: Path) -> dict:

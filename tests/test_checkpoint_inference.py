@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 from sbmvtrack.foundation.config.loading import load_config
@@ -94,3 +95,38 @@ def test_a_pool_worker_loads_the_model_once_for_all_its_sequences(tmp_path, monk
     (tmp_path / "other").mkdir()
     runner._worker(other, "a")  # a different run reloads
     assert len(loads) == 2
+
+
+def test_averaged_weights_are_the_mean_of_the_checkpoints_and_name_their_steps(tmp_path):
+    from sbmvtrack.models.checkpoint import CheckpointError, load_checkpoint, write_inference_file
+
+    cfg = load_config(TINY)
+    paths, states = [], []
+    for step in (100, 200, 300):
+        torch.manual_seed(step)
+        model = build_model(cfg.model)
+        with torch.no_grad():
+            for buf in model.buffers():  # BatchNorm statistics differ as well, not only the weights
+                if buf.is_floating_point():
+                    buf.uniform_(0.5, 1.5)
+        states.append(model.state_dict())
+        paths.append(save_inference_model(tmp_path / f"ckpt_{step}.pt", model, cfg, epoch=step // 100, step=step))
+    out = write_inference_file(paths, tmp_path / "mean.pt")
+    blob = load_checkpoint(out)
+    assert (blob["step"], blob["epoch"], blob["averaged_steps"]) == (300, 3, [100, 200, 300])
+    mean, _ = load_inference_model(out)
+    floats = [k for k, v in states[0].items() if v.is_floating_point()]
+    assert len(floats) > 10 and any("running_var" in k for k in floats)
+    for k, v in mean.state_dict().items():
+        expected = (states[0][k] + states[1][k] + states[2][k]) / 3 if k in floats else states[2][k]
+        torch.testing.assert_close(v, expected, rtol=0, atol=1e-6, msg=k)
+    assert not torch.equal(mean.state_dict()[floats[0]], states[0][floats[0]])
+    # one checkpoint is copied as it is, and names no average
+    single = load_checkpoint(write_inference_file(paths[1], tmp_path / "one.pt"))
+    assert "averaged_steps" not in single and all(torch.equal(single["model"][k], states[1][k]) for k in floats)
+    # another network is refused, naming its file
+    other_cfg = load_config(TINY, ["model.head_channels=32"])
+    other = save_inference_model(tmp_path / "other.pt", build_model(other_cfg.model), other_cfg)
+    with pytest.raises(CheckpointError, match=r"other\.pt: another network.*head_channels"):
+        write_inference_file([paths[0], other], tmp_path / "bad.pt")
+    assert not (tmp_path / "bad.pt").exists()

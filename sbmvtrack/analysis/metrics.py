@@ -33,6 +33,7 @@ Predictions that are NaN or have a negative size (foreign result files) count as
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -221,3 +222,13 @@ def summarize(scores: list[SequenceScores]) -> Summary:
         n_sequences=len(scores),
         n_scored=len(scored),
     )
+
+
+def paired_difference(a: Mapping[str, float], b: Mapping[str, float]) -> tuple[float, float]:
+    """Mean and standard error over sequences of ``a[n] - b[n]``: two trackers' (or checkpoints') per-sequence
+    scores on the same sequences. A mean gap is only as clear as this s.e. on a split of few sequences."""
+    if set(a) != set(b) or len(a) < 2:
+        raise ValueError(f"a paired difference needs the same two or more sequences on both sides, "
+                         f"got {sorted(a)} and {sorted(b)}")
+    diffs = np.array([a[n] - b[n] for n in sorted(a)], dtype=np.float64)
+    return float(diffs.mean()), float(diffs.std(ddof=1) / np.sqrt(len(diffs)))

@@ -38,6 +38,7 @@ import cv2
 
 from sbmvtrack.analysis.energy_analysis import add_accuracy, analyze_run
 from sbmvtrack.analysis.energy_text import format_report, report_json
+from sbmvtrack.analysis.metrics import paired_difference
 from sbmvtrack.analysis.plots import write_energy_plots
 from sbmvtrack.analysis.report import to_json, write_plots
 from sbmvtrack.apps.experiments import (
@@ -262,14 +263,21 @@ def split_table(split: str, block: dict, energy_runs: dict, fps: dict[str, float
         lines.append(_row(f"OpenCV {name.removeprefix('opencv_').upper()}", t[name], f"- | - | - | {fps[name]:.1f}"))
     lines.append(_row("static baseline (initial box)", t[STATIC], "- | - | - | -"))
     lines += ["", "Bar (above OpenCV CSRT): " + "; ".join(
-        f"{name} {_bar_text(t, name)}" for name in ([RELEASE, TINY] if info.from_scratch else [RELEASE])) + ".", ""]
+        f"{name} {bar_text(t, name)}" for name in ([RELEASE, TINY] if info.from_scratch else [RELEASE])) + ".", ""]
     return lines
 
 
-def _bar_text(trackers: dict, name: str) -> str:
+def bar_text(trackers: dict, name: str) -> str:
+    """'met (+0.8 AUC; paired per-sequence s.e. 2.1, 8 sequences)': the tracker's success AUC above the
+    bar tracker's, with the s.e. that says how clear the gap is on this many sequences."""
     bar = trackers.get(BAR_TRACKER)
-    gap = trackers[name]["success_auc"] - bar["success_auc"] if bar else float("nan")
-    return f"{'met' if gap > 0 else 'NOT met'} ({gap:+.1f} AUC)"
+    if not bar:
+        return f"NOT met (no {BAR_TRACKER} result)"
+    gap = trackers[name]["success_auc"] - bar["success_auc"]
+    mine, theirs = ({n: s["success_auc"] for n, s in t["sequences"].items()} for t in (trackers[name], bar))
+    _, se = paired_difference(mine, theirs)
+    verdict = "met" if gap > 0 else "NOT met"
+    return f"{verdict} ({gap:+.1f} AUC; paired per-sequence s.e. {se:.1f}, {len(mine)} sequences)"
 
 
 def _bias_text(b: dict) -> str:

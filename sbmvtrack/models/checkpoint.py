@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -84,25 +85,63 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
 
 
 def save_inference_model(path: str | os.PathLike, model: nn.Module, cfg: Config, epoch: int = 0,
-                         step: int = 0) -> Path:
-    """Network weights and the resolved config only (no objective, optimizer or RNG state)."""
+                         step: int = 0, averaged_steps: list[int] | None = None) -> Path:
+    """Network weights and the resolved config only (no objective, optimizer or RNG state);
+    ``averaged_steps``: the steps whose weights were averaged into ``model`` (:func:`average_networks`)."""
     state = {"format": INFERENCE_FORMAT, "version": FORMAT_VERSION, "model": model.state_dict(),
              "config": to_dict(cfg), "epoch": epoch, "step": step}
+    if averaged_steps:
+        state["averaged_steps"] = list(averaged_steps)
     return save_atomic(state, path)
 
 
-def ship_weights(checkpoint: str | os.PathLike, name: str | None = None) -> Path:
-    """Maintainers (``make ship-release``): the network and config of a training checkpoint (or run folder)
-    written as the shipped inference file of tracker ``name`` (default: the release tracker) under
-    ``sbmvtrack/weights/``; its sha256 is then pinned by hand in ``models/pretrained.py: SHIPPED``."""
+def average_networks(checkpoints: Sequence[str | os.PathLike]) -> tuple[nn.Module, Config]:
+    """The network whose every floating-point tensor (weights and BatchNorm statistics) is the mean of those
+    of ``checkpoints`` (several of one run, e.g. the epochs after its last learning-rate drop); integer
+    buffers (BatchNorm's batch counters) are the last one's. Every checkpoint must store the first one's
+    network config, else it fails naming the file."""
+    if not checkpoints:
+        raise CheckpointError("no checkpoint given to average")
+    paths = [resolve_checkpoint(c) for c in checkpoints]
+    model, cfg = load_inference_model(paths[0])
+    states = [model.state_dict()]
+    for path in paths[1:]:
+        other, other_cfg = load_inference_model(path)
+        if other_cfg.model != cfg.model:
+            why = config_difference(to_dict(other_cfg), cfg)
+            raise CheckpointError(f"{path}: another network than {paths[0]}'s{why}; only checkpoints of one "
+                                  "network can be averaged")
+        states.append(other.state_dict())
+    mean = {}
+    for key, last in states[-1].items():
+        # float64 sum: the mean of a few fp32 tensors does not depend on their order
+        mean[key] = (torch.stack([s[key].double() for s in states]).mean(0).to(last.dtype)
+                     if last.is_floating_point() else last.clone())
+    model.load_state_dict(mean)
+    return model, cfg
+
+
+def write_inference_file(checkpoints: str | os.PathLike | Sequence[str | os.PathLike],
+                         out: str | os.PathLike) -> Path:
+    """The network and config of a training checkpoint (or run folder), or the mean of several
+    (:func:`average_networks`, which the file then names under ``averaged_steps``), written to ``out`` as an
+    inference checkpoint. Epoch and step are the last checkpoint's."""
+    sources = [checkpoints] if isinstance(checkpoints, (str, os.PathLike)) else list(checkpoints)
+    model, cfg = average_networks(sources)
+    blobs = [load_checkpoint(resolve_checkpoint(s)) for s in sources]
+    steps = [int(b.get("step", 0)) for b in blobs] if len(blobs) > 1 else None
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    return save_inference_model(out, model, cfg, int(blobs[-1].get("epoch", 0)), int(blobs[-1].get("step", 0)),
+                                steps)
+
+
+def ship_weights(checkpoints: str | os.PathLike | Sequence[str | os.PathLike], name: str | None = None) -> Path:
+    """Maintainers (``make ship-release``): :func:`write_inference_file` into the shipped weights of tracker
+    ``name`` (default: the release tracker) under ``sbmvtrack/weights/``; its sha256 is then pinned by hand
+    in ``models/pretrained.py: SHIPPED``."""
     from sbmvtrack.models.pretrained import DEFAULT_TRACKER, WEIGHTS_DIR
 
-    source = resolve_checkpoint(checkpoint)
-    model, cfg = load_inference_model(source)
-    blob = load_checkpoint(source)
-    out = WEIGHTS_DIR / f"{name or DEFAULT_TRACKER}.pt"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    return save_inference_model(out, model, cfg, int(blob.get("epoch", 0)), int(blob.get("step", 0)))
+    return write_inference_file(checkpoints, WEIGHTS_DIR / f"{name or DEFAULT_TRACKER}.pt")
 
 
 def resolve_checkpoint(path: str | os.PathLike) -> Path:

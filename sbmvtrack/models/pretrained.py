@@ -28,8 +28,9 @@ class ShippedWeights:
 
 SHIPPED: dict[str, ShippedWeights] = {
     "sbmvtrack_release": ShippedWeights(
-        "sbmvtrack_release.pt", "67fe7fa568d9889d1ef6089efb84746fde8efff7a14f4ef5fe556eb9a4f16ba1",
-        "step 14000 of 16000 (2026-12-24, AMD EPYC AVX2, 1 thread): an intermediate stage, below the release bar"),
+        "sbmvtrack_release.pt", "f761cf3c63245dcaa94be7fbba5b1533a75930b0b9289e2ce489fa7c067362db",
+        "the mean of the weights of steps 14000, 15000 and 16000 of the finished 16000-step run (2026-12-24, "
+        "AMD EPYC AVX2, 1 thread): below the release bar on photo test"),
 }
 
 

@@ -13,6 +13,7 @@ from sbmvtrack.analysis.metrics import (
     centers,
     evaluate_sequence,
     iou,
+    paired_difference,
     summarize,
     valid_gt,
 )
@@ -156,3 +157,17 @@ def test_bad_input_is_rejected_with_a_clear_error():
         evaluate_sequence(gt, gt, "vot")
     with pytest.raises(ValueError, match="shape"):
         evaluate_sequence(np.zeros((3, 5)), gt)
+
+
+def test_paired_difference_is_the_mean_and_standard_error_of_the_per_sequence_gaps():
+    a = {"s1": 30.0, "s2": 10.0, "s3": 20.0, "s4": 40.0}
+    b = {"s4": 36.0, "s2": 12.0, "s1": 26.0, "s3": 20.0}  # paired by name, not by order
+    mean, se = paired_difference(a, b)
+    gaps = np.array([4.0, -2.0, 0.0, 4.0])
+    assert mean == pytest.approx(1.5)
+    assert se == pytest.approx(gaps.std(ddof=1) / 2.0)
+    assert paired_difference(b, a) == pytest.approx((-1.5, se))
+    with pytest.raises(ValueError, match="same two or more sequences"):
+        paired_difference(a, {"s1": 1.0, "s2": 2.0, "s3": 3.0, "s5": 4.0})
+    with pytest.raises(ValueError, match="same two or more sequences"):
+        paired_difference({"s1": 1.0}, {"s1": 2.0})

@@ -17,6 +17,7 @@ from sbmvtrack.apps.demo import (
     SIZE_RATES,
     STATIC,
     TINY,
+    bar_text,
     default_config_path,
     make_data,
     publish_readme,
@@ -217,3 +218,15 @@ def test_the_default_demo_reports_the_shipped_weights_without_training(shipped_d
         for seq in build_dataset("synthetic", out / "data" / split.split("_")[0] / "test"):
             boxes = read_boxes(out / "results" / split / RELEASE / f"{seq.name}.txt")
             np.testing.assert_allclose(boxes[0], seq.boxes[0], atol=1e-3)
+
+
+def test_the_bar_line_gives_the_gap_to_csrt_and_its_paired_standard_error():
+    def tracker(*aucs):
+        seqs = {f"s{i}": {"success_auc": v} for i, v in enumerate(aucs)}
+        return {"success_auc": sum(aucs) / len(aucs), "sequences": seqs}
+
+    trackers = {"opencv_csrt": tracker(20.0, 30.0, 10.0), RELEASE: tracker(26.0, 30.0, 13.0)}
+    assert bar_text(trackers, RELEASE) == "met (+3.0 AUC; paired per-sequence s.e. 1.7, 3 sequences)"
+    trackers[RELEASE] = tracker(14.0, 30.0, 7.0)
+    assert bar_text(trackers, RELEASE) == "NOT met (-3.0 AUC; paired per-sequence s.e. 1.7, 3 sequences)"
+    assert bar_text({RELEASE: trackers[RELEASE]}, RELEASE) == "NOT met (no opencv_csrt result)"
