@@ -6,6 +6,9 @@ run (``<out>/<checkpoint>.json``) and reused only under the same identity (check
     python benchmarks/release_curve.py --checkpoint sbmvtrack/weights/sbmvtrack_release.pt
     python benchmarks/release_curve.py --run runs/release --large-val   # the choice of checkpoint
 
+``--train-auc`` tracks the photo training sequences of the one-step figure (the first TRAIN_SEQUENCES of
+the demo's photo training split, copied as a split of their own), for the training column of the curves.
+
 ``--large-val`` tracks only the larger validation splits (LARGE_VAL: 64 photo and 32 synthetic sequences
 of the same generators and seed, the demo's 16 and 8 among them), and prints each checkpoint's paired
 difference to the best one (mean +- standard error over sequences): the demo's validation splits are too
@@ -19,12 +22,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 from pathlib import Path
 
 from sbmvtrack.analysis.metrics import paired_difference
 from sbmvtrack.apps.demo import make_data
 from sbmvtrack.apps.experiments import (
     FULL,
+    MANIFEST_NAMES,
     SyntheticData,
     data_manifest,
     json_cache,
@@ -70,6 +75,44 @@ def checkpoint_row(ckpt: Path, data: dict[str, Path], out: Path, auc_splits: lis
     return row
 
 
+def training_subset(photo: Path, out: Path, count: int = TRAIN_SEQUENCES) -> Path:
+    """The first ``count`` sequences of the photo training split (GOT-10k layout), the one-step figure's,
+    copied to ``out`` with the set's manifest, so that the runner tracks them as a whole split; remade
+    when the source's manifest or the names change."""
+    names = build_dataset("synthetic_train", photo).sequence_names()[:count]
+    stamp = json.dumps({"names": names, "manifest": data_manifest(photo)})
+    if (out / "subset.json").is_file() and (out / "subset.json").read_text(encoding="utf-8") == stamp:
+        return out
+    tmp = out.with_name(f".{out.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for name in names:
+        shutil.copytree(photo / "train" / name, tmp / name)
+    (tmp / "list.txt").write_text("\n".join(names) + "\n", encoding="utf-8")
+    shutil.copy2(photo / MANIFEST_NAMES[0], tmp / MANIFEST_NAMES[0])  # results name the set they came from
+    (tmp / "subset.json").write_text(stamp, encoding="utf-8")
+    shutil.rmtree(out, ignore_errors=True)
+    tmp.rename(out)
+    return out
+
+
+def train_auc_rows(ckpts: list[Path], photo: Path, out: Path) -> list[dict]:
+    """Each checkpoint's success AUC (%) on the photo training sequences of the one-step figure."""
+    subset = training_subset(photo, out / "photo_train_subset")
+    rows = []
+    for ckpt in ckpts:
+        identity = {"checkpoint_sha256": file_sha256(ckpt), "data": data_manifest(photo),
+                    "train_sequences": TRAIN_SEQUENCES}
+
+        def row(c: Path = ckpt) -> dict:
+            _, cfg = load_inference_model(c)
+            auc = split_success_auc(cfg, c, subset, out / "results" / c.stem / "photo_train", "synthetic_train")
+            return {"checkpoint": c.name, "photo_train_auc": round(auc, 2)}
+
+        rows.append(json_cache(out / f"{ckpt.stem}.photo_train.json", identity, f"photo-train row {ckpt.name}", row)[0])
+    return rows
+
+
 def large_val_row(ckpt: Path, roots: dict[str, Path], out: Path) -> dict:
     """Success AUC (%) of ``ckpt`` on each large validation split, in all and per sequence."""
     _, cfg = load_inference_model(ckpt)
@@ -113,6 +156,8 @@ def main() -> int:
                    help="track only the larger validation splits (LARGE_VAL), to choose a checkpoint")
     p.add_argument("--large-val-data", type=Path, default=Path("runs/release_eval/large_val"),
                    help="where the larger validation splits are made (reused when the same)")
+    p.add_argument("--train-auc", action="store_true",
+                   help=f"track only the {TRAIN_SEQUENCES} photo training sequences of the one-step figure")
     args = p.parse_args()
     ckpts = list(args.checkpoint) + (list_checkpoints(args.run) if args.run else [])
     if not ckpts:
@@ -126,6 +171,9 @@ def main() -> int:
         print(json.dumps({"host": host_stamp(), **large_val_rows(ckpts, args.large_val_data, out)}, indent=1))
         return 0
     data, _ = make_data(args.data, FULL)  # announces "reused" or "new" itself
+    if args.train_auc:
+        print(json.dumps({"host": host_stamp(), "rows": train_auc_rows(ckpts, data["photo"], out)}, indent=1))
+        return 0
     manifests = {b: data_manifest(root) for b, root in data.items()}
     rows = []
     for ckpt in ckpts:

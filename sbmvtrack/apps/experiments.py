@@ -302,16 +302,16 @@ def run_split(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, workers:
     return SplitRun(run_benchmark(spec, names, workers=workers, pool=pool, tracker=tracker), identity, check)
 
 
-def split_evaluation(cfg: Config, checkpoint: Path, root: Path, out_dir: Path):
+def split_evaluation(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, dataset: str = "synthetic"):
     """:func:`run_split` then :func:`score`: the split's TrackerEvaluation (summary and per sequence)."""
-    run_split(cfg, checkpoint, root, out_dir)
-    (ev,), _ = score({Path(out_dir).name: Path(out_dir)}, root)
+    run_split(cfg, checkpoint, root, out_dir, dataset=dataset)
+    (ev,), _ = score({Path(out_dir).name: Path(out_dir)}, root, dataset)
     return ev
 
 
-def split_success_auc(cfg: Config, checkpoint: Path, root: Path, out_dir: Path) -> float:
+def split_success_auc(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, dataset: str = "synthetic") -> float:
     """The split's success AUC in percent (:func:`split_evaluation`)."""
-    return 100.0 * split_evaluation(cfg, checkpoint, root, out_dir).summary.success_auc
+    return 100.0 * split_evaluation(cfg, checkpoint, root, out_dir, dataset).summary.success_auc
 
 
 def score(result_dirs: dict[str, Path], root: Path, dataset: str = "synthetic",
