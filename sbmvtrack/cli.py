@@ -201,6 +201,9 @@ def _add_track(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=positive_float, default=None,
                    help="output video frame rate (default: the source's, or 30)")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--no-energy", dest="energy", action="store_false",
+                   help="do not record firing rates, so no energy estimate: recording them costs several ms "
+                        "a frame at 1 thread (the latency of the Python API, which does not record them)")
     add_backend_arguments(p)
 
 

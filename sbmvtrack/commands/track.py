@@ -83,6 +83,7 @@ class TrackOptions:
     device: str = "cpu"
     backend: str = "eager"
     precision: str = "fp32"
+    energy: bool = True  # record every neuron's firing rate for the per-frame energy estimate (eager only)
     thread_policy: ThreadPolicy | None = None  # set by the command line's entry before torch loads
 
 
@@ -125,7 +126,7 @@ def _build_tracker(opts: TrackOptions, device: str) -> Tracker:
     policy = opts.thread_policy or apply_policy(opts.threads)  # apply: not called through the command line
     cfg = load_config(opts.config) if opts.config else None
     kwargs = {"backend": opts.backend, "device": device, "precision": opts.precision, "config": cfg,
-              "record_rates": True, "thread_policy": policy}
+              "record_rates": opts.energy, "thread_policy": policy}
     if opts.checkpoint is None:
         print(f"weights: the shipped {DEFAULT_TRACKER} (no --checkpoint given)", file=sys.stderr)
         tracker = Tracker.from_pretrained(DEFAULT_TRACKER, **kwargs)

@@ -106,6 +106,18 @@ def test_track_mp4_written_by_the_test(setup, tmp_path, capsys):
     assert len(annotated) == N and fps_out == pytest.approx(fps_in) == pytest.approx(15.0)
 
 
+def test_no_energy_tracks_the_same_boxes_without_recording_rates(setup, tmp_path, capsys):
+    _, ckpt, frames, _, _, _ = setup
+    runs = {}
+    for flag in ([], ["--no-energy"]):
+        res = tmp_path / f"boxes{len(flag)}.txt"
+        assert main(["track", str(frames), "--init", _init_arg(), "--checkpoint", str(ckpt), "--results", str(res),
+                     "--threads", "1", *flag]) == 0
+        runs[bool(flag)] = (read_boxes(res), capsys.readouterr().err)
+    np.testing.assert_array_equal(runs[True][0], runs[False][0])  # rate recording only observes the network
+    assert "mJ/frame (estimated)" in runs[False][1] and "mJ/frame" not in runs[True][1]
+
+
 def test_boxes_go_to_stdout_without_results(setup, capsys):
     _, ckpt, frames, _, _, _ = setup
     assert main(["track", str(frames), "--init", _init_arg(), "--checkpoint", str(ckpt)]) == 0
