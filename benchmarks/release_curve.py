@@ -42,7 +42,7 @@ from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.evaluation.diagnostics import one_step_tracking
 from sbmvtrack.foundation.runtime import set_threads
 from sbmvtrack.foundation.timing import host_stamp
-from sbmvtrack.models.checkpoint import list_checkpoints, load_inference_model
+from sbmvtrack.models.checkpoint import checkpoint_config, list_checkpoints, load_inference_model
 from sbmvtrack.models.pretrained import file_sha256
 
 ONE_STEP = {"photo_train": ("photo", "train"), "photo_val": ("photo", "val"), "synthetic_val": ("synthetic", "val")}
@@ -105,8 +105,8 @@ def train_auc_rows(ckpts: list[Path], photo: Path, out: Path) -> list[dict]:
                     "train_sequences": TRAIN_SEQUENCES}
 
         def row(c: Path = ckpt) -> dict:
-            _, cfg = load_inference_model(c)
-            auc = split_success_auc(cfg, c, subset, out / "results" / c.stem / "photo_train", "synthetic_train")
+            results = out / "results" / c.stem / "photo_train"
+            auc = split_success_auc(checkpoint_config(c), c, subset, results, "synthetic_train")
             return {"checkpoint": c.name, "photo_train_auc": round(auc, 2)}
 
         rows.append(json_cache(out / f"{ckpt.stem}.photo_train.json", identity, f"photo-train row {ckpt.name}", row)[0])
@@ -115,7 +115,7 @@ def train_auc_rows(ckpts: list[Path], photo: Path, out: Path) -> list[dict]:
 
 def large_val_row(ckpt: Path, roots: dict[str, Path], out: Path) -> dict:
     """Success AUC (%) of ``ckpt`` on each large validation split, in all and per sequence."""
-    _, cfg = load_inference_model(ckpt)
+    cfg = checkpoint_config(ckpt)
     row: dict = {"checkpoint": ckpt.name, "success_auc": {}, "per_sequence": {}}
     for bench, root in roots.items():
         ev = split_evaluation(cfg, ckpt, root / "val", out / "results" / ckpt.stem / f"{bench}_val")

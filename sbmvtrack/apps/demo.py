@@ -63,7 +63,7 @@ from sbmvtrack.foundation.config.schema import Config
 from sbmvtrack.foundation.fileio import write_text_atomic
 from sbmvtrack.foundation.identity import package_version
 from sbmvtrack.foundation.timing import host_stamp
-from sbmvtrack.models.checkpoint import load_checkpoint, load_inference_model, stored_config
+from sbmvtrack.models.checkpoint import checkpoint_config, load_inference_model
 from sbmvtrack.tracking.api import Tracker
 from sbmvtrack.tracking.sources import open_source
 from sbmvtrack.tracking.video import TrackOutputs, track_to_outputs
@@ -365,7 +365,7 @@ def shipped_tracker() -> tuple[Path, Config, dict]:
     from sbmvtrack.models.pretrained import DEFAULT_TRACKER, SHIPPED, pretrained_path
 
     path = pretrained_path(DEFAULT_TRACKER)
-    cfg = stored_config(load_checkpoint(path), path)  # no network built
+    cfg = checkpoint_config(path)  # no network built
     pin = SHIPPED[DEFAULT_TRACKER]
     return path, with_size_rate(cfg, 1.0), {"name": DEFAULT_TRACKER, "file": path.name, "sha256": pin.sha256,
                                             "trained": pin.trained}

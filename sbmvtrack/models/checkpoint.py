@@ -87,7 +87,7 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
 def save_inference_model(path: str | os.PathLike, model: nn.Module, cfg: Config, epoch: int = 0,
                          step: int = 0, averaged_steps: list[int] | None = None) -> Path:
     """Network weights and the resolved config only (no objective, optimizer or RNG state);
-    ``averaged_steps``: the steps whose weights were averaged into ``model`` (:func:`average_networks`)."""
+    ``averaged_steps``: the steps whose weights were averaged into ``model`` (:func:`average_states`)."""
     state = {"format": INFERENCE_FORMAT, "version": FORMAT_VERSION, "model": model.state_dict(),
              "config": to_dict(cfg), "epoch": epoch, "step": step}
     if averaged_steps:
@@ -95,43 +95,40 @@ def save_inference_model(path: str | os.PathLike, model: nn.Module, cfg: Config,
     return save_atomic(state, path)
 
 
-def average_networks(checkpoints: Sequence[str | os.PathLike]) -> tuple[nn.Module, Config]:
-    """The network whose every floating-point tensor (weights and BatchNorm statistics) is the mean of those
-    of ``checkpoints`` (several of one run, e.g. the epochs after its last learning-rate drop); integer
-    buffers (BatchNorm's batch counters) are the last one's. Every checkpoint must store the first one's
-    network config, else it fails naming the file."""
-    if not checkpoints:
-        raise CheckpointError("no checkpoint given to average")
-    paths = [resolve_checkpoint(c) for c in checkpoints]
-    model, cfg = load_inference_model(paths[0])
-    states = [model.state_dict()]
-    for path in paths[1:]:
-        other, other_cfg = load_inference_model(path)
-        if other_cfg.model != cfg.model:
-            why = config_difference(to_dict(other_cfg), cfg)
+def average_states(states: Sequence[dict], paths: Sequence[Path]) -> dict:
+    """One checkpoint state whose every floating-point tensor (weights and BatchNorm statistics) is the mean of
+    those of ``states`` (read from ``paths``; several of one run, e.g. the epochs after its last learning-rate
+    drop), with the first one's config; integer buffers (BatchNorm's batch counters) are the last one's. Every
+    state must hold the first one's network, else it fails naming the file."""
+    first, cfg = states[0], stored_config(states[0], paths[0])
+    for state, path in zip(states[1:], paths[1:], strict=True):
+        problem = weights_mismatch(first["model"], state["model"])
+        if stored_config(state, path).model != cfg.model or problem:
+            why = config_difference(state.get("config"), cfg) or f" ({problem})"
             raise CheckpointError(f"{path}: another network than {paths[0]}'s{why}; only checkpoints of one "
                                   "network can be averaged")
-        states.append(other.state_dict())
     mean = {}
-    for key, last in states[-1].items():
+    for key, last in states[-1]["model"].items():
         # float64 sum: the mean of a few fp32 tensors does not depend on their order
-        mean[key] = (torch.stack([s[key].double() for s in states]).mean(0).to(last.dtype)
+        mean[key] = (torch.stack([s["model"][key].double() for s in states]).mean(0).to(last.dtype)
                      if last.is_floating_point() else last.clone())
-    model.load_state_dict(mean)
-    return model, cfg
+    return {**first, "model": mean}
 
 
 def write_inference_file(checkpoints: str | os.PathLike | Sequence[str | os.PathLike],
                          out: str | os.PathLike) -> Path:
     """The network and config of a training checkpoint (or run folder), or the mean of several
-    (:func:`average_networks`, which the file then names under ``averaged_steps``), written to ``out`` as an
+    (:func:`average_states`, which the file then names under ``averaged_steps``), written to ``out`` as an
     inference checkpoint. Epoch and step are the last checkpoint's."""
     sources = [checkpoints] if isinstance(checkpoints, (str, os.PathLike)) else list(checkpoints)
-    model, cfg = average_networks(sources)
-    blobs = [load_checkpoint(resolve_checkpoint(s)) for s in sources]
-    steps = [int(b.get("step", 0)) for b in blobs] if len(blobs) > 1 else None
+    if not sources:
+        raise CheckpointError("no checkpoint given to write")
+    paths = [resolve_checkpoint(c) for c in sources]
+    states = [load_checkpoint(p) for p in paths]  # each file read once
+    model, cfg = network_from_state(average_states(states, paths) if len(states) > 1 else states[0], paths[0])
+    steps = [int(s.get("step", 0)) for s in states] if len(states) > 1 else None
     Path(out).parent.mkdir(parents=True, exist_ok=True)
-    return save_inference_model(out, model, cfg, int(blobs[-1].get("epoch", 0)), int(blobs[-1].get("step", 0)),
+    return save_inference_model(out, model, cfg, int(states[-1].get("epoch", 0)), int(states[-1].get("step", 0)),
                                 steps)
 
 
@@ -178,11 +175,22 @@ def load_inference_model(checkpoint_path: str | os.PathLike, cfg: Config | None 
     ``map_location``. The weights must match the network exactly: a missing, unexpected or wrongly
     shaped key fails naming the keys; ``strict=False`` loads a partial network, logging what it left out.
     """
+    path = resolve_checkpoint(checkpoint_path)
+    return network_from_state(load_checkpoint(path, map_location), path, cfg, map_location, strict)
+
+
+def checkpoint_config(path: str | os.PathLike) -> Config:
+    """The config stored in the checkpoint at ``path`` (or a run directory's), with no network built."""
+    path = resolve_checkpoint(path)
+    return stored_config(load_checkpoint(path), path)
+
+
+def network_from_state(state: dict, path: str | os.PathLike, cfg: Config | None = None,
+                       map_location: str | torch.device = "cpu", strict: bool = True) -> tuple[nn.Module, Config]:
+    """:func:`load_inference_model` on a checkpoint ``state`` already read from ``path``."""
     from sbmvtrack.models import build_model  # imported here: the model package is heavy
     from sbmvtrack.models.weights import load_weights
 
-    path = resolve_checkpoint(checkpoint_path)
-    state = load_checkpoint(path, map_location)
     cfg = cfg if cfg is not None else stored_config(state, path)
     model = build_model(derive(cfg.model, {"pretrained": None}, "model"))
     problem = weights_mismatch(model.state_dict(), state["model"])
