@@ -3,7 +3,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sbmvtrack-installed
 
-.PHONY: demo demo-scratch demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model ship-release save-release-run
+.PHONY: demo demo-scratch demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model release-model-stage2 ship-release save-release-run
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -52,6 +52,15 @@ release-model: $(STAMP)
 		mkdir -p $(RELEASE_RUN) && cp -r release/checkpoints release/train_log.jsonl $(RELEASE_RUN)/ && \
 		echo "release-model: continuing the committed run (release/checkpoints)"; fi
 	$(VENV)/bin/sbmvtrack train configs/sbmvtrack_release.yaml --output $(RELEASE_RUN) --threads 1 --resume
+
+# The release training's second stage (configs/sbmvtrack_release_stage2.yaml, docs/model_card.md): 3000 more steps
+# from the finished runs/release (make release-model first) on collages of far more photographs. It needs three
+# Debian packages (a maintainer's machine only; make demo and make test never read them):
+#   apt-get install plasma-workspace-wallpapers mate-backgrounds opencv-doc
+RELEASE_STAGE2_RUN := runs/release_stage2
+release-model-stage2: $(STAMP)
+	test -f $(RELEASE_RUN)/model_final.pt || { echo "no finished $(RELEASE_RUN): run 'make release-model' first"; exit 2; }
+	$(VENV)/bin/sbmvtrack train configs/sbmvtrack_release_stage2.yaml --output $(RELEASE_STAGE2_RUN) --threads 1 --resume
 
 # Maintainers: a release checkpoint as the shipped weights (sbmvtrack/weights/sbmvtrack_release.pt):
 # SHIP=<checkpoint>, the one chosen on validation (docs/model_card.md), by default the newest; then pin the

@@ -144,6 +144,24 @@ def large_val_rows(ckpts: list[Path], data_dir: Path, out: Path) -> dict:
     return {"best": best["checkpoint"], "rows": rows}
 
 
+def cache_clash(ckpts: list[Path], out: Path) -> str | None:
+    """Why ``ckpts`` cannot be cached in ``out``, or None. Rows and tracking results are kept under each
+    checkpoint's file name, so two files of one name (say, two runs' ``ckpt_e0002_s000002000.pt``) would
+    overwrite each other's hours of tracking: refused, naming both."""
+    stems: dict[str, Path] = {}
+    for ckpt in ckpts:
+        if ckpt.stem in stems and stems[ckpt.stem].resolve() != ckpt.resolve():
+            return f"{ckpt} and {stems[ckpt.stem]} have the same file name; copy one to another name"
+        stems[ckpt.stem] = ckpt
+        sha = file_sha256(ckpt)
+        for id_file in sorted(out.glob(f"{ckpt.stem}.*identity.json")):
+            stored = json.loads(id_file.read_text(encoding="utf-8")).get("checkpoint_sha256")
+            if stored not in (None, sha):
+                return (f"{id_file} holds the row of another checkpoint named {ckpt.name} (sha256 {stored[:12]}..., "
+                        f"this one {sha[:12]}...): pass --out to another folder, or copy {ckpt} to another name")
+    return None
+
+
 def main() -> int:
     set_threads(1)  # the figures are one-thread figures, as the tracker ships
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -167,6 +185,9 @@ def main() -> int:
     if unknown:
         p.error(f"unknown --auc split(s): {', '.join(unknown)}")
     out = args.out or ((args.run / "curve") if args.run else Path("runs/curve"))
+    clash = cache_clash(ckpts, out)
+    if clash:
+        p.error(clash)
     if args.large_val:
         print(json.dumps({"host": host_stamp(), **large_val_rows(ckpts, args.large_val_data, out)}, indent=1))
         return 0

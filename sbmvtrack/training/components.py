@@ -47,7 +47,11 @@ def build_components(cfg: Config, paths_file: str | None, info: DistInfo, batch_
 
     model = build_model(cfg.model)
     dataset = build_train_dataset(cfg.data, cfg.model, cfg.train.seed, paths_file)
-    if firing_init.applies(cfg.model):  # the same pairs on every rank, so ranks stay identical
+    if cfg.train.init_from:  # a second stage: every weight from the first stage's checkpoint
+        from sbmvtrack.training.init_weights import start_from_checkpoint
+
+        start_from_checkpoint(model, cfg.train.init_from, cfg.model)
+    elif firing_init.applies(cfg.model):  # the same pairs on every rank, so ranks stay identical
         firing_init.init_firing_band(model, calibration_views(dataset, FIRING_INIT_PAIRS))
         model.train()
     objective = build_objective(cfg.loss, model)

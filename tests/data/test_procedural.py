@@ -9,7 +9,6 @@ import math
 import subprocess
 import sys
 
-import cv2
 import numpy as np
 import pytest
 
@@ -87,22 +86,13 @@ def test_a_placed_sprite_reports_the_tight_box_of_its_mask(angle, expect_wh):
     assert inside.min() >= 190 and frame[:, :5].max() == 0  # painted inside the box, untouched far away
 
 
-def test_the_release_data_reads_only_training_photos(monkeypatch):
+def test_the_release_data_reads_only_training_photos(opened_image_files):
     """Every photo file the release training's data opens is a training photo (never validation or test)."""
-    opened: list[str] = []
-    real_imread = cv2.imread
-
-    def recording_imread(path, *args):
-        opened.append(str(path))
-        return real_imread(path, *args)
-
-    sources.load_photo.cache_clear()
-    monkeypatch.setattr(sources.cv2, "imread", recording_imread)
     cfg = load_config(RELEASE_CONFIG)
     dataset = build_train_dataset(cfg.data, cfg.model, seed=0)
     for i in range(24):
         dataset[i]
-    sources.load_photo.cache_clear()  # later tests read through the real decoder
+    opened = opened_image_files
     train = {str(sources.photo_path(p)) for p in sources.split_photos("train")}
     held_out = {str(sources.photo_path(p)) for split in ("val", "test") for p in sources.split_photos(split)}
     assert opened and set(opened) <= train

@@ -168,8 +168,9 @@ class LossConfig:
 DATASET_NAMES = ("lasot", "got10k", "trackingnet", "coco", "uav123", "uav123_10fps", "uav20l", "uavdt",
                  "visdrone2018", "visdrone2019", "uavtrack112", "uavtrack112_l", "synthetic", "synthetic_train")
 # Procedural pair sources drawn on the fly (sbmvtrack/data/procedural): dead-leaves scenes, and collages
-# of the photo benchmark's training photographs.
-GENERATOR_NAMES = ("dead_leaves", "photo_collage")
+# of the photo benchmark's training photographs (photo_collage), or of those and the colour photographs of
+# Debian's wallpaper and documentation packages (photo_collage_debian; needs those packages installed).
+GENERATOR_NAMES = ("dead_leaves", "photo_collage", "photo_collage_debian")
 
 
 def _trackingnet_chunks(value: list[int], spec: Any) -> str | None:
@@ -256,6 +257,11 @@ class TrainConfig:
     lr_scaling: str = checked("none", one_of("none", "linear"))
     lr_base_batch: int = checked(16, at_least(1))  # the global batch the lr_* values were tuned for (the paper's 16)
     epochs: int = checked(300, at_least(1))
+    # A second training stage: every network weight starts from this project checkpoint (a training or
+    # inference file, or a run folder's final model), which must hold this config's network; the optimizer,
+    # schedule and step start afresh, and the firing-band init is skipped. A relative path is taken from the
+    # working directory. The file's sha256 is logged at the start (training/init_weights.py).
+    init_from: str | None = checked(None, optional(non_empty))
     lr_head: float = checked(6e-4, at_least(0))
     lr_backbone: float = checked(6e-5, at_least(0))
     weight_decay: float = checked(1e-4, at_least(0))
