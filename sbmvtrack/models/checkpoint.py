@@ -18,9 +18,11 @@ one, never a truncated one. Temp names start with ``.`` and end in ``.tmp``; dis
 
 from __future__ import annotations
 
+import dataclasses
+import operator
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +31,7 @@ from torch import nn
 
 from sbmvtrack.foundation.config.coerce import to_dict
 from sbmvtrack.foundation.config.loading import config_from_tree, derive
-from sbmvtrack.foundation.config.schema import Config
+from sbmvtrack.foundation.config.schema import Config, ModelConfig
 from sbmvtrack.foundation.errors import ConfigError, SbmvtrackError
 from sbmvtrack.foundation.fileio import atomic_open
 
@@ -102,9 +104,8 @@ def average_states(states: Sequence[dict], paths: Sequence[Path]) -> dict:
     state must hold the first one's network, else it fails naming the file."""
     first, cfg = states[0], stored_config(states[0], paths[0])
     for state, path in zip(states[1:], paths[1:], strict=True):
-        problem = weights_mismatch(first["model"], state["model"])
-        if stored_config(state, path).model != cfg.model or problem:
-            why = config_difference(state.get("config"), cfg) or f" ({problem})"
+        why = network_difference(state, path, first["model"], cfg.model)
+        if why is not None:
             raise CheckpointError(f"{path}: another network than {paths[0]}'s{why}; only checkpoints of one "
                                   "network can be averaged")
     mean = {}
@@ -201,6 +202,18 @@ def network_from_state(state: dict, path: str | os.PathLike, cfg: Config | None 
     model.to(map_location)
     model.eval()
     return model, cfg
+
+
+def network_difference(state: dict, path: str | os.PathLike, weights: dict, model_cfg: ModelConfig,
+                       same: Callable[[ModelConfig, ModelConfig], bool] = operator.eq) -> str | None:
+    """None when the checkpoint ``state`` (read from ``path``) holds the network of ``model_cfg``: stored model
+    settings ``same`` as it, weights with exactly the keys and shapes of ``weights``. Else why not, as a
+    message's tail: the first differing model key (:func:`config_difference`), or the keys."""
+    stored = stored_config(state, path)
+    problem = weights_mismatch(weights, state["model"])
+    if same(stored.model, model_cfg) and not problem:
+        return None
+    return config_difference(state.get("config"), dataclasses.replace(stored, model=model_cfg)) or f" ({problem})"
 
 
 def weights_mismatch(expected: dict, found: dict) -> str:

@@ -24,7 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .sources import PhotoSourceError
+from .sources import PhotoSourceError, decode_photo
 
 # The longest side a photo is read at: about that of the photo benchmark's own photos, so that the
 # collages cut regions of a similar scale from either (a 2560 px wallpaper is mostly smooth at 64 px).
@@ -40,9 +40,9 @@ class DebianPhoto:
     licence: str
 
 
-def _plasma(name: str, author: str, licence: str = "LGPL-3.0", size: str = "1920x1080") -> DebianPhoto:
+def _plasma(name: str, author: str, size: str = "1920x1080") -> DebianPhoto:
     return DebianPhoto(name, "plasma-workspace-wallpapers", f"usr/share/wallpapers/{name}/contents/images/{size}.jpg",
-                       f"{author}; {licence} (metadata.json)")
+                       f"{author}; LGPL-3.0 (metadata.json)")
 
 
 def _mate(name: str, author: str) -> DebianPhoto:
@@ -107,7 +107,7 @@ PACKAGES = tuple(dict.fromkeys(p.package for p in DEBIAN_PHOTOS))
 INSTALL_HINT = f"apt-get install {' '.join(PACKAGES)} (a maintainer's release training only)"
 
 
-def debian_photo_path(photo: DebianPhoto, root: Path = Path("/")) -> Path:
+def debian_photo_path(photo: DebianPhoto, root: Path) -> Path:
     path = root / photo.path
     if not path.is_file():
         raise PhotoSourceError(f"{path}: not found; the photo comes from the Debian package '{photo.package}': "
@@ -116,12 +116,10 @@ def debian_photo_path(photo: DebianPhoto, root: Path = Path("/")) -> Path:
 
 
 @cache
-def load_debian_photo(photo: DebianPhoto, root: Path = Path("/")) -> np.ndarray:
-    """The photo as an HxWx3 uint8 BGR array, its longest side at most :data:`MAX_SIDE` (read-only)."""
-    path = debian_photo_path(photo, root)
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise PhotoSourceError(f"{path}: cannot be decoded as an image")
+def load_debian_photo(photo: DebianPhoto, root: Path) -> np.ndarray:
+    """The photo under ``root`` as an HxWx3 uint8 BGR array, its longest side at most :data:`MAX_SIDE`
+    (read-only)."""
+    img = decode_photo(debian_photo_path(photo, root))
     scale = MAX_SIDE / max(img.shape[:2])
     if scale < 1:  # uint8 INTER_AREA is fixed-point in OpenCV: the same bytes at every dispatch level
         img = cv2.resize(img, (round(img.shape[1] * scale), round(img.shape[0] * scale)), interpolation=cv2.INTER_AREA)

@@ -76,12 +76,17 @@ def photo_path(photo: Photo) -> Path:
     return path
 
 
-@cache
-def load_photo(photo: Photo) -> np.ndarray:
-    """The photo as an HxWx3 uint8 BGR array (read-only; callers copy what they change)."""
-    path = photo_path(photo)
+def decode_photo(path: Path) -> np.ndarray:
+    """The image file ``path`` as an HxWx3 uint8 BGR array; an undecodable file fails naming it."""
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise PhotoSourceError(f"{path}: cannot be decoded as an image")
+    return img
+
+
+@cache
+def load_photo(photo: Photo) -> np.ndarray:
+    """The photo as an HxWx3 uint8 BGR array (read-only; callers copy what they change)."""
+    img = decode_photo(photo_path(photo))
     img.setflags(write=False)
     return img
