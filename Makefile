@@ -3,7 +3,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sbmvtrack-installed
 
-.PHONY: demo demo-scratch demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model release-model-stage2 ship-release save-release-run
+.PHONY: demo demo-scratch demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model release-model-stage2 release-model-debian ship-release save-release-run
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -47,10 +47,15 @@ publish-study:
 # its checkpoint is committed in release/ (make save-release-run) and a fresh runs/release continues from it; the
 # shipped run is finished (release/ keeps its log and summary only), so on a fresh clone this trains from scratch.
 RELEASE_RUN := runs/release
+# $(call continue_committed,<run folder>,<committed folder>): a run folder without checkpoints starts from the
+# committed resumable checkpoint and log, when there are any.
+define continue_committed
+	@if [ ! -d $(1)/checkpoints ] && ls $(2)/checkpoints/ckpt_*.pt >/dev/null 2>&1; then \
+		mkdir -p $(1) && cp -r $(2)/checkpoints $(2)/train_log.jsonl $(1)/ && \
+		echo "continuing the committed run ($(2)/checkpoints)"; fi
+endef
 release-model: $(STAMP)
-	@if [ ! -d $(RELEASE_RUN)/checkpoints ] && ls release/checkpoints/ckpt_*.pt >/dev/null 2>&1; then \
-		mkdir -p $(RELEASE_RUN) && cp -r release/checkpoints release/train_log.jsonl $(RELEASE_RUN)/ && \
-		echo "release-model: continuing the committed run (release/checkpoints)"; fi
+	$(call continue_committed,$(RELEASE_RUN),release)
 	$(VENV)/bin/sbmvtrack train configs/sbmvtrack_release.yaml --output $(RELEASE_RUN) --threads 1 --resume
 
 # The release training's second stage (configs/sbmvtrack_release_stage2.yaml, docs/model_card.md): 3000 more steps
@@ -62,19 +67,30 @@ release-model-stage2: $(STAMP)
 	test -f $(RELEASE_RUN)/model_final.pt || { echo "no finished $(RELEASE_RUN): run 'make release-model' first"; exit 2; }
 	$(VENV)/bin/sbmvtrack train configs/sbmvtrack_release_stage2.yaml --output $(RELEASE_STAGE2_RUN) --threads 1 --resume
 
+# The release training from scratch on the photographs of stage 2 (configs/sbmvtrack_release_debian.yaml; the
+# same three Debian packages): about 8.5 CPU hours, so it spans sessions, continuing from release/debian.
+RELEASE_DEBIAN_RUN := runs/release_debian
+release-model-debian: $(STAMP)
+	$(call continue_committed,$(RELEASE_DEBIAN_RUN),release/debian)
+	$(VENV)/bin/sbmvtrack train configs/sbmvtrack_release_debian.yaml --output $(RELEASE_DEBIAN_RUN) --threads 1 --resume
+
 # Maintainers: a release checkpoint as the shipped weights (sbmvtrack/weights/sbmvtrack_release.pt):
 # SHIP=<checkpoint>, the one chosen on validation (docs/model_card.md), by default the newest; then pin the
 # printed sha256 in sbmvtrack/models/pretrained.py. save-release-run commits the newest checkpoint and the
-# log as the resumable run (release/), so that the next session continues it.
+# log as the resumable run (release/), so that the next session continues it; SAVE_RUN=<run folder>
+# SAVE_TO=<committed folder> for another run (SAVE_RUN=runs/release_debian SAVE_TO=release/debian).
 RELEASE_NEWEST = $$(ls $(RELEASE_RUN)/checkpoints/ckpt_*.pt | sort | tail -1)
 SHIP ?= $(RELEASE_NEWEST)
 ship-release: $(STAMP)
 	$(PY) -c 'import sys; from sbmvtrack.models.checkpoint import ship_weights; from sbmvtrack.models.pretrained import \
 		file_sha256; p = ship_weights(sys.argv[1:]); print(p, file_sha256(p), p.stat().st_size, "bytes")' $(SHIP)
 
+SAVE_RUN ?= $(RELEASE_RUN)
+SAVE_TO ?= release
 save-release-run:
-	rm -rf release/checkpoints && mkdir -p release/checkpoints
-	cp $(RELEASE_NEWEST) release/checkpoints/ && cp $(RELEASE_RUN)/train_log.jsonl release/
+	ls $(SAVE_RUN)/checkpoints/ckpt_*.pt >/dev/null || { echo "no checkpoint in $(SAVE_RUN)/checkpoints"; exit 2; }
+	rm -rf $(SAVE_TO)/checkpoints && mkdir -p $(SAVE_TO)/checkpoints
+	cp $$(ls $(SAVE_RUN)/checkpoints/ckpt_*.pt | sort | tail -1) $(SAVE_TO)/checkpoints/ && cp $(SAVE_RUN)/train_log.jsonl $(SAVE_TO)/
 
 # Two pytest workers, one per core; a file's tests stay on one worker so that its module fixtures run once.
 test: $(STAMP)

@@ -9,7 +9,7 @@ run (``<out>/<checkpoint>.json``) and reused only under the same identity (check
 ``--train-auc`` tracks the photo training sequences of the one-step figure (the first TRAIN_SEQUENCES of
 the demo's photo training split, copied as a split of their own), for the training column of the curves.
 
-``--large-val`` tracks only the larger validation splits (LARGE_VAL: 64 photo and 32 synthetic sequences
+``--large-val`` tracks only the larger validation splits (experiments.LARGE_VAL: 64 photo and 32 synthetic sequences
 of the same generators and seed, the demo's 16 and 8 among them), and prints each checkpoint's paired
 difference to the best one (mean +- standard error over sequences): the demo's validation splits are too
 small to tell the release run's checkpoints apart.
@@ -30,15 +30,13 @@ from sbmvtrack.apps.demo import make_data
 from sbmvtrack.apps.experiments import (
     FULL,
     MANIFEST_NAMES,
-    SyntheticData,
     data_manifest,
     json_cache,
+    large_val_roots,
     split_evaluation,
     split_success_auc,
-    synthetic_data,
 )
 from sbmvtrack.data.datasets import build_dataset
-from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.evaluation.diagnostics import one_step_tracking
 from sbmvtrack.foundation.runtime import set_threads
 from sbmvtrack.foundation.timing import host_stamp
@@ -49,10 +47,6 @@ ONE_STEP = {"photo_train": ("photo", "train"), "photo_val": ("photo", "val"), "s
 AUC = {"photo_val": ("photo", "val"), "photo_test": ("photo", "test"),
        "synthetic_val": ("synthetic", "val"), "synthetic_test": ("synthetic", "test")}
 TRAIN_SEQUENCES = 24  # photo training sequences in the one-step figure (of 200)
-# Validation sequences are drawn from (seed, split, index) alone, so these splits begin with the demo's
-# 16 photo and 8 synthetic validation sequences (FULL); lengths as there.
-LARGE_VAL = {"photo": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=64, val_frames=150), "photo"),
-             "synthetic": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=32, val_frames=250))}
 
 
 def _split_root(data: dict[str, Path], bench: str, split: str) -> Path:
@@ -127,7 +121,7 @@ def large_val_row(ckpt: Path, roots: dict[str, Path], out: Path) -> dict:
 
 def large_val_rows(ckpts: list[Path], data_dir: Path, out: Path) -> dict:
     """Every checkpoint's large-validation row, the best by mean AUC, and each one's paired difference to it."""
-    roots = {b: synthetic_data(data_dir / b, spec)[0] for b, spec in LARGE_VAL.items()}
+    roots = large_val_roots(data_dir)
     manifests = {b: data_manifest(root) for b, root in roots.items()}
     rows = []
     for ckpt in ckpts:
@@ -171,7 +165,7 @@ def main() -> int:
     p.add_argument("--out", type=Path, default=None, help="cache folder (default: <run>/curve or runs/curve)")
     p.add_argument("--auc", default=",".join(AUC), help=f"comma-separated splits to track ({', '.join(AUC)})")
     p.add_argument("--large-val", action="store_true",
-                   help="track only the larger validation splits (LARGE_VAL), to choose a checkpoint")
+                   help="track only the larger validation splits (experiments.LARGE_VAL), to choose a checkpoint")
     p.add_argument("--large-val-data", type=Path, default=Path("runs/release_eval/large_val"),
                    help="where the larger validation splits are made (reused when the same)")
     p.add_argument("--train-auc", action="store_true",

@@ -52,9 +52,10 @@ COMMANDS = {
     "demo": ("sbmvtrack.commands.demo", "demo", "DemoOptions"),
     "export": ("sbmvtrack.commands.export", "export", "ExportOptions"),
     "study": ("sbmvtrack.commands.study", "study", "StudyOptions"),
+    "config show": ("sbmvtrack.commands.config", "show", "ShowOptions"),
 }
 # Parsed values that are the command line's own, not a command's option.
-CLI_ONLY = ("command", "data_command", "debug")
+CLI_ONLY = ("command", "data_command", "config_command", "debug")
 LOG_DIR_VAR = "SBMVTRACK_LOG_DIR"
 DEBUG_VAR = "SBMVTRACK_DEBUG"
 MAX_MESSAGE = 600  # characters of one error line; the log file (on --debug, the traceback) has the rest
@@ -120,6 +121,15 @@ def _add_data(sub: argparse._SubParsersAction) -> None:
         s.add_argument("--test", type=count, default=None, help="test sequences (UAV123 layout)")
         s.add_argument("--seed", type=count, default=0)
         s.add_argument("--frames", type=_number(int, 2, True), default=None, help="frames per test sequence")
+
+
+def _add_config(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("config", help="config tools")
+    csub = p.add_subparsers(dest="config_command", required=True)
+    s = csub.add_parser("show", help="the resolved config of a YAML file, a checkpoint or a run folder")
+    s.add_argument("source", type=Path, help="a YAML config, a checkpoint (.pt) or a run folder")
+    s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    s.add_argument("--changed", action="store_true", help="only the dotted keys that differ from the defaults")
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
@@ -259,8 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = Parser(prog="sbmvtrack", description=__doc__.split("\n\n")[0])
     _debug_flag(parser, False)
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_profile, _add_data, _add_train, _add_test, _add_eval, _add_energy, _add_track, _add_demo,
-                _add_export, _add_study):
+    for add in (_add_profile, _add_data, _add_config, _add_train, _add_test, _add_eval, _add_energy, _add_track,
+                _add_demo, _add_export, _add_study):
         add(sub)
     for choice in {id(p): p for p in sub.choices.values()}.values():
         # SUPPRESS: a subcommand's default must not hide `sbmvtrack --debug CMD`
@@ -300,7 +310,8 @@ def apply_thread_policy(args: argparse.Namespace) -> ThreadPolicy | None:
 def _command(args: argparse.Namespace, policy: ThreadPolicy | None) -> tuple[Callable[[object], int], object]:
     """The command's function and its options, built from the parsed values by field name (and the
     thread policy in force, for a command whose options have a ``thread_policy``)."""
-    key = args.command if args.command != "data" else f"data {args.data_command}"
+    sub_command = {"data": "data_command", "config": "config_command"}.get(args.command)
+    key = f"{args.command} {getattr(args, sub_command)}" if sub_command else args.command
     module_name, func_name, options_name = COMMANDS[key]
     module = importlib.import_module(module_name)
     options_cls = getattr(module, options_name)

@@ -51,6 +51,7 @@ from sbmvtrack.apps.experiments import (
     run_split,
     score,
     synthetic_data,
+    tracked_and_scored,
     train_model,
 )
 from sbmvtrack.data.datasets import build_dataset
@@ -120,9 +121,9 @@ def choose_size_rate(cfg: Config, checkpoint: Path, val_roots: dict[str, Path], 
     for rate in SIZE_RATES:
         sweep[rate] = {}
         for bench, root in val_roots.items():
-            d = out / bench / f"size_rate_{rate:g}"
-            checks.append(run_split(with_size_rate(cfg, rate), checkpoint, root, d, pool=pool).check)
-            (ev,), _ = score({f"{rate:g}": d}, root)
+            ev, check = tracked_and_scored(with_size_rate(cfg, rate), checkpoint, root,
+                                           out / bench / f"size_rate_{rate:g}", pool=pool)
+            checks.append(check)
             sweep[rate][f"{bench}_val"] = 100.0 * ev.summary.success_auc
         sweep[rate]["mean"] = sum(sweep[rate].values()) / len(val_roots)
     best = max(SIZE_RATES, key=lambda r: (round(sweep[r]["mean"], 6), r))

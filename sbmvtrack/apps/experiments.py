@@ -232,6 +232,12 @@ SMOKE = DemoSettings(photo=SyntheticData(BenchmarkPlan(n_train=3, n_val=2, n_tes
                      opencv=("kcf",), workers=1,
                      overrides=("train.max_steps=2", "train.batch_size=4", "data.pairs_per_epoch=8",
                                 "data.num_workers=0", "data.max_gap=8", "train.log_every=1"))
+# Larger validation splits of the demo's generators and seed, for the choices (a checkpoint, an inference
+# setting) that the demo's 16 photo and 8 synthetic validation sequences are too few to make. A sequence
+# is drawn from (seed, split, index) alone, so these begin with the demo's validation sequences (FULL;
+# tests/data/test_synthetic.py); lengths as there.
+LARGE_VAL = {"photo": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=64, val_frames=150), "photo"),
+             "synthetic": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=32, val_frames=250))}
 
 
 def _generate(out: Path, spec: SyntheticData, workers: int | None) -> None:
@@ -254,6 +260,12 @@ def synthetic_data(out: Path, spec: SyntheticData, workers: int | None = None) -
     _generate(out, spec, workers)
     write_identity(id_path, identity)
     return out, announce(CacheCheck(f"{spec.generator} data", str(out), why))
+
+
+def large_val_roots(data_dir: Path) -> dict[str, Path]:
+    """Each LARGE_VAL benchmark's folder under ``data_dir`` (its validation split in ``val/``), made if
+    missing and reused when the same."""
+    return {bench: synthetic_data(Path(data_dir) / bench, spec)[0] for bench, spec in LARGE_VAL.items()}
 
 
 @dataclass(frozen=True)
@@ -302,11 +314,18 @@ def run_split(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, workers:
     return SplitRun(run_benchmark(spec, names, workers=workers, pool=pool, tracker=tracker), identity, check)
 
 
-def split_evaluation(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, dataset: str = "synthetic"):
-    """:func:`run_split` then :func:`score`: the split's TrackerEvaluation (summary and per sequence)."""
-    run_split(cfg, checkpoint, root, out_dir, dataset=dataset)
+def tracked_and_scored(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, dataset: str = "synthetic",
+                       pool: ProcessPoolExecutor | None = None) -> tuple:
+    """:func:`run_split` then :func:`score`: the split's TrackerEvaluation (summary and per sequence) and
+    whether its results were reused (the CacheCheck)."""
+    check = run_split(cfg, checkpoint, root, out_dir, dataset=dataset, pool=pool).check
     (ev,), _ = score({Path(out_dir).name: Path(out_dir)}, root, dataset)
-    return ev
+    return ev, check
+
+
+def split_evaluation(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, dataset: str = "synthetic"):
+    """The split's TrackerEvaluation (:func:`tracked_and_scored`)."""
+    return tracked_and_scored(cfg, checkpoint, root, out_dir, dataset)[0]
 
 
 def split_success_auc(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, dataset: str = "synthetic") -> float:

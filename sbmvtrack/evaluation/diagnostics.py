@@ -25,7 +25,7 @@ from sbmvtrack.data.images import read_image_rgb
 from sbmvtrack.data.processing import Crop, crop_square, normalize_image
 from sbmvtrack.foundation.config.schema import Config
 from sbmvtrack.models.head import decode_boxes
-from sbmvtrack.tracking.online import OnlineTracker, crop_box_to_image, hann_window
+from sbmvtrack.tracking.online import OnlineTracker, crop_box_to_image, window_score
 
 
 @dataclass(frozen=True)
@@ -112,9 +112,7 @@ def bias_on_gt_crops(model: nn.Module, cfg: Config, sequences: list[Sequence], s
     preds, gts = [], []
     for z1, x, crop, gt in gt_crops(cfg, sequences, stride):
         out = model(z1, z1, x)
-        score = out["score_map"]
-        if cfg.tracker.hann_window:
-            score = score * torch.from_numpy(hann_window(*score.shape[-2:])).to(score.dtype)
+        score = window_score(out["score_map"], cfg.tracker)
         pred = decode_boxes(score, out["size_map"], out["offset_map"])[0].double().numpy()
         preds.append(crop_box_to_image(pred, crop, m_cfg.search_size))
         gts.append(gt)

@@ -12,7 +12,8 @@ Inference settings (paper, "Inference settings"; OSTrack's public tracker for th
   ``model.*`` sizes and factors).
 - **Decoding.** The network's inference branch runs (``model.eval()``: deterministic RPM layout; no
   masked branch, TAP or projection head exist in the model). The score map is multiplied by a Hann
-  window ``0.5 * (1 - cos(2*pi*k/(n+1)))``, k = 1..n (outer product), and the box is decoded at the
+  window ``0.5 * (1 - cos(2*pi*k/(n+1)))``, k = 1..n (outer product; raised to
+  ``tracker.window_power``, 1 in the paper), and the box is decoded at the
   argmax of the *windowed* map: ``cx = (ix + off_x)/W``, ``cy = (iy + off_y)/H``, ``w, h`` from the
   size map at that cell. It is mapped back to the image through the crop's centre and resize factor
   and clipped to the image.
@@ -54,14 +55,24 @@ from sbmvtrack.foundation.config.schema import ModelConfig, TrackerConfig
 from sbmvtrack.models.head import decode_boxes
 
 
-def hann_window(rows: int, cols: int) -> np.ndarray:
-    """Outer product of 1-D Hann windows ``0.5 * (1 - cos(2*pi*k/(n+1)))``, k = 1..n (no zero ends)."""
+def hann_window(rows: int, cols: int, power: float = 1.0) -> np.ndarray:
+    """Outer product of 1-D Hann windows ``0.5 * (1 - cos(2*pi*k/(n+1)))``, k = 1..n (no zero ends),
+    raised to ``power`` (``tracker.window_power``)."""
 
     def hann(n: int) -> np.ndarray:
         k = np.arange(1, n + 1, dtype=np.float64)
         return 0.5 * (1.0 - np.cos(2.0 * math.pi * k / (n + 1)))
 
-    return np.outer(hann(rows), hann(cols))
+    return np.outer(hann(rows), hann(cols)) ** power
+
+
+def window_score(score: torch.Tensor, cfg: TrackerConfig) -> torch.Tensor:
+    """The score map as the tracker decodes it: times the Hann window (``tracker.hann_window``,
+    ``tracker.window_power``), or as is."""
+    if not cfg.hann_window:
+        return score
+    window = hann_window(*score.shape[-2:], cfg.window_power)
+    return score * torch.from_numpy(window).to(score.device, score.dtype)
 
 
 def as_rgb(frame: np.ndarray) -> np.ndarray:
@@ -121,7 +132,6 @@ class OnlineTracker:
         self.template_size, self.template_factor = model_cfg.template_size, model_cfg.template_factor
         self.search_size, self.search_factor = model_cfg.search_size, model_cfg.search_factor
         self.record_rates = record_rates
-        self._window: torch.Tensor | None = None
         self.state: np.ndarray | None = None
         self.frame_id = -1
         self.z1: torch.Tensor | None = None
@@ -158,13 +168,6 @@ class OnlineTracker:
         self.last_rate_vector = None
         self.last_score = float("nan")
 
-    def _windowed(self, score: torch.Tensor) -> torch.Tensor:
-        if not self.cfg.hann_window:
-            return score
-        rows, cols = score.shape[-2:]
-        if self._window is None or self._window.shape != (rows, cols):
-            self._window = torch.from_numpy(hann_window(rows, cols)).to(score.device, score.dtype)
-        return score * self._window
 
     @torch.inference_mode()
     def _forward(self, x: torch.Tensor) -> dict:
@@ -185,7 +188,7 @@ class OnlineTracker:
         crop = crop_square(frame, self.state, self.search_factor, self.search_size)
         x = torch.from_numpy(normalize_image(crop.image)).unsqueeze(0).to(self.device)
         out = self._forward(x)
-        windowed = self._windowed(out["score_map"])
+        windowed = window_score(out["score_map"], self.cfg)
         pred = decode_boxes(windowed, out["size_map"], out["offset_map"])[0].double().cpu().numpy()
         score = float(windowed.max())
         box = damp_size(crop_box_to_image(pred, crop, self.search_size), self.state, self.cfg.size_update_rate)

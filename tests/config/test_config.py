@@ -152,7 +152,7 @@ S_CONFIG_BEFORE = {
               "ddp_find_unused_parameters": False, "sync_bn": False, "channels_last": False, "compile": False,
               "compile_backend": "inductor", "compile_mode": None, "deterministic": False},
     "tracker": {"template_factor": 2.0, "search_factor": 4.0, "update_interval": 25, "update_threshold": 0.7,
-                "min_box_size": 2.0, "hann_window": True, "size_update_rate": 1.0},
+                "min_box_size": 2.0, "hann_window": True, "window_power": 1.0, "size_update_rate": 1.0},
     "energy": {"e_mac_pj": 4.6, "e_ac_pj": 0.9},
 }
 

@@ -1,6 +1,7 @@
 """The Debian packages' photographs (sbmvtrack/data/photo/debian.py), read from a folder laid out as the
-packages install them: every file found, downscaled, a missing package named, and the release's second stage
-reading only training photos and these files (never a validation or test photo)."""
+packages install them: every file found, downscaled, a missing package named, and the release runs that use them
+(the second stage, the from-scratch run) reading only training photos and these files (never a validation or
+test photo)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from sbmvtrack.data.photo import debian, sources
 from sbmvtrack.foundation.config.loading import load_config
 from tests.dispatch import lower_dispatch_environ
 
-STAGE2_CONFIG = "configs/sbmvtrack_release_stage2.yaml"
+DEBIAN_CONFIGS = ("configs/sbmvtrack_release_stage2.yaml", "configs/sbmvtrack_release_debian.yaml")
 
 
 @pytest.fixture
@@ -80,8 +81,9 @@ def test_the_manifest_names_a_licence_for_every_file_and_holds_no_benchmark_phot
     assert not {Path(p.path).stem for p in debian.DEBIAN_PHOTOS} & benchmark
 
 
-def test_the_second_stage_data_reads_only_training_and_package_photos(package_root, opened_image_files):
-    cfg = load_config(STAGE2_CONFIG)
+@pytest.mark.parametrize("config", DEBIAN_CONFIGS)
+def test_the_debian_runs_read_only_training_and_package_photos(config, package_root, opened_image_files):
+    cfg = load_config(config)
     assert any(g.name == "photo_collage_debian" for g in cfg.data.generators)
     dataset = build_train_dataset(cfg.data, cfg.model, seed=0)
     for i in range(8):

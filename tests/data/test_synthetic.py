@@ -100,7 +100,7 @@ def test_validation_sequences_have_their_own_length_and_the_manifest_says_so(tmp
 
 
 def test_a_larger_validation_split_begins_with_the_smaller_ones_sequences(small, tmp_path):
-    """benchmarks/release_curve.py's LARGE_VAL relies on it: more validation sequences of the same seed
+    """apps/experiments.LARGE_VAL relies on it: more validation sequences of the same seed
     keep the first ones, frames and boxes, whatever the other splits hold."""
     larger = tmp_path / "val_larger"
     generate_synthetic(larger, BenchmarkPlan(n_train=0, n_test=0, seed=3, test_frames=8, n_val=3), workers=1)

@@ -15,7 +15,15 @@ from sbmvtrack.data.processing import box_to_crop, crop_square, normalize_image
 from sbmvtrack.foundation.config.schema import ModelConfig, TrackerConfig
 from sbmvtrack.models import build_model
 from sbmvtrack.models.neuron import NILIF
-from sbmvtrack.tracking.online import OnlineTracker, as_rgb, clip_box, crop_box_to_image, damp_size, hann_window
+from sbmvtrack.tracking.online import (
+    OnlineTracker,
+    as_rgb,
+    clip_box,
+    crop_box_to_image,
+    damp_size,
+    hann_window,
+    window_score,
+)
 
 TEMPLATE, SEARCH, FEAT = 64, 128, 8
 
@@ -62,6 +70,22 @@ def test_hann_window_matches_numpy_hanning_without_zero_ends():
     np.testing.assert_allclose(win, np.outer(np.hanning(18)[1:-1], np.hanning(18)[1:-1]), atol=1e-12)
     assert win.min() > 0
     assert win.max() == pytest.approx(0.983, abs=1e-3)  # a centred peak is scaled by about 0.98
+
+
+def test_window_power_trades_a_stronger_peak_for_a_central_one():
+    """A raw peak of 1.0 one cell off the central four against 0.5 on one of them: the paper's window (power 1)
+    keeps the strong peak, a squared window prefers the central cell; the window is off when disabled."""
+    raw = torch.zeros(1, 1, 8, 8)
+    raw[0, 0, 2, 2], raw[0, 0, 3, 3] = 1.0, 0.5
+
+    def argmax(cfg: TrackerConfig) -> tuple[int, int]:
+        flat = int(window_score(raw, cfg).flatten().argmax())
+        return divmod(flat, 8)
+
+    assert argmax(TrackerConfig()) == (2, 2)
+    assert argmax(TrackerConfig(window_power=2.0)) == (3, 3)
+    np.testing.assert_allclose(hann_window(8, 8, 2.0), hann_window(8, 8) ** 2, rtol=1e-12)
+    assert torch.equal(window_score(raw, TrackerConfig(hann_window=False, window_power=2.0)), raw)
 
 
 @pytest.mark.parametrize("box,prev", [

@@ -305,6 +305,10 @@ class TrackerConfig:
     # px; OSTrack's 10 px floor inflates tiny UAV targets (see tracking/online.py)
     min_box_size: float = checked(2.0, above(0))
     hann_window: bool = True
+    # The Hann window raised to this power before it multiplies the score map: 1.0 is OSTrack's and the
+    # paper's window; above 1 penalizes a peak away from the previous position more (fewer jumps to a
+    # distractor), below 1 less.
+    window_power: float = checked(1.0, above(0))
     # Fraction of the predicted (log) size change applied per frame: 1.0 takes the predicted size as is
     # (OSTrack, the paper); below 1 damps scale changes (SiamFC-style), 0 keeps the initial size.
     size_update_rate: float = checked(1.0, between(0, 1))
