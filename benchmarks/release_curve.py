@@ -73,7 +73,8 @@ def training_subset(photo: Path, out: Path, count: int = TRAIN_SEQUENCES) -> Pat
     """The first ``count`` sequences of the photo training split (GOT-10k layout), the one-step figure's,
     copied to ``out`` with the set's manifest, so that the runner tracks them as a whole split; remade
     when the source's manifest or the names change."""
-    names = build_dataset("synthetic_train", photo).sequence_names()[:count]
+    split = build_dataset("synthetic_train", photo)  # the GOT-10k reader: its split folder is ``base``
+    names = split.sequence_names()[:count]
     stamp = json.dumps({"names": names, "manifest": data_manifest(photo)})
     if (out / "subset.json").is_file() and (out / "subset.json").read_text(encoding="utf-8") == stamp:
         return out
@@ -81,7 +82,7 @@ def training_subset(photo: Path, out: Path, count: int = TRAIN_SEQUENCES) -> Pat
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     for name in names:
-        shutil.copytree(photo / "train" / name, tmp / name)
+        shutil.copytree(split.base / name, tmp / name)
     (tmp / "list.txt").write_text("\n".join(names) + "\n", encoding="utf-8")
     shutil.copy2(photo / MANIFEST_NAMES[0], tmp / MANIFEST_NAMES[0])  # results name the set they came from
     (tmp / "subset.json").write_text(stamp, encoding="utf-8")

@@ -196,6 +196,8 @@ def _add_track(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint", type=Path, default=None,
                    help="tracker checkpoint or run folder (default: the shipped sbmvtrack_release weights)")
     p.add_argument("--config", type=Path, default=None, help="config (default: the one stored in the checkpoint)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="a setting of that config, e.g. tracker.size_update_rate=0.5 (repeatable)")
     p.add_argument("--out", type=Path, default=None, help="annotated video (.mp4)")
     p.add_argument("--results", default=None,
                    help="one line per frame: x,y,w,h text, or JSON lines for a .jsonl name or '-' (stdout)")

@@ -51,13 +51,13 @@ tracking starts.
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sbmvtrack.foundation.config.loading import load_config
+from sbmvtrack.foundation.config.loading import load_config, with_overrides
 from sbmvtrack.foundation.preflight import PreflightError, check_device, check_output_file
 from sbmvtrack.foundation.runtime import ThreadPolicy, apply_policy
 from sbmvtrack.tracking.sources import FileSource, LiveSource, open_source
@@ -73,6 +73,7 @@ class TrackOptions:
     init: str  # "x,y,w,h" of the target in the first frame
     checkpoint: Path | None = None  # default: the shipped release weights (sbmvtrack/models/pretrained.py)
     config: Path | None = None  # default: the one stored in the checkpoint
+    overrides: list[str] = field(default_factory=list)  # --set KEY=VALUE on that config (tracker.*, ...)
     out: Path | None = None  # annotated video
     results: str | None = None  # box file, .jsonl file, or "-" (stdout)
     max_frames: int | None = None
@@ -120,18 +121,19 @@ def _check_outputs(opts: TrackOptions) -> None:
 
 
 def _build_tracker(opts: TrackOptions, device: str) -> Tracker:
-    from sbmvtrack.models.pretrained import DEFAULT_TRACKER
+    from sbmvtrack.models.checkpoint import checkpoint_config
+    from sbmvtrack.models.pretrained import DEFAULT_TRACKER, pretrained_path
     from sbmvtrack.tracking.api import Tracker  # torch
 
     policy = opts.thread_policy or apply_policy(opts.threads)  # apply: not called through the command line
-    cfg = load_config(opts.config) if opts.config else None
-    kwargs = {"backend": opts.backend, "device": device, "precision": opts.precision, "config": cfg,
-              "record_rates": opts.energy, "thread_policy": policy}
     if opts.checkpoint is None:
         print(f"weights: the shipped {DEFAULT_TRACKER} (no --checkpoint given)", file=sys.stderr)
-        tracker = Tracker.from_pretrained(DEFAULT_TRACKER, **kwargs)
-    else:
-        tracker = Tracker.from_checkpoint(opts.checkpoint, **kwargs)
+    path = pretrained_path(DEFAULT_TRACKER) if opts.checkpoint is None else opts.checkpoint  # the pin checked
+    cfg = load_config(opts.config, opts.overrides) if opts.config else None
+    if cfg is None and opts.overrides:
+        cfg = with_overrides(checkpoint_config(path), opts.overrides, f"{path} + --set")
+    tracker = Tracker.from_checkpoint(path, backend=opts.backend, device=device, precision=opts.precision,
+                                      config=cfg, record_rates=opts.energy, thread_policy=policy)
     backend = tracker.online.model
     if backend.name != "eager":
         print(f"backend {backend.name} ({backend.precision}) built in {backend.setup_s:.1f} s (compile / export; "

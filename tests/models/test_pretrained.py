@@ -90,3 +90,21 @@ def test_from_pretrained_and_track_without_checkpoint_use_the_shipped_weights(sh
     assert res_default.read_text() == res_explicit.read_text()
     tracker = Tracker.from_pretrained()
     assert tracker.config.model == model_config("sbmvtrack_tiny")
+
+
+def test_track_set_changes_a_setting_of_the_stored_config(shipped_tiny, tmp_path, capsys):
+    """``--set tracker.size_update_rate=0`` (keep the initial size) holds the init box's size on every frame;
+    without it the shipped tiny model's boxes change size. A bad value is refused naming its key."""
+    frames = _clip(tmp_path / "clip")
+    fixed, free = tmp_path / "fixed.txt", tmp_path / "free.txt"
+    common = ["track", str(frames), "--init", "30,40,21,21", "--threads", "1"]
+    assert main([*common, "--results", str(fixed), "--set", "tracker.size_update_rate=0"]) == 0
+    assert main([*common, "--results", str(free)]) == 0
+    held, changed = (np.loadtxt(f, delimiter=",") for f in (fixed, free))
+    inside = held[:, 0] > 0  # a box at the image's left edge is clipped to the image
+    np.testing.assert_allclose(held[inside, 2:], 21.0, atol=1e-4)
+    assert (held[:, 2:] <= 21.0 + 1e-4).all()
+    assert not np.allclose(changed[1:, 2:], 21.0, atol=1e-2)
+    capsys.readouterr()
+    assert main([*common, "--results", str(tmp_path / "bad.txt"), "--set", "tracker.window_power=-1"]) == 2
+    assert "tracker.window_power" in capsys.readouterr().err
