@@ -38,8 +38,12 @@ from sbmvtrack.tracking.backend_options import BACKENDS
 from sbmvtrack.tracking.backends import BackendError, build_backend
 from sbmvtrack.tracking.online import OnlineTracker
 
-CONFIGS = {"tiny": "configs/sbmvtrack_tiny.yaml", "release": "configs/sbmvtrack_release.yaml",
-           "S": "configs/sbmvtrack_s.yaml"}
+# name -> (config, --set overrides). release_map16: the release widths at the paper's input sizes (template
+# 128 px, search 256 px: a 16x16 score map at stride 16), the structural lever of the model card, for its cost.
+CONFIGS = {"tiny": ("configs/sbmvtrack_tiny.yaml", []), "release": ("configs/sbmvtrack_release.yaml", []),
+           "S": ("configs/sbmvtrack_s.yaml", []),
+           "release_map16": ("configs/sbmvtrack_release.yaml", ["model.template_size=128", "model.search_size=256"])}
+DEFAULT_CONFIGS = ["tiny", "release", "S"]
 WIDTH, HEIGHT = 1280, 720
 WARMUP = 3  # frames tracked before timing: first-call allocations and caches
 
@@ -83,7 +87,7 @@ def time_one(cfg, model: torch.nn.Module, backend: str, clip: list[np.ndarray]) 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    parser.add_argument("--configs", nargs="+", default=DEFAULT_CONFIGS, choices=list(CONFIGS))
     parser.add_argument("--backends", nargs="+", default=None, choices=BACKENDS,
                         help="default: eager and onnxruntime (when installed); compile takes minutes to build")
     parser.add_argument("--frames", type=int, default=20, help="timed frames per (config, backend)")
@@ -100,7 +104,7 @@ def main() -> None:
               "results": {}, "refused": {}}
     started = time.perf_counter()
     for name in args.configs:
-        cfg = load_config(CONFIGS[name])
+        cfg = load_config(*CONFIGS[name])
         torch.manual_seed(args.seed)
         model = build_model(cfg.model).eval()
         for backend in backends:
