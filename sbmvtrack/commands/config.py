@@ -11,7 +11,7 @@ from typing import Any
 
 import yaml
 
-from sbmvtrack.foundation.config.coerce import to_dict
+from sbmvtrack.foundation.config.coerce import flatten, to_dict
 from sbmvtrack.foundation.config.loading import load_config, with_overrides
 from sbmvtrack.foundation.config.schema import Config
 
@@ -32,17 +32,6 @@ def resolved_config(source: Path, overrides: list[str]) -> Config:
 
         return with_overrides(checkpoint_config(source), overrides, f"{source} + --set")
     return load_config(source, overrides)
-
-
-def flatten(tree: dict, prefix: str = "") -> dict[str, Any]:
-    """Dotted key -> value of a config tree (lists, such as data.generators, stay whole values)."""
-    out: dict[str, Any] = {}
-    for key, value in tree.items():
-        if isinstance(value, dict):
-            out.update(flatten(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
 
 
 def changed_keys(cfg: Config) -> dict[str, Any]:

@@ -29,7 +29,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from sbmvtrack.foundation.config.coerce import to_dict
+from sbmvtrack.foundation.config.coerce import flatten, to_dict
 from sbmvtrack.foundation.config.loading import config_from_tree, derive
 from sbmvtrack.foundation.config.schema import Config, ModelConfig
 from sbmvtrack.foundation.errors import ConfigError, SbmvtrackError
@@ -223,21 +223,11 @@ def weights_mismatch(expected: dict, found: dict) -> str:
     return compare_state(expected, found).describe()
 
 
-def _flat(tree: dict, prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in tree.items():
-        if isinstance(value, dict):
-            out.update(_flat(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
-
-
 def config_difference(stored: Any, cfg: Config) -> str:
     """'; it was trained with model.x=A, the config given has B (k model keys differ)', or '' if unknown."""
     if not isinstance(stored, dict) or not isinstance(stored.get("model"), dict):
         return "; the file stores no config to compare with"
-    old, new = _flat(stored["model"], "model."), _flat(to_dict(cfg)["model"], "model.")
+    old, new = flatten(stored["model"], "model."), flatten(to_dict(cfg)["model"], "model.")
     differing = [k for k in new if k in old and old[k] != new[k]]
     if not differing:
         return ""

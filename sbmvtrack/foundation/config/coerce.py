@@ -139,3 +139,14 @@ def from_dict(cls: type, data: Any, source: str = "<dict>", prefix: str = "", va
 
 def to_dict(cfg: Any) -> dict:
     return dataclasses.asdict(cfg)
+
+
+def flatten(tree: dict, prefix: str = "") -> dict[str, Any]:
+    """Dotted key -> value of a config tree (lists, such as data.generators, stay whole values)."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
