@@ -58,7 +58,7 @@ print("TRAINING_MODULES", loaded)
     assert "TRAINING_MODULES []" in done.stdout, done.stdout
 
 
-def test_a_pool_worker_loads_the_model_once_for_all_its_sequences(tmp_path, monkeypatch):
+def test_a_pool_worker_loads_the_model_once_for_its_chunk_of_sequences(tmp_path, monkeypatch):
     from sbmvtrack.evaluation import runner
 
     path, cfg, _ = trained_like(tmp_path)
@@ -84,17 +84,28 @@ def test_a_pool_worker_loads_the_model_once_for_all_its_sequences(tmp_path, monk
 
     monkeypatch.setattr(runner, "open_tracker", counting)
     monkeypatch.setattr("sbmvtrack.data.datasets.build_dataset", lambda name, root, split=None: OneSequenceSet())
-    monkeypatch.setattr(runner, "_LOADED", None)
     spec = runner.make_run_spec(cfg, path, "synthetic", tmp_path, tmp_path / "out", threads=1)
     (tmp_path / "out").mkdir()
-    for name in ("a", "b", "c"):
-        assert runner._worker(spec, name)[0] == name
-        assert runner.is_finished(tmp_path / "out", name)
+    done = runner._worker(spec, ["a", "b", "c"])
+    assert [name for name, _ in done] == ["a", "b", "c"]
+    assert all(runner.is_finished(tmp_path / "out", name) for name in ("a", "b", "c"))
     assert loads == [str(path)]  # three sequences, one load
     other = dataclasses.replace(spec, out_dir=str(tmp_path / "other"))
     (tmp_path / "other").mkdir()
-    runner._worker(other, "a")  # a different run reloads
+    runner._worker(other, ["a"])  # each task opens its own run: nothing is cached between tasks
     assert len(loads) == 2
+
+
+def test_sequences_are_dealt_into_chunks_that_cover_each_once():
+    from sbmvtrack.evaluation.runner import CHUNKS_PER_WORKER, chunk_sequences
+
+    names = [f"s{i:02d}" for i in range(20)]
+    chunks = chunk_sequences(names, workers=2)
+    assert len(chunks) == 2 * CHUNKS_PER_WORKER
+    assert sorted(n for c in chunks for n in c) == names
+    assert max(map(len, chunks)) - min(map(len, chunks)) <= 1
+    assert chunk_sequences(names[:2], workers=4) == [["s00"], ["s01"]]
+    assert chunk_sequences([], workers=2) == []
 
 
 def test_averaged_weights_are_the_mean_of_the_checkpoints_and_name_their_steps(tmp_path):

@@ -58,7 +58,7 @@ from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.energy.formula import FORMULA
 from sbmvtrack.evaluation.baselines import opencv_name, results_fps, run_opencv, write_static_baseline
 from sbmvtrack.evaluation.diagnostics import bias_on_gt_crops, bias_on_training_pairs, one_step_tracking
-from sbmvtrack.evaluation.runner import tracking_pool
+from sbmvtrack.evaluation.runner import TrackingPool, tracking_pool
 from sbmvtrack.foundation.config.loading import derive, load_config, save_config
 from sbmvtrack.foundation.config.schema import Config
 from sbmvtrack.foundation.fileio import write_text_atomic
@@ -114,7 +114,7 @@ def with_size_rate(cfg: Config, rate: float) -> Config:
 
 
 def choose_size_rate(cfg: Config, checkpoint: Path, val_roots: dict[str, Path], out: Path,
-                     pool: ProcessPoolExecutor | None, checks: list[CacheCheck]) -> tuple[float, dict]:
+                     pool: TrackingPool | None, checks: list[CacheCheck]) -> tuple[float, dict]:
     """The candidate of SIZE_RATES with the best mean validation success AUC over the benchmarks (each
     benchmark counts once; ties go to the larger rate). Returns it and the sweep, rate -> split -> AUC."""
     sweep: dict[float, dict[str, float]] = {}
@@ -347,7 +347,7 @@ def earlier_seconds(report: Path, checkpoint: Path) -> dict[str, float]:
 
 
 def _test_split(cfg: Config, chosen: Config, checkpoint: Path, root: Path, results: Path,
-                pool: ProcessPoolExecutor | None) -> list[CacheCheck]:
+                pool: TrackingPool | None) -> list[CacheCheck]:
     """The chosen and the paper-inference rows of the spiking tracker on one test split."""
     checks = [run_split(chosen, checkpoint, root, results / TINY, pool=pool).check]
     paper = with_size_rate(cfg, 1.0)

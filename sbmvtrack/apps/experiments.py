@@ -23,7 +23,6 @@ import os
 import shutil
 import sys
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,7 +32,7 @@ from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.synthetic import MANIFEST, generate_synthetic
 from sbmvtrack.data.synthetic.writer import BenchmarkPlan
 from sbmvtrack.evaluation.results import is_finished
-from sbmvtrack.evaluation.runner import begin_run, make_run_spec, run_benchmark, tracks_serially
+from sbmvtrack.evaluation.runner import TrackingPool, begin_run, make_run_spec, run_benchmark, tracks_serially
 from sbmvtrack.foundation.config.coerce import to_dict
 from sbmvtrack.foundation.config.schema import Config
 from sbmvtrack.foundation.fileio import write_text_atomic
@@ -298,7 +297,7 @@ class SplitRun:
 
 
 def run_split(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, workers: int = 1,
-              dataset: str = "synthetic", device: str = "cpu", pool: ProcessPoolExecutor | None = None) -> SplitRun:
+              dataset: str = "synthetic", device: str = "cpu", pool: TrackingPool | None = None) -> SplitRun:
     """The online tracker of ``cfg`` with ``checkpoint`` over every sequence of the split ``root`` into
     ``out_dir`` (one torch thread per process); finished sequences of the same identity are kept. ``pool``:
     the workers of :func:`~sbmvtrack.evaluation.runner.tracking_pool`, shared by several runs."""
@@ -315,7 +314,7 @@ def run_split(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, workers:
 
 
 def tracked_and_scored(cfg: Config, checkpoint: Path, root: Path, out_dir: Path, dataset: str = "synthetic",
-                       pool: ProcessPoolExecutor | None = None) -> tuple:
+                       pool: TrackingPool | None = None) -> tuple:
     """:func:`run_split` then :func:`score`: the split's TrackerEvaluation (summary and per sequence) and
     whether its results were reused (the CacheCheck)."""
     check = run_split(cfg, checkpoint, root, out_dir, dataset=dataset, pool=pool).check

@@ -197,38 +197,49 @@ def run_sequences(spec: RunSpec, names: list[str], tracker: Tracker, on_frame: F
             progress(name, float(len(times) / max(times.sum(), 1e-9)))
 
 
-# What a pool worker loaded for its run: (spec, tracker, dataset), so that its every sequence reuses
-# one model (a process-local cache; each worker process has its own).
-_LOADED: tuple[RunSpec, Tracker, SequenceDataset] | None = None
+def _worker(spec: RunSpec, names: list[str]) -> list[tuple[str, float]]:
+    """A chunk of sequences in a pool worker: the model and the benchmark are opened once per chunk, so
+    a worker keeps nothing between tasks (no process-wide cache to go stale)."""
+    tracker, dataset = open_tracker(spec), open_benchmark(spec)
+    done = []
+    for name in names:
+        boxes, times, rates = track_sequence(tracker, dataset.get_sequence(name))
+        write_sequence(spec.out_dir, spec.stem(name), boxes, times, rates, spec.int_boxes)  # as the serial path
+        done.append((name, float(len(times) / max(times.sum(), 1e-9))))
+    return done
 
 
-def _worker_state(spec: RunSpec) -> tuple[Tracker, SequenceDataset]:
-    global _LOADED
-    if _LOADED is None or _LOADED[0] != spec:
-        _LOADED = (spec, open_tracker(spec), open_benchmark(spec))
-    return _LOADED[1], _LOADED[2]
+# Chunks per worker: enough that a slow chunk does not leave the other workers idle at the end, few
+# enough that the model load (well under a second) is paid a handful of times per run.
+CHUNKS_PER_WORKER = 3
 
 
-def _worker(spec: RunSpec, name: str) -> tuple[str, float]:
-    """One sequence in a pool worker; the model is loaded on the worker's first sequence only."""
-    tracker, dataset = _worker_state(spec)
-    boxes, times, rates = track_sequence(tracker, dataset.get_sequence(name))
-    write_sequence(spec.out_dir, spec.stem(name), boxes, times, rates, spec.int_boxes)  # as the serial path
-    return name, float(len(times) / max(times.sum(), 1e-9))
+def chunk_sequences(names: list[str], workers: int) -> list[list[str]]:
+    """``names`` dealt round-robin into at most ``CHUNKS_PER_WORKER * workers`` non-empty chunks."""
+    count = max(1, min(len(names), CHUNKS_PER_WORKER * max(workers, 1)))
+    return [names[i::count] for i in range(count) if names[i::count]]
 
 
-def worker_pool(workers: int, threads: int | None) -> ProcessPoolExecutor:
+class TrackingPool(ProcessPoolExecutor):
+    """A process pool that knows its worker count (to deal the sequences into chunks)."""
+
+    def __init__(self, workers: int, threads: int) -> None:
+        # spawn: a forked copy of a process that already ran torch threads can deadlock.
+        # init_pool_worker (light module) arms die_with_parent before the worker imports torch: a SIGKILLed
+        # command leaves no worker tracking on and writing results
+        super().__init__(max_workers=workers, mp_context=get_context("spawn"), initializer=init_pool_worker,
+                         initargs=(os.getpid(), init_worker, threads))
+        self.workers = workers
+
+
+def worker_pool(workers: int, threads: int | None) -> TrackingPool:
     """``workers`` processes, each with ``threads`` torch threads (default 1) and 1 OpenCV thread, that
     exit when this process does."""
-    # spawn: a forked copy of a process that already ran torch threads can deadlock.
-    # init_pool_worker (light module) arms die_with_parent before the worker imports torch: a SIGKILLed
-    # command leaves no worker tracking on and writing results
-    return ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=init_pool_worker,
-                               initargs=(os.getpid(), init_worker, threads or 1))
+    return TrackingPool(workers, threads or 1)
 
 
 @contextmanager
-def tracking_pool(workers: int, threads: int | None = 1) -> Iterator[ProcessPoolExecutor | None]:
+def tracking_pool(workers: int, threads: int | None = 1) -> Iterator[TrackingPool | None]:
     """One worker pool that several :func:`run_benchmark` calls share (``pool=``), or None for
     ``workers`` <= 1. A spawned worker spends seconds importing torch; a pool kept for a whole sweep pays
     that once, not once per run. This process's torch threads are lowered while the pool lives."""
@@ -239,12 +250,13 @@ def tracking_pool(workers: int, threads: int | None = 1) -> Iterator[ProcessPool
         yield pool
 
 
-def _run_in_pool(pool: ProcessPoolExecutor, spec: RunSpec, pending: list[str],
+def _run_in_pool(pool: TrackingPool, spec: RunSpec, pending: list[str],
                  progress: Callable[[str, float], None]) -> None:
-    futures = [pool.submit(_worker, spec, n) for n in pending]
+    futures = [pool.submit(_worker, spec, chunk) for chunk in chunk_sequences(pending, pool.workers)]
     try:
         for fut in as_completed(futures):
-            progress(*fut.result())
+            for name, rate in fut.result():
+                progress(name, rate)
     except BrokenProcessPool as err:
         raise RunnerError(f"a worker process died (killed, or out of memory?) while tracking; the "
                           f"finished sequences in {spec.out_dir} are kept and a rerun resumes") from err
@@ -254,13 +266,13 @@ def _run_in_pool(pool: ProcessPoolExecutor, spec: RunSpec, pending: list[str],
         raise
 
 
-def tracks_serially(workers: int, sequences: int, pool: ProcessPoolExecutor | None = None) -> bool:
+def tracks_serially(workers: int, sequences: int, pool: TrackingPool | None = None) -> bool:
     """Whether a run tracks in this process: no shared pool, and one worker or one sequence to run."""
     return pool is None and (workers <= 1 or sequences <= 1)
 
 
 def run_benchmark(spec: RunSpec, names: list[str], workers: int = 1, on_frame: FrameHook | None = None,
-                  show_progress: bool = True, pool: ProcessPoolExecutor | None = None,
+                  show_progress: bool = True, pool: TrackingPool | None = None,
                   tracker: Tracker | None = None, policy: ThreadPolicy | None = None) -> dict[str, float]:
     """Run every unfinished sequence of ``names``; returns sequence -> FPS of those run now. With
     ``pool`` (see :func:`tracking_pool`) the sequences run in its workers and ``workers`` is not read.

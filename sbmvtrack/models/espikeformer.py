@@ -231,6 +231,11 @@ class ESpikeFormer(nn.Module):
         """Stages 1-3 and the stride-16 downsample of stage 4: pixels -> (B, e2, H/16, W/16) tokens."""
         return self.downsample3(self._conv_stage_outputs(x)[-1])
 
+    def forward_conv_stages_keeping_stride8(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """As :meth:`forward_conv_stages`, also returning stage 3's stride-8 output (B, e1, H/8, W/8)."""
+        fine = self._conv_stage_outputs(x)[-1]
+        return fine, self.downsample3(fine)
+
     def forward_transformer_stages(self, x: Tensor) -> Tensor:
         for blk in self.block3:
             x = blk(x)

@@ -9,6 +9,7 @@ clamped to [1e-4, 1 - 1e-4]; the box is decoded at the argmax of the score map.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .espikeformer import DEFAULT_NEURON, NeuronSpec
@@ -33,6 +34,27 @@ class SpikingBranch(nn.Module):
         for conv, spike in zip(self.convs, self.spikes, strict=True):
             x = spike(conv(x))
         return self.out(x)
+
+
+class FineSearchInput(nn.Module):
+    """The head's input for a stride-8 score map (``model.head_stride: 8``; not in the paper).
+
+    The stride-16 search tokens, upsampled x2 (nearest, no synapses), plus a 1x1 spiking projection of
+    the backbone's stride-8 features of the search region (stage 3's output, before the stride-16
+    downsample): the map gets twice the cells per side at the same input size, and the finer cells
+    see finer features, while the transformer stages keep their stride-16 cost.
+    """
+
+    inference_form = InferenceForm(fp32_outputs=("project.0",))  # joins the fp32 token stream
+
+    def __init__(self, fine_dim: int, out_dim: int, neuron: NeuronSpec) -> None:
+        super().__init__()
+        self.fine_spike = neuron.make()
+        self.project = conv_bn(fine_dim, out_dim, 1)
+        self.feeds = [("fine_spike", "project.0")]
+
+    def forward(self, tokens: Tensor, fine: Tensor) -> Tensor:
+        return F.interpolate(tokens, scale_factor=2, mode="nearest") + self.project(self.fine_spike(fine))
 
 
 SCORE_PRIOR_BIAS = -2.19  # logit of 0.1

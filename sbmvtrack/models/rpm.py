@@ -126,13 +126,13 @@ class RandomizedPatchModule(nn.Module):
 
     def cut(self, tokens: Tensor, layout: str) -> dict[str, Tensor]:
         """Token canvas -> the (B, C, n, n) tokens of each region."""
-        place = self.placements[layout]
-        out = {}
-        for region in REGIONS:
-            r, c = getattr(place, region)
-            n = self._size(region)
-            out[region] = tokens[:, :, r : r + n, c : c + n]
-        return out
+        return {region: self.cut_region(tokens, layout, region) for region in REGIONS}
+
+    def cut_region(self, features: Tensor, layout: str, region: str, scale: int = 1) -> Tensor:
+        """One region of a feature canvas at ``scale`` cells per token (2: the stride-8 canvas)."""
+        r, c = getattr(self.placements[layout], region)
+        n = self._size(region) * scale
+        return features[:, :, r * scale : r * scale + n, c * scale : c * scale + n]
 
     def orientation(self, layout: str) -> tuple[int, int]:
         if layout not in self.placements:

@@ -19,7 +19,7 @@ from torch import Tensor, nn
 from sbmvtrack.foundation.config.schema import ModelConfig
 
 from .espikeformer import ESpikeFormer, NeuronSpec, load_official_checkpoint
-from .head import SpikingCenterHead, decode_boxes
+from .head import FineSearchInput, SpikingCenterHead, decode_boxes
 from .neuron import set_spike_mode
 from .rpm import REGIONS, RandomizedPatchModule
 
@@ -36,6 +36,9 @@ class SBMVTrack(nn.Module):
                                          cfg.train_layout, cfg.eval_layout,
                                          cfg.embedding_init_std)
         self.head = SpikingCenterHead(self.backbone.out_dim, cfg.head_channels, neuron)
+        # model.head_stride 8: the head also reads the stride-8 search features (None: the paper's stride 16)
+        self.fine_input = (FineSearchInput(cfg.embed_dims[1], self.backbone.out_dim, neuron)
+                           if cfg.head_stride == 8 else None)
 
     @property
     def feature_dim(self) -> int:
@@ -47,7 +50,8 @@ class SBMVTrack(nn.Module):
 
     def _features_time_major(self, z1: Tensor, z2: Tensor, x: Tensor, layouts: list[str] | None
                              ) -> dict[str, Tensor]:
-        """Region tokens as (T, B, C, n, n)."""
+        """Region tokens as (T, B, C, n, n); with ``fine_input``, also ``x_fine``: the search region's
+        stride-8 features (T, B, e1, 2n, 2n)."""
         batch = x.shape[0]
         layouts = layouts if layouts is not None else self.sample_layouts(batch)
         if len(layouts) != batch:
@@ -62,35 +66,47 @@ class SBMVTrack(nn.Module):
         inverse = torch.empty(batch, dtype=torch.long)
         inverse[torch.tensor(order)] = torch.arange(batch)
         inverse = inverse.to(x.device, non_blocking=True)  # a host-to-device copy that does not wait
-        return {r: torch.cat([p[r] for p in parts], dim=1).index_select(1, inverse) for r in REGIONS}
+        return {r: torch.cat([p[r] for p in parts], dim=1).index_select(1, inverse) for r in parts[0]}
 
     def _forward_group(self, z1: Tensor, z2: Tensor, x: Tensor, layouts: list[str]) -> dict[str, Tensor]:
         """Samples of one canvas shape (their region placements may differ)."""
         t = self.cfg.timesteps
         canvas = torch.cat([self.rpm.paste(z1[i : i + 1], z2[i : i + 1], x[i : i + 1], name)
                             for i, name in enumerate(layouts)])
-        tokens = self.backbone.forward_conv_stages(canvas.repeat(t, 1, 1, 1) if t > 1 else canvas)
+        canvas = canvas.repeat(t, 1, 1, 1) if t > 1 else canvas
+        if self.fine_input is None:
+            fine, tokens = None, self.backbone.forward_conv_stages(canvas)
+        else:
+            fine, tokens = self.backbone.forward_conv_stages_keeping_stride8(canvas)
         emb = torch.cat([self.rpm.embedding(name) for name in layouts])
         tokens = tokens + (emb.repeat(t, 1, 1, 1) if t > 1 else emb)
         tokens = self.backbone.forward_transformer_stages(tokens)
         tokens = tokens.reshape(t, len(layouts), *tokens.shape[1:])
         cuts = [self.rpm.cut(tokens[:, i], name) for i, name in enumerate(layouts)]
-        return {r: torch.stack([c[r] for c in cuts], dim=1) for r in REGIONS}
+        if fine is not None:
+            fine = fine.reshape(t, len(layouts), *fine.shape[1:])
+            for i, name in enumerate(layouts):
+                cuts[i]["x_fine"] = self.rpm.cut_region(fine[:, i], name, "x", scale=2)
+        return {r: torch.stack([c[r] for c in cuts], dim=1) for r in cuts[0]}
 
     def forward_features(self, z1: Tensor, z2: Tensor, x: Tensor, layouts: list[str] | None = None
                          ) -> dict[str, Tensor]:
         """Backbone on the RPM canvas, no head: the ``features`` dict of :meth:`forward`, region -> (B, C, n, n)."""
-        return {r: f.mean(0) for r, f in self._features_time_major(z1, z2, x, layouts).items()}
+        feats = self._features_time_major(z1, z2, x, layouts)
+        return {r: feats[r].mean(0) for r in REGIONS}
 
     def forward(self, z1: Tensor, z2: Tensor, x: Tensor, layouts: list[str] | None = None) -> dict:
         feats = self._features_time_major(z1, z2, x, layouts)
-        out = self.head(feats["x"].flatten(0, 1))
+        head_input = feats["x"].flatten(0, 1)
+        if self.fine_input is not None:
+            head_input = self.fine_input(head_input, feats["x_fine"].flatten(0, 1))
+        out = self.head(head_input)
         t = self.cfg.timesteps
         if t > 1:
             maps = {k: v.reshape(t, -1, *v.shape[1:]).mean(0) for k, v in out.items() if k != "pred_boxes"}
             maps["pred_boxes"] = decode_boxes(maps["score_map"], maps["size_map"], maps["offset_map"])
             out = maps
-        out["features"] = {r: f.mean(0) for r, f in feats.items()}
+        out["features"] = {r: feats[r].mean(0) for r in REGIONS}
         return out
 
     def set_spike_mode(self, enabled: bool) -> None:

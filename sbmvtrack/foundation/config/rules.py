@@ -67,6 +67,12 @@ def one_of(*choices: str) -> Rule:
     return OneOf(*choices)
 
 
+def one_of_numbers(*choices: int) -> Rule:
+    """The rule 'one of these integers' (a bool, which YAML may read, is not one)."""
+    text = ", ".join(map(str, choices))
+    return lambda value, _s: None if type(value) is int and value in choices else f"must be one of {text}"
+
+
 class OrNone:
     """``rule``, or None."""
 

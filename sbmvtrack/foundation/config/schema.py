@@ -21,6 +21,7 @@ from sbmvtrack.foundation.config.rules import (
     multiple_of,
     non_empty,
     one_of,
+    one_of_numbers,
     optional,
 )
 
@@ -67,6 +68,10 @@ class ModelConfig:
     template_factor: float = checked(2.0, above(0))
     search_factor: float = checked(4.0, above(0))
     head_channels: int = checked(256, multiple_of(8, 8))  # first width of the centre head; later layers halve it
+    # Stride of the score map: 16 (the paper: the head reads the stride-16 search tokens) or 8 (not in the
+    # paper: the head also reads the backbone's stride-8 search features, models/head.FineSearchInput, for
+    # twice the cells per side at the same input size; a CPU-geometry lever of issue 33).
+    head_stride: int = checked(16, one_of_numbers(16, 8))
     # RPM canvas layout: 'random' draws one per sample; any fixed name pins it (see models/rpm.py).
     train_layout: str = checked("random", one_of("random", *RPM_LAYOUTS))
     eval_layout: str = checked("column_left", one_of(*RPM_LAYOUTS))
