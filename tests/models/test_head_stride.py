@@ -164,3 +164,24 @@ def test_a_stride8_checkpoint_loads_as_the_same_network(tmp_path, stride8):
     inputs = _inputs(cfg.model)
     with torch.no_grad():
         assert torch.equal(loaded.eval()(*inputs)["score_map"], model(*inputs)["score_map"])
+
+
+def test_the_onnx_graph_gives_the_same_spikes_layer_by_layer(stride8, tmp_path):
+    """The exported stride-8 graph (its nearest upsample included), run by ONNX Runtime with every neuron an
+    output, against the training graph fed those spikes (tests/_ties.py: a tie may round either way)."""
+    pytest.importorskip("onnxruntime", reason="the onnx extra is part of `make` installs")
+    from sbmvtrack.tracking.onnx_graph import export_onnx, open_session, run_session
+    from tests._ties import verify_spikes
+
+    cfg, model = stride8
+    inputs = _inputs(cfg.model, batch=1)
+    path = export_onnx(fuse_for_inference(model), tmp_path / "s8.onnx", with_spikes=True)
+    outs = run_session(open_session(path, threads=1), *inputs)
+    spikes = {n.removeprefix("spike:"): v for n, v in outs.items() if n.startswith("spike:")}
+    agreement, fed = verify_spikes(model, inputs, spikes)
+    assert agreement.neurons == len(spikes) == sum(isinstance(m, NILIF) for m in model.modules())
+    assert_layerwise_equal(agreement)
+    side = cfg.model.search_size // 8
+    assert outs["score_map"].shape == (1, 1, side, side)
+    for key in ("score_map", "size_map", "offset_map"):
+        assert torch.allclose(fed[key], torch.as_tensor(outs[key]), atol=1e-5), key
