@@ -198,14 +198,10 @@ def run_sequences(spec: RunSpec, names: list[str], tracker: Tracker, on_frame: F
 
 
 def _worker(spec: RunSpec, names: list[str]) -> list[tuple[str, float]]:
-    """A chunk of sequences in a pool worker: the model and the benchmark are opened once per chunk, so
-    a worker keeps nothing between tasks (no process-wide cache to go stale)."""
-    tracker, dataset = open_tracker(spec), open_benchmark(spec)
-    done = []
-    for name in names:
-        boxes, times, rates = track_sequence(tracker, dataset.get_sequence(name))
-        write_sequence(spec.out_dir, spec.stem(name), boxes, times, rates, spec.int_boxes)  # as the serial path
-        done.append((name, float(len(times) / max(times.sum(), 1e-9))))
+    """A chunk of sequences in a pool worker, by the serial path: the model and the benchmark are opened
+    once per chunk, so a worker keeps nothing between tasks (no process-wide cache to go stale)."""
+    done: list[tuple[str, float]] = []
+    run_sequences(spec, names, open_tracker(spec), progress=lambda name, rate: done.append((name, rate)))
     return done
 
 

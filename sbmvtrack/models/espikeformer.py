@@ -229,7 +229,7 @@ class ESpikeFormer(nn.Module):
 
     def forward_conv_stages(self, x: Tensor) -> Tensor:
         """Stages 1-3 and the stride-16 downsample of stage 4: pixels -> (B, e2, H/16, W/16) tokens."""
-        return self.downsample3(self._conv_stage_outputs(x)[-1])
+        return self.forward_conv_stages_keeping_stride8(x)[1]
 
     def forward_conv_stages_keeping_stride8(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """As :meth:`forward_conv_stages`, also returning stage 3's stride-8 output (B, e1, H/8, W/8)."""

@@ -74,16 +74,13 @@ class SBMVTrack(nn.Module):
         canvas = torch.cat([self.rpm.paste(z1[i : i + 1], z2[i : i + 1], x[i : i + 1], name)
                             for i, name in enumerate(layouts)])
         canvas = canvas.repeat(t, 1, 1, 1) if t > 1 else canvas
-        if self.fine_input is None:
-            fine, tokens = None, self.backbone.forward_conv_stages(canvas)
-        else:
-            fine, tokens = self.backbone.forward_conv_stages_keeping_stride8(canvas)
+        fine, tokens = self.backbone.forward_conv_stages_keeping_stride8(canvas)  # fine: read by fine_input only
         emb = torch.cat([self.rpm.embedding(name) for name in layouts])
         tokens = tokens + (emb.repeat(t, 1, 1, 1) if t > 1 else emb)
         tokens = self.backbone.forward_transformer_stages(tokens)
         tokens = tokens.reshape(t, len(layouts), *tokens.shape[1:])
         cuts = [self.rpm.cut(tokens[:, i], name) for i, name in enumerate(layouts)]
-        if fine is not None:
+        if self.fine_input is not None:
             fine = fine.reshape(t, len(layouts), *fine.shape[1:])
             for i, name in enumerate(layouts):
                 cuts[i]["x_fine"] = self.rpm.cut_region(fine[:, i], name, "x", scale=2)
