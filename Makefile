@@ -3,7 +3,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sbmvtrack-installed
 
-.PHONY: demo demo-scratch demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model release-model-stage2 release-model-debian release-model-stride8 ship-release save-release-run
+.PHONY: demo demo-scratch demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model release-model-stage2 release-model-debian release-model-stride8 release-model-debian-stride8 ship-release save-release-run
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -80,6 +80,13 @@ RELEASE_STRIDE8_RUN := runs/release_stride8
 release-model-stride8: $(STAMP)
 	$(call continue_committed,$(RELEASE_STRIDE8_RUN),release/stride8)
 	$(VENV)/bin/sbmvtrack train configs/sbmvtrack_release_stride8.yaml --output $(RELEASE_STRIDE8_RUN) --threads 1 --resume
+
+# Both levers together (configs/sbmvtrack_release_debian_stride8.yaml): the Debian photographs (the same three
+# packages) and the stride-8 score map, from scratch; about 7-8 CPU hours, continuing from release/debian_stride8.
+RELEASE_DEBIAN_STRIDE8_RUN := runs/release_debian_stride8
+release-model-debian-stride8: $(STAMP)
+	$(call continue_committed,$(RELEASE_DEBIAN_STRIDE8_RUN),release/debian_stride8)
+	$(VENV)/bin/sbmvtrack train configs/sbmvtrack_release_debian_stride8.yaml --output $(RELEASE_DEBIAN_STRIDE8_RUN) --threads 1 --resume
 
 # Maintainers: a release checkpoint as the shipped weights (sbmvtrack/weights/sbmvtrack_release.pt):
 # SHIP=<checkpoint>, the one chosen on validation (docs/model_card.md), by default the newest; then pin the

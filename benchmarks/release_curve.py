@@ -49,6 +49,17 @@ AUC = {"photo_val": ("photo", "val"), "photo_test": ("photo", "test"),
 TRAIN_SEQUENCES = 24  # photo training sequences in the one-step figure (of 200)
 
 
+def results_dir(out: Path, ckpt: Path, split: str) -> Path:
+    """Where ``ckpt``'s tracking results on ``split`` are kept. A results folder is rebuilt when its split
+    changes, so every split tracked here has a name of its own: the demo's ``photo_val`` and the larger
+    validation split's ``large_photo_val`` are different sequences."""
+    return out / "results" / ckpt.stem / split
+
+
+def large_val_split(bench: str) -> str:
+    return f"large_{bench}_val"
+
+
 def _split_root(data: dict[str, Path], bench: str, split: str) -> Path:
     return data[bench] / split
 
@@ -65,7 +76,7 @@ def checkpoint_row(ckpt: Path, data: dict[str, Path], out: Path, auc_splits: lis
     for name in auc_splits:
         bench, split = AUC[name]
         root = _split_root(data, bench, split)
-        row["success_auc"][name] = round(split_success_auc(cfg, ckpt, root, out / "results" / ckpt.stem / name), 2)
+        row["success_auc"][name] = round(split_success_auc(cfg, ckpt, root, results_dir(out, ckpt, name)), 2)
     return row
 
 
@@ -100,7 +111,7 @@ def train_auc_rows(ckpts: list[Path], photo: Path, out: Path) -> list[dict]:
                     "train_sequences": TRAIN_SEQUENCES}
 
         def row(c: Path = ckpt) -> dict:
-            results = out / "results" / c.stem / "photo_train"
+            results = results_dir(out, c, "photo_train")
             auc = split_success_auc(checkpoint_config(c), c, subset, results, "synthetic_train")
             return {"checkpoint": c.name, "photo_train_auc": round(auc, 2)}
 
@@ -113,7 +124,7 @@ def large_val_row(ckpt: Path, roots: dict[str, Path], out: Path) -> dict:
     cfg = checkpoint_config(ckpt)
     row: dict = {"checkpoint": ckpt.name, "success_auc": {}, "per_sequence": {}}
     for bench, root in roots.items():
-        ev = split_evaluation(cfg, ckpt, root / "val", out / "results" / ckpt.stem / f"{bench}_val")
+        ev = split_evaluation(cfg, ckpt, root / "val", results_dir(out, ckpt, large_val_split(bench)))
         row["success_auc"][bench] = round(100.0 * ev.summary.success_auc, 2)
         row["per_sequence"][bench] = {n: round(100.0 * s.success_auc, 3) for n, s in ev.sequences.items()}
     row["success_auc"]["mean"] = round(sum(row["success_auc"][b] for b in roots) / len(roots), 2)

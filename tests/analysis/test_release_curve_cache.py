@@ -7,6 +7,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+from sbmvtrack.apps.experiments import LARGE_VAL
 from sbmvtrack.models.pretrained import file_sha256
 
 SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "release_curve.py"
@@ -36,3 +37,14 @@ def test_a_second_checkpoint_of_the_same_name_is_refused(tmp_path):
     assert why is not None and "another checkpoint named ckpt_e0002_s000002000.pt" in why and "--out" in why
     assert "same file name" in rc.cache_clash([first, other], tmp_path / "empty")
     assert rc.cache_clash([other], tmp_path / "empty") is None
+
+
+def test_every_split_tracked_for_a_checkpoint_has_its_own_results_folder(tmp_path):
+    """A results folder is rebuilt when its split changes: the demo's photo_val (16 sequences) and the larger
+    validation split's (64) in one folder would re-track each other's sequences on every call."""
+    rc = _release_curve()
+    ckpt = tmp_path / "ckpt_e0002_s000002000.pt"
+    names = [*rc.AUC, "photo_train", *(rc.large_val_split(bench) for bench in LARGE_VAL)]
+    folders = [rc.results_dir(tmp_path, ckpt, name) for name in names]
+    assert len(set(folders)) == len(folders) == len(rc.AUC) + 1 + 2
+    assert all(folder.parent == tmp_path / "results" / ckpt.stem for folder in folders)
