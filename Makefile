@@ -47,16 +47,16 @@ publish-study:
 # its checkpoint is committed in release/ (make save-release-run) and a fresh runs/release continues from it; the
 # shipped run is finished (release/ keeps its log and summary only), so on a fresh clone this trains from scratch.
 RELEASE_RUN := runs/release
-# $(call continue_committed,<run folder>,<committed folder>): a run folder without checkpoints starts from the
-# committed resumable checkpoint and log, when there are any.
-define continue_committed
-	@if [ ! -d $(1)/checkpoints ] && ls $(2)/checkpoints/ckpt_*.pt >/dev/null 2>&1; then \
-		mkdir -p $(1) && cp -r $(2)/checkpoints $(2)/train_log.jsonl $(1)/ && \
-		echo "continuing the committed run ($(2)/checkpoints)"; fi
+# $(call release_training,<config>,<run folder>,<committed folder>): one torch thread, resumable; a run folder
+# without checkpoints starts from the committed resumable checkpoint and log, when there are any.
+define release_training
+	@if [ ! -d $(2)/checkpoints ] && ls $(3)/checkpoints/ckpt_*.pt >/dev/null 2>&1; then \
+		mkdir -p $(2) && cp -r $(3)/checkpoints $(3)/train_log.jsonl $(2)/ && \
+		echo "continuing the committed run ($(3)/checkpoints)"; fi
+	$(VENV)/bin/sbmvtrack train $(1) --output $(2) --threads 1 --resume
 endef
 release-model: $(STAMP)
-	$(call continue_committed,$(RELEASE_RUN),release)
-	$(VENV)/bin/sbmvtrack train configs/sbmvtrack_release.yaml --output $(RELEASE_RUN) --threads 1 --resume
+	$(call release_training,configs/sbmvtrack_release.yaml,$(RELEASE_RUN),release)
 
 # The release training's second stage (configs/sbmvtrack_release_stage2.yaml, docs/model_card.md): 3000 more steps
 # from the finished runs/release (make release-model first) on collages of far more photographs. It needs three
@@ -71,22 +71,19 @@ release-model-stage2: $(STAMP)
 # same three Debian packages): about 8.5 CPU hours, so it spans sessions, continuing from release/debian.
 RELEASE_DEBIAN_RUN := runs/release_debian
 release-model-debian: $(STAMP)
-	$(call continue_committed,$(RELEASE_DEBIAN_RUN),release/debian)
-	$(VENV)/bin/sbmvtrack train configs/sbmvtrack_release_debian.yaml --output $(RELEASE_DEBIAN_RUN) --threads 1 --resume
+	$(call release_training,configs/sbmvtrack_release_debian.yaml,$(RELEASE_DEBIAN_RUN),release/debian)
 
 # The release training with a stride-8 score map (configs/sbmvtrack_release_stride8.yaml): the release data and
 # schedule, from scratch; sized like the first stage plus its step time, continuing from release/stride8.
 RELEASE_STRIDE8_RUN := runs/release_stride8
 release-model-stride8: $(STAMP)
-	$(call continue_committed,$(RELEASE_STRIDE8_RUN),release/stride8)
-	$(VENV)/bin/sbmvtrack train configs/sbmvtrack_release_stride8.yaml --output $(RELEASE_STRIDE8_RUN) --threads 1 --resume
+	$(call release_training,configs/sbmvtrack_release_stride8.yaml,$(RELEASE_STRIDE8_RUN),release/stride8)
 
 # Both levers together (configs/sbmvtrack_release_debian_stride8.yaml): the Debian photographs (the same three
 # packages) and the stride-8 score map, from scratch; about 7-8 CPU hours, continuing from release/debian_stride8.
 RELEASE_DEBIAN_STRIDE8_RUN := runs/release_debian_stride8
 release-model-debian-stride8: $(STAMP)
-	$(call continue_committed,$(RELEASE_DEBIAN_STRIDE8_RUN),release/debian_stride8)
-	$(VENV)/bin/sbmvtrack train configs/sbmvtrack_release_debian_stride8.yaml --output $(RELEASE_DEBIAN_STRIDE8_RUN) --threads 1 --resume
+	$(call release_training,configs/sbmvtrack_release_debian_stride8.yaml,$(RELEASE_DEBIAN_STRIDE8_RUN),release/debian_stride8)
 
 # Maintainers: a release checkpoint as the shipped weights (sbmvtrack/weights/sbmvtrack_release.pt):
 # SHIP=<checkpoint>, the one chosen on validation (docs/model_card.md), by default the newest; then pin the
