@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from sbmvtrack.data.loader import LoaderSettings, build_train_loader
-from sbmvtrack.evaluation.runner import worker_pool
+from sbmvtrack.evaluation.runner import TrackingPool
 from sbmvtrack.foundation import runtime
 
 REPO = Path(__file__).resolve().parents[1]
@@ -186,7 +186,7 @@ def test_dataloader_workers_run_one_thread_and_the_main_process_makes_room():
 
 
 def test_runner_workers_run_one_thread():
-    with worker_pool(2, None) as pool:
+    with TrackingPool(2) as pool:
         counts = [f.result(timeout=120) for f in [pool.submit(runtime.thread_counts) for _ in range(4)]]
     assert counts == [(1, 1)] * 4
 

@@ -217,21 +217,16 @@ def chunk_sequences(names: list[str], workers: int) -> list[list[str]]:
 
 
 class TrackingPool(ProcessPoolExecutor):
-    """A process pool that knows its worker count (to deal the sequences into chunks)."""
+    """``workers`` processes, each with ``threads`` torch threads (default 1) and 1 OpenCV thread, that
+    exit when this process does; the pool knows its worker count (to deal the sequences into chunks)."""
 
-    def __init__(self, workers: int, threads: int) -> None:
+    def __init__(self, workers: int, threads: int | None = None) -> None:
         # spawn: a forked copy of a process that already ran torch threads can deadlock.
         # init_pool_worker (light module) arms die_with_parent before the worker imports torch: a SIGKILLed
         # command leaves no worker tracking on and writing results
         super().__init__(max_workers=workers, mp_context=get_context("spawn"), initializer=init_pool_worker,
-                         initargs=(os.getpid(), init_worker, threads))
+                         initargs=(os.getpid(), init_worker, threads or 1))
         self.workers = workers
-
-
-def worker_pool(workers: int, threads: int | None) -> TrackingPool:
-    """``workers`` processes, each with ``threads`` torch threads (default 1) and 1 OpenCV thread, that
-    exit when this process does."""
-    return TrackingPool(workers, threads or 1)
 
 
 @contextmanager
@@ -242,7 +237,7 @@ def tracking_pool(workers: int, threads: int | None = 1) -> Iterator[TrackingPoo
     if workers <= 1:
         yield None
         return
-    with cores_shared_with(workers), worker_pool(workers, threads) as pool:
+    with cores_shared_with(workers), TrackingPool(workers, threads) as pool:
         yield pool
 
 
