@@ -48,12 +48,15 @@ publish-study:
 # shipped run is finished (release/ keeps its log and summary only), so on a fresh clone this trains from scratch.
 RELEASE_RUN := runs/release
 # $(call release_training,<config>,<run folder>,<committed folder>): one torch thread, resumable; a run folder
-# without checkpoints starts from the committed resumable checkpoint and log, when there are any.
+# without checkpoints starts from the committed resumable checkpoint and log, when there are any. Every
+# release run was trained on an AVX2 host: capped at its kernels, an AVX-512 host computes the same weights
+# bit for bit, at the same speed (docs/model_card.md, tenth session), so a run continues alike on either.
+AVX2_KERNELS := ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 MKL_ENABLE_INSTRUCTIONS=AVX2
 define release_training
 	@if [ ! -d $(2)/checkpoints ] && ls $(3)/checkpoints/ckpt_*.pt >/dev/null 2>&1; then \
 		mkdir -p $(2) && cp -r $(3)/checkpoints $(3)/train_log.jsonl $(2)/ && \
 		echo "continuing the committed run ($(3)/checkpoints)"; fi
-	$(VENV)/bin/sbmvtrack train $(1) --output $(2) --threads 1 --resume
+	$(AVX2_KERNELS) $(VENV)/bin/sbmvtrack train $(1) --output $(2) --threads 1 --resume
 endef
 release-model: $(STAMP)
 	$(call release_training,configs/sbmvtrack_release.yaml,$(RELEASE_RUN),release)

@@ -39,7 +39,7 @@ from sbmvtrack.apps.experiments import (
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.evaluation.diagnostics import one_step_tracking
 from sbmvtrack.foundation.runtime import set_threads
-from sbmvtrack.foundation.timing import host_stamp
+from sbmvtrack.foundation.timing import host_stamp, kernel_stamp
 from sbmvtrack.models.checkpoint import checkpoint_config, list_checkpoints, load_inference_model
 from sbmvtrack.models.pretrained import file_sha256
 
@@ -54,6 +54,12 @@ def results_dir(out: Path, ckpt: Path, split: str) -> Path:
     changes, so every split tracked here has a name of its own: the demo's ``photo_val`` and the larger
     validation split's ``large_photo_val`` are different sequences."""
     return out / "results" / ckpt.stem / split
+
+
+def row_identity(ckpt: Path, data: object, **extra: object) -> dict:
+    """What a cached row depends on: the weights (by hash), the data and the CPU kernels that track it
+    (the same checkpoint tracks other boxes on other kernels), and ``extra``."""
+    return {"checkpoint_sha256": file_sha256(ckpt), "data": data, "kernels": kernel_stamp(), **extra}
 
 
 def large_val_split(bench: str) -> str:
@@ -107,8 +113,7 @@ def train_auc_rows(ckpts: list[Path], photo: Path, out: Path) -> list[dict]:
     subset = training_subset(photo, out / "photo_train_subset")
     rows = []
     for ckpt in ckpts:
-        identity = {"checkpoint_sha256": file_sha256(ckpt), "data": data_manifest(photo),
-                    "train_sequences": TRAIN_SEQUENCES}
+        identity = row_identity(ckpt, data_manifest(photo), train_sequences=TRAIN_SEQUENCES)
 
         def row(c: Path = ckpt) -> dict:
             results = results_dir(out, c, "photo_train")
@@ -137,7 +142,7 @@ def large_val_rows(ckpts: list[Path], data_dir: Path, out: Path) -> dict:
     manifests = {b: data_manifest(root) for b, root in roots.items()}
     rows = []
     for ckpt in ckpts:
-        identity = {"checkpoint_sha256": file_sha256(ckpt), "data": manifests}
+        identity = row_identity(ckpt, manifests)
         row, _ = json_cache(out / f"{ckpt.stem}.large_val.json", identity, f"large-val row {ckpt.name}",
                             lambda c=ckpt: large_val_row(c, roots, out))
         rows.append(row)
@@ -204,8 +209,7 @@ def main() -> int:
     manifests = {b: data_manifest(root) for b, root in data.items()}
     rows = []
     for ckpt in ckpts:
-        identity = {"checkpoint_sha256": file_sha256(ckpt), "data": manifests, "auc": auc_splits,
-                    "train_sequences": TRAIN_SEQUENCES}
+        identity = row_identity(ckpt, manifests, auc=auc_splits, train_sequences=TRAIN_SEQUENCES)
         row, _ = json_cache(out / f"{ckpt.stem}.json", identity, f"curve row {ckpt.name}",
                             lambda c=ckpt: checkpoint_row(c, data, out, auc_splits))  # announces reuse itself
         rows.append(row)

@@ -13,6 +13,7 @@ from sbmvtrack.apps.experiments import (
     identity_path_of,
     json_cache,
     json_text,
+    results_identity,
     synthetic_data,
     training_identity,
 )
@@ -77,6 +78,21 @@ def test_the_training_identity_has_seeds_and_data_but_not_the_tracker(tmp_path):
     assert identity_changes(before, training_identity(other_seed)) == ["config.train.seed"]
     (tmp_path / "synthetic.json").write_text("{}")  # the data set's manifest: new data
     assert identity_changes(before, training_identity(cfg)) == ["data_manifests"]
+
+
+def test_weights_and_tracks_are_not_reused_across_cpu_kernels(tmp_path, monkeypatch):
+    """The same checkpoint tracks other boxes on other kernels (docs/model_card.md: the shipped file's
+    synthetic val 55.8 on AVX2 kernels, 46.3 on AVX-512 ones), so a training or a results folder made under
+    one dispatch level is rebuilt, never reused, under another."""
+    cfg = load_config("configs/sbmvtrack_tiny.yaml", [f"data.datasets.0.root={tmp_path}"])
+    ckpt = tmp_path / "weights.pt"
+    ckpt.write_bytes(b"weights")
+    monkeypatch.delenv("ONEDNN_MAX_CPU_ISA", raising=False)
+    train_before, results_before = training_identity(cfg), results_identity(cfg, ckpt, tmp_path, "synthetic")
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX2")
+    assert identity_changes(train_before, training_identity(cfg)) == ["kernels.dispatch_env.ONEDNN_MAX_CPU_ISA"]
+    assert identity_changes(results_before, results_identity(cfg, ckpt, tmp_path, "synthetic")) == [
+        "kernels.dispatch_env.ONEDNN_MAX_CPU_ISA"]
 
 
 def test_the_thread_count_is_restored_after_training_also_on_an_error():

@@ -45,6 +45,7 @@ from sbmvtrack.foundation.identity import (
     write_identity,
 )
 from sbmvtrack.foundation.runtime import threads_for
+from sbmvtrack.foundation.timing import kernel_stamp
 from sbmvtrack.training.trainer import train
 
 # Training runs one torch thread (beside at most one loader worker): the same on every machine with
@@ -175,13 +176,16 @@ def training_identity(cfg: Config) -> dict:
     tree = to_dict(cfg)
     tree.pop("tracker")  # inference settings: no training step reads them
     roots = [d["root"] for d in (*tree["data"]["datasets"], *tree["data"]["val_datasets"])]
-    return {"version": package_version(), "config": tree, "data_manifests": [data_manifest(r) for r in roots]}
+    return {"version": package_version(), "config": tree, "data_manifests": [data_manifest(r) for r in roots],
+            "kernels": kernel_stamp()}
 
 
 def results_identity(cfg: Config, checkpoint: Path, root: Path, dataset: str) -> dict:
-    """What a results folder depends on: the tracking config, the weights (by hash) and the split."""
+    """What a results folder depends on: the tracking config, the weights (by hash), the split and the
+    CPU kernels (a tracked sequence differs between kernel levels)."""
     return {"version": package_version(), "config": to_dict(cfg), "checkpoint_sha256": file_sha256(checkpoint),
-            "dataset": dataset, "data_manifest": data_manifest(root), "split": Path(root).name}
+            "dataset": dataset, "data_manifest": data_manifest(root), "split": Path(root).name,
+            "kernels": kernel_stamp()}
 
 
 # ----------------------------------------------------------------------------------------------

@@ -144,12 +144,19 @@ def host_stamp(seed: int | None = None) -> dict:
     versions, and the ``seed`` of the run. The one host record of every report and benchmark."""
     import cv2  # here, not at the top: timing's other users never load OpenCV
 
-    flags = cpu_flags()
-    return {"cpu": cpu_model(), "machine": platform.machine(), "isa_flags": [f for f in ISA_FLAGS if f in flags],
-            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-            "dispatch_env": {k: os.environ[k] for k in DISPATCH_VARS if k in os.environ},
+    return {"cpu": cpu_model(), "machine": platform.machine(), **kernel_stamp(),
             "torch": torch.__version__, "opencv": cv2.__version__, "numpy": np.__version__,
             "python": platform.python_version(), "seed": seed}
+
+
+def kernel_stamp() -> dict:
+    """What picks the kernels a result's floats come from: the dispatch-relevant ISA flags, torch's
+    vectorization level and the dispatch variables set. The same code, data and seed on other kernels
+    give other weights, and other tracks: a last-bit difference flips a spike (docs/model_card.md)."""
+    flags = cpu_flags()
+    return {"isa_flags": [f for f in ISA_FLAGS if f in flags],
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "dispatch_env": {k: os.environ[k] for k in DISPATCH_VARS if k in os.environ}}
 
 
 def hardware_stamp(device: torch.device, policy: ThreadPolicy | None = None, seed: int | None = None) -> dict:
