@@ -22,6 +22,15 @@ LOWER_DISPATCH_ENV: dict[str, str] = {
 }
 
 
+# The kernels of the AVX2 host the release runs were trained on (Makefile AVX2_KERNELS): under this cap an
+# AVX-512 host computes that host's weights bit for bit (docs/model_card.md, tenth session).
+AVX2_DISPATCH_ENV: dict[str, str] = {
+    "ATEN_CPU_CAPABILITY": "avx2",
+    "ONEDNN_MAX_CPU_ISA": "AVX2",
+    "MKL_ENABLE_INSTRUCTIONS": "AVX2",
+}
+
+
 def lower_dispatch_environ() -> dict[str, str]:
     """This process's environment with :data:`LOWER_DISPATCH_ENV` applied (for a subprocess)."""
     return {**os.environ, **LOWER_DISPATCH_ENV}

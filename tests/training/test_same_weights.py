@@ -3,8 +3,10 @@
 A refactor of the trainer must not change what it computes: the run goes through ``sbmvtrack train``
 in a subprocess (so that its one thread does not leak into this process) and the sha256 of the final
 weights is compared with a pin recorded from the trainer before it was split into parts (issue 32).
-Weights depend on the CPU's kernel dispatch level, so a pin holds for one kind of host only; on any
-other host the test skips, naming both.
+Weights depend on the CPU's kernel dispatch level, so the run is capped at AVX2 kernels
+(tests/dispatch.AVX2_DISPATCH_ENV, the Makefile's AVX2_KERNELS): the pin then holds on AVX2 and AVX-512
+hosts of one CPU model alike. On a host with no pin for its capped capability and model the test skips,
+naming both.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ from pathlib import Path
 
 import pytest
 import torch
+
+from tests.dispatch import AVX2_DISPATCH_ENV
 
 REPO = Path(__file__).resolve().parents[2]
 RELEASE = "configs/sbmvtrack_release.yaml"
@@ -41,8 +45,15 @@ def cpu_model() -> str:
     return next(names, "")
 
 
+def capped_env() -> dict[str, str]:
+    return {**os.environ, **AVX2_DISPATCH_ENV, "OMP_NUM_THREADS": "1"}
+
+
 def host() -> tuple[str, str]:
-    return torch.backends.cpu.get_cpu_capability(), cpu_model()
+    """torch's CPU capability under the AVX2 cap (in a subprocess: it is fixed when torch loads), and the model."""
+    done = subprocess.run([sys.executable, "-c", "import torch; print(torch.backends.cpu.get_cpu_capability())"],
+                          env=capped_env(), capture_output=True, text=True, timeout=120, check=True)
+    return done.stdout.strip(), cpu_model()
 
 
 def weights_sha256(path: Path) -> str:
@@ -56,7 +67,7 @@ def weights_sha256(path: Path) -> str:
 
 def train_short(out: Path, source: Path = REPO) -> Path:
     """``sbmvtrack train`` of the release config from ``source``'s code; returns model_final.pt."""
-    env = {**os.environ, "PYTHONPATH": str(source), "OMP_NUM_THREADS": "1"}
+    env = {**capped_env(), "PYTHONPATH": str(source)}
     done = subprocess.run([sys.executable, "-c", TRAIN, "train", RELEASE, "--output", str(out), *ARGS],
                           cwd=source, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, f"sbmvtrack train failed:\n{done.stderr[-4000:]}"
