@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from sbmvtrack.foundation.timing import cpu_model
 from tests.dispatch import AVX2_DISPATCH_ENV
 
 REPO = Path(__file__).resolve().parents[2]
@@ -33,16 +34,6 @@ PINS = {
     ("AVX2", "AMD EPYC"): "3c1c5c9028778a4531060b1d503bb9748f2bb40dba4f596286b56ed06229b8dd",
 }
 TRAIN = "import sys; from sbmvtrack import cli; sys.exit(cli.main(sys.argv[1:]))"
-
-
-def cpu_model() -> str:
-    """The CPU's model name as /proc/cpuinfo gives it ('' where there is no such file)."""
-    try:
-        lines = Path("/proc/cpuinfo").read_text(encoding="utf-8").splitlines()
-    except OSError:
-        return ""
-    names = (line.partition(":")[2].strip() for line in lines if line.startswith("model name"))
-    return next(names, "")
 
 
 def capped_env() -> dict[str, str]:
@@ -72,6 +63,13 @@ def train_short(out: Path, source: Path = REPO) -> Path:
                           cwd=source, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, f"sbmvtrack train failed:\n{done.stderr[-4000:]}"
     return out / "model_final.pt"
+
+
+def test_the_cap_is_the_makefiles():
+    """The release trainings run under the Makefile's AVX2_KERNELS: the pin is checked under the same cap."""
+    line = next(x for x in (REPO / "Makefile").read_text(encoding="utf-8").splitlines()
+                if x.startswith("AVX2_KERNELS :="))
+    assert dict(item.split("=", 1) for item in line.partition(":=")[2].split()) == AVX2_DISPATCH_ENV
 
 
 def test_short_release_training_gives_the_pinned_weights(tmp_path):
