@@ -71,13 +71,15 @@ release-model-stage2: $(STAMP)
 	$(VENV)/bin/sbmvtrack train configs/sbmvtrack_release_stage2.yaml --output $(RELEASE_STAGE2_RUN) --threads 1 --resume
 
 # The release training from scratch on the photographs of stage 2 (configs/sbmvtrack_release_debian.yaml; the
-# same three Debian packages): about 8.5 CPU hours, so it spans sessions, continuing from release/debian.
+# same three Debian packages): about 8.5 CPU hours; its step-7565 checkpoint is in
+# the git history (docs/model_card.md), so a fresh clone trains it from scratch.
 RELEASE_DEBIAN_RUN := runs/release_debian
 release-model-debian: $(STAMP)
 	$(call release_training,configs/sbmvtrack_release_debian.yaml,$(RELEASE_DEBIAN_RUN),release/debian)
 
 # The release training with a stride-8 score map (configs/sbmvtrack_release_stride8.yaml): the release data and
-# schedule, from scratch; sized like the first stage plus its step time, continuing from release/stride8.
+# schedule, from scratch; sized like the first stage plus its step time; its
+# step-2014 checkpoint is in the git history (docs/model_card.md).
 RELEASE_STRIDE8_RUN := runs/release_stride8
 release-model-stride8: $(STAMP)
 	$(call release_training,configs/sbmvtrack_release_stride8.yaml,$(RELEASE_STRIDE8_RUN),release/stride8)
