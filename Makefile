@@ -14,28 +14,34 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e ".[dev,onnx,photos]"
 	touch $(STAMP)
 
+# torch's kernels of an AVX2 host (a no-op there). Tracking figures change with the kernels (a last-bit
+# difference flips a spike and moves a box: up to 9.5 AUC between AVX2 and AVX-512, docs/model_card.md), so
+# every job whose figures are published (the demos, the study, the release trainings) runs under this cap and
+# gives the same tables and weights on either host (an Intel AMX host under it is unmeasured).
+AVX2_KERNELS := ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 MKL_ENABLE_INSTRUCTIONS=AVX2
+
 # Writes only under runs/demo/ (the report is runs/demo/report/summary.md).
 demo: $(STAMP)
-	$(VENV)/bin/sbmvtrack demo --output runs/demo
+	$(AVX2_KERNELS) $(VENV)/bin/sbmvtrack demo --output runs/demo
 
 # The demo with the tiny network trained here from scratch (500 steps) beside the shipped tracker; writes only
 # under runs/demo_scratch/.
 demo-scratch: $(STAMP)
-	$(VENV)/bin/sbmvtrack demo --from-scratch --output runs/demo_scratch
+	$(AVX2_KERNELS) $(VENV)/bin/sbmvtrack demo --from-scratch --output runs/demo_scratch
 
 # The demo recipe trained 8x its steps (4000, seed 42; about 50 minutes of training on 2 cores), with the same
 # data, sweep and report; writes only under runs/demo_long/ (report: runs/demo_long/x8/seed42/report/).
 demo-long: $(STAMP)
-	$(PY) benchmarks/bench_demo_seeds.py --seeds 42 --scale 8 --output runs/demo_long
+	$(AVX2_KERNELS) $(PY) benchmarks/bench_demo_seeds.py --seeds 42 --scale 8 --output runs/demo_long
 
 # Maintainers: publish the measured table of the demo into README.md (and docs/demo/success.png). It reuses
 # a finished runs/demo (keeping that run's phase times), else runs the demo first.
 readme-demo: $(STAMP)
-	$(VENV)/bin/sbmvtrack demo --output runs/demo --readme README.md
+	$(AVX2_KERNELS) $(VENV)/bin/sbmvtrack demo --output runs/demo --readme README.md
 
 # The CPU-scale ablation study (configs/ablations/study.yaml; ~1 h on 2 cores); writes only under runs/study/.
 study: $(STAMP)
-	$(VENV)/bin/sbmvtrack study configs/ablations --output runs/study --seeds 2 --jobs 2
+	$(AVX2_KERNELS) $(VENV)/bin/sbmvtrack study configs/ablations --output runs/study --seeds 2 --jobs 2
 
 # Maintainers: publish a finished study's tables, JSON and plot into docs/study/.
 publish-study:
@@ -49,9 +55,9 @@ publish-study:
 RELEASE_RUN := runs/release
 # $(call release_training,<config>,<run folder>,<committed folder>): one torch thread, resumable; a run folder
 # without checkpoints starts from the committed resumable checkpoint and log, when there are any. Every
-# release run was trained on an AVX2 host: capped at its kernels, an AVX-512 host computes the same weights
-# bit for bit, at the same speed (docs/model_card.md, tenth session), so a run continues alike on either.
-AVX2_KERNELS := ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 MKL_ENABLE_INSTRUCTIONS=AVX2
+# release run was trained on an AVX2 host: capped at its kernels (AVX2_KERNELS, top), an AVX-512 host computes
+# the same weights bit for bit, at the same speed (docs/model_card.md, tenth session), so a run continues alike
+# on either.
 define release_training
 	@if [ ! -d $(2)/checkpoints ] && ls $(3)/checkpoints/ckpt_*.pt >/dev/null 2>&1; then \
 		mkdir -p $(2) && cp -r $(3)/checkpoints $(3)/train_log.jsonl $(2)/ && \
@@ -68,7 +74,7 @@ release-model: $(STAMP)
 RELEASE_STAGE2_RUN := runs/release_stage2
 release-model-stage2: $(STAMP)
 	test -f $(RELEASE_RUN)/model_final.pt || { echo "no finished $(RELEASE_RUN): run 'make release-model' first"; exit 2; }
-	$(VENV)/bin/sbmvtrack train configs/sbmvtrack_release_stage2.yaml --output $(RELEASE_STAGE2_RUN) --threads 1 --resume
+	$(AVX2_KERNELS) $(VENV)/bin/sbmvtrack train configs/sbmvtrack_release_stage2.yaml --output $(RELEASE_STAGE2_RUN) --threads 1 --resume
 
 # The release training from scratch on the photographs of stage 2 (configs/sbmvtrack_release_debian.yaml; the
 # same three Debian packages): about 8.5 CPU hours; its step-7565 checkpoint is in
