@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 
 import cv2
@@ -28,7 +29,8 @@ def test_the_release_tracker_ships_and_its_file_has_the_pinned_hash():
 def test_the_shipped_release_weights_load_strictly_into_the_registered_network():
     model = create_model(DEFAULT_TRACKER, pretrained=True)
     state = torch.load(pretrained_path(DEFAULT_TRACKER), map_location="cpu", weights_only=True)
-    assert state["config"]["model"]["embed_dims"] == model_config(DEFAULT_TRACKER).embed_dims
+    stored, registered = state["config"]["model"], dataclasses.asdict(model_config(DEFAULT_TRACKER))
+    assert {key: registered[key] for key in stored} == stored  # widths, geometry, score-map stride
     for key, value in model.state_dict().items():
         assert torch.equal(value, state["model"][key]), key
 
