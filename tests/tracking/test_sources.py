@@ -25,7 +25,9 @@ from sbmvtrack.tracking.video import LoopIO, frame_energy, track_source
 W, H = 160, 120
 INIT = np.array([34.0, 42.0, 20.0, 20.0])
 CAMERA_PERIOD_S = 0.002  # 500 fps: several times faster than the tiny tracker on one thread
-LATENCY_BOUND = 3.0  # p95 latency below this many mean tracker frame times
+# Medians, not tails: on a loaded host one descheduled frame sets the p95 of 20 frames (seen in CI beside a
+# training, p95 4.8 frame times), while a queue of every frame raises the median to about ten frame times.
+LATENCY_BOUND = 3.0  # median latency below this many mean tracker frame times
 # The frame taken is the newest: its wait (capture to the start of tracking) stays far below a frame time
 # (keeping the oldest unread frame would wait about one frame time; a queue of every frame, ever longer).
 WAIT_BOUND = 0.5
@@ -78,10 +80,9 @@ def test_latest_frame_policy_bounds_latency_and_counts_dropped_frames(world):
     camera = FakeCamera(CAMERA_PERIOD_S, count=100_000)
     result = _run(cfg, model, LiveSource(Capture(camera, "fake camera", "fake", 500.0), "latest"), 20)
     frame_ms = 1e3 * result.seconds / len(result.boxes)
-    p95 = np.percentile(result.latency_ms[1:], 95)
     assert len(result.boxes) == 20 and result.dropped > 0
-    assert p95 < LATENCY_BOUND * frame_ms, (p95, frame_ms)
-    assert np.percentile(result.wait_ms[1:], 95) < WAIT_BOUND * frame_ms, (result.wait_ms, frame_ms)
+    assert np.median(result.latency_ms[1:]) < LATENCY_BOUND * frame_ms, (result.latency_ms, frame_ms)
+    assert np.median(result.wait_ms[1:]) < WAIT_BOUND * frame_ms, (result.wait_ms, frame_ms)
     assert camera.released  # the reader thread ended and the capture was released
 
 
