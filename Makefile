@@ -91,7 +91,9 @@ release-model-stride8: $(STAMP)
 	$(call release_training,configs/sbmvtrack_release_stride8.yaml,$(RELEASE_STRIDE8_RUN),release/stride8)
 
 # Both levers together (configs/sbmvtrack_release_debian_stride8.yaml): the Debian photographs (the same three
-# packages) and the stride-8 score map, from scratch; about 7-8 CPU hours, continuing from release/debian_stride8.
+# packages) and the stride-8 score map, from scratch; about 7 CPU hours, continuing from release/debian_stride8
+# (its first ship candidate, step 14000, is kept in release/debian_stride8/candidates/: the run's own
+# checkpoints of that step are pruned).
 RELEASE_DEBIAN_STRIDE8_RUN := runs/release_debian_stride8
 release-model-debian-stride8: $(STAMP)
 	$(call release_training,configs/sbmvtrack_release_debian_stride8.yaml,$(RELEASE_DEBIAN_STRIDE8_RUN),release/debian_stride8)
