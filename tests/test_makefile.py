@@ -6,8 +6,16 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from tests.dispatch import AVX2_DISPATCH_ENV
+
 MAKEFILE = Path(__file__).resolve().parents[1] / "Makefile"
 PUBLISHED_JOBS = re.compile(r"/sbmvtrack (demo|train|study)\b|bench_demo_seeds")
+
+
+def test_the_cap_is_the_one_the_tests_train_under():
+    """tests/training/test_same_weights.py checks its pin under AVX2_DISPATCH_ENV: the Makefile's cap."""
+    line = next(x for x in MAKEFILE.read_text(encoding="utf-8").splitlines() if x.startswith("AVX2_KERNELS :="))
+    assert dict(item.split("=", 1) for item in line.partition(":=")[2].split()) == AVX2_DISPATCH_ENV
 
 
 def test_every_published_job_runs_under_the_avx2_cap():

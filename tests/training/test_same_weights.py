@@ -65,13 +65,6 @@ def train_short(out: Path, source: Path = REPO) -> Path:
     return out / "model_final.pt"
 
 
-def test_the_cap_is_the_makefiles():
-    """The release trainings run under the Makefile's AVX2_KERNELS: the pin is checked under the same cap."""
-    line = next(x for x in (REPO / "Makefile").read_text(encoding="utf-8").splitlines()
-                if x.startswith("AVX2_KERNELS :="))
-    assert dict(item.split("=", 1) for item in line.partition(":=")[2].split()) == AVX2_DISPATCH_ENV
-
-
 def test_short_release_training_gives_the_pinned_weights(tmp_path):
     here = host()
     if here not in PINS:
