@@ -3,7 +3,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sbmvtrack-installed
 
-.PHONY: demo demo-scratch demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model release-model-stage2 release-model-debian release-model-stride8 release-model-debian-stride8 ship-release save-release-run
+.PHONY: demo demo-scratch demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model release-model-stage2 release-model-debian release-model-stride8 release-model-first release-model-seed43 ship-release save-release-run
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -50,14 +50,15 @@ publish-study:
 
 # The release model's training (configs/sbmvtrack_release.yaml; docs/model_card.md): one torch thread, deterministic
 # in steps, resumable; stop it at any time (Ctrl-C saves a checkpoint) and run again. While a run spans sessions
-# its checkpoint is committed in release/ (make save-release-run) and a fresh runs/release continues from it; the
-# shipped run is finished (release/ keeps its log and summary only), so on a fresh clone this trains from scratch.
+# its checkpoint is committed in release/ (make save-release-run) and a fresh runs/release continues from it;
+# once finished, release/ keeps its log and summary only, so a fresh clone trains from scratch.
+# It reads three Debian packages (a maintainer's machine only; make demo and make test never read them):
+#   apt-get install plasma-workspace-wallpapers mate-backgrounds opencv-doc
 RELEASE_RUN := runs/release
 # $(call release_training,<config>,<run folder>,<committed folder>): one torch thread, resumable; a run folder
 # without checkpoints starts from the committed resumable checkpoint and log, when there are any. Every
-# release run was trained on an AVX2 host: capped at its kernels (AVX2_KERNELS, top), an AVX-512 host computes
-# the same weights bit for bit, at the same speed (docs/model_card.md, tenth session), so a run continues alike
-# on either.
+# release run was trained on an AVX2 host or under its kernels (AVX2_KERNELS, top): an AVX-512 host computes
+# the same weights bit for bit (docs/model_card.md, tenth session), so a run continues alike on either.
 define release_training
 	@if [ ! -d $(2)/checkpoints ] && ls $(3)/checkpoints/ckpt_*.pt >/dev/null 2>&1; then \
 		mkdir -p $(2) && cp -r $(3)/checkpoints $(3)/train_log.jsonl $(2)/ && \
@@ -67,36 +68,37 @@ endef
 release-model: $(STAMP)
 	$(call release_training,configs/sbmvtrack_release.yaml,$(RELEASE_RUN),release)
 
-# The release training's second stage (configs/sbmvtrack_release_stage2.yaml, docs/model_card.md): 3000 more steps
-# from the finished runs/release (make release-model first) on collages of far more photographs. It needs three
-# Debian packages (a maintainer's machine only; make demo and make test never read them):
-#   apt-get install plasma-workspace-wallpapers mate-backgrounds opencv-doc
+# The shipped recipe with a second seed (train.seed=43), for the seed spread of docs/model_card.md; its log is
+# in release/seed43/. Its checkpoints are not committed (20 MB each, against about 1.7 CPU hours for its first
+# 4000 steps): it continues from runs/release_seed43 where that folder is kept, and starts from scratch elsewhere.
+RELEASE_SEED43_RUN := runs/release_seed43
+release-model-seed43: $(STAMP)
+	$(call release_training,configs/sbmvtrack_release.yaml --set train.seed=43,$(RELEASE_SEED43_RUN),release/seed43)
+
+# The first release recipe (configs/sbmvtrack_release_first.yaml): the release network at a stride-16 map,
+# trained on the 7 training photos and dead leaves only (no Debian package); finished, its log is in
+# release/first/, so this trains it from scratch (about 4.5 CPU hours).
+RELEASE_FIRST_RUN := runs/release_first
+release-model-first: $(STAMP)
+	$(call release_training,configs/sbmvtrack_release_first.yaml,$(RELEASE_FIRST_RUN),release/first)
+
+# The first recipe's second stage (configs/sbmvtrack_release_stage2.yaml, docs/model_card.md): 3000 more steps
+# from the finished runs/release_first on collages of the Debian photographs.
 RELEASE_STAGE2_RUN := runs/release_stage2
 release-model-stage2: $(STAMP)
-	test -f $(RELEASE_RUN)/model_final.pt || { echo "no finished $(RELEASE_RUN): run 'make release-model' first"; exit 2; }
+	test -f $(RELEASE_FIRST_RUN)/model_final.pt || { echo "no finished $(RELEASE_FIRST_RUN): run 'make release-model-first' first"; exit 2; }
 	$(AVX2_KERNELS) $(VENV)/bin/sbmvtrack train configs/sbmvtrack_release_stage2.yaml --output $(RELEASE_STAGE2_RUN) --threads 1 --resume
 
-# The release training from scratch on the photographs of stage 2 (configs/sbmvtrack_release_debian.yaml; the
-# same three Debian packages): about 8.5 CPU hours; its step-7565 checkpoint is in
-# the git history (docs/model_card.md), so a fresh clone trains it from scratch.
+# The first recipe with each lever alone, from scratch: the Debian photographs
+# (configs/sbmvtrack_release_debian.yaml, about 8.5 CPU hours) and the stride-8 score map
+# (configs/sbmvtrack_release_stride8.yaml); their partial checkpoints are in the git history (docs/model_card.md).
 RELEASE_DEBIAN_RUN := runs/release_debian
 release-model-debian: $(STAMP)
 	$(call release_training,configs/sbmvtrack_release_debian.yaml,$(RELEASE_DEBIAN_RUN),release/debian)
 
-# The release training with a stride-8 score map (configs/sbmvtrack_release_stride8.yaml): the release data and
-# schedule, from scratch; sized like the first stage plus its step time; its
-# step-2014 checkpoint is in the git history (docs/model_card.md).
 RELEASE_STRIDE8_RUN := runs/release_stride8
 release-model-stride8: $(STAMP)
 	$(call release_training,configs/sbmvtrack_release_stride8.yaml,$(RELEASE_STRIDE8_RUN),release/stride8)
-
-# Both levers together (configs/sbmvtrack_release_debian_stride8.yaml): the Debian photographs (the same three
-# packages) and the stride-8 score map, from scratch; about 7 CPU hours, continuing from release/debian_stride8
-# (its first ship candidate, step 14000, is kept in release/debian_stride8/candidates/: the run's own
-# checkpoints of that step are pruned).
-RELEASE_DEBIAN_STRIDE8_RUN := runs/release_debian_stride8
-release-model-debian-stride8: $(STAMP)
-	$(call release_training,configs/sbmvtrack_release_debian_stride8.yaml,$(RELEASE_DEBIAN_STRIDE8_RUN),release/debian_stride8)
 
 # Maintainers: a release checkpoint as the shipped weights (sbmvtrack/weights/sbmvtrack_release.pt):
 # SHIP=<checkpoint>, the one chosen on validation (docs/model_card.md), by default the newest; then pin the

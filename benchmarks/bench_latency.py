@@ -38,13 +38,14 @@ from sbmvtrack.tracking.backend_options import BACKENDS
 from sbmvtrack.tracking.backends import BackendError, build_backend
 from sbmvtrack.tracking.online import OnlineTracker
 
-# name -> (config, --set overrides). release_map16: the release widths at the paper's input sizes (template
-# 128 px, search 256 px: a 16x16 score map at stride 16), the structural lever of the model card, for its cost;
-# release_stride8: the same 16x16 map from the release inputs (model.head_stride 8).
+# name -> (config, --set overrides). release: the shipped network (a 16x16 score map at stride 8 from the
+# 64/128 px inputs); release_first: the first release recipe's network (an 8x8 map at stride 16);
+# release_map16: the first recipe's widths at the paper's input sizes (template 128 px, search 256 px: a 16x16
+# map at stride 16), the structural lever of the model card, for its cost.
+FIRST = "configs/sbmvtrack_release_first.yaml"
 CONFIGS = {"tiny": ("configs/sbmvtrack_tiny.yaml", []), "release": ("configs/sbmvtrack_release.yaml", []),
-           "S": ("configs/sbmvtrack_s.yaml", []),
-           "release_map16": ("configs/sbmvtrack_release.yaml", ["model.template_size=128", "model.search_size=256"]),
-           "release_stride8": ("configs/sbmvtrack_release.yaml", ["model.head_stride=8"])}
+           "S": ("configs/sbmvtrack_s.yaml", []), "release_first": (FIRST, []),
+           "release_map16": (FIRST, ["model.template_size=128", "model.search_size=256"])}
 DEFAULT_CONFIGS = ["tiny", "release", "S"]
 WIDTH, HEIGHT = 1280, 720
 WARMUP = 3  # frames tracked before timing: first-call allocations and caches

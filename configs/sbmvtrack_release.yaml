@@ -1,27 +1,16 @@
-# sbmvtrack_release: the CPU tracker this project trains, pins and ships (`make release-model`).
-# - the tiny geometry (template 64 px, search 128 px, an 8x8 score map at stride 16, 2 + 1 blocks), with the
-#   early stages widened from [8, 16] to [24, 48] channels, the smallest official E-SpikeFormer's (the
-#   calibration runs of issue 33: width was the lever that moved real video)
-# - trained from scratch (firing-band init) on procedural pairs only, drawn on the fly: dead-leaves scenes
-#   and collages of the photo benchmark's *training* photos, where the target shares its surroundings'
-#   statistics (sbmvtrack/data/procedural). The validation and test photos are never read.
-# - 16 epochs x 1000 steps of 16 pairs, lr 2e-3 with a x0.1 drop at epoch 13; EWSB on, MVTM off (the
-#   demo recipe's choices, see configs/sbmvtrack_tiny.yaml).
-base: sbmvtrack_tiny.yaml
+# sbmvtrack_release: the CPU tracker this project trains, pins and ships (`make release-model`; docs/model_card.md).
+# It is the first stage's recipe (configs/sbmvtrack_release_first.yaml: the network widths, seed, steps and
+# schedule) with the two levers of issue 33 that each lifted photo validation beyond the noise:
+# - the photographs of sbmvtrack_release_debian: the collage half of the pairs cuts its scenes from the 7
+#   training photos of the photo benchmark and 44 colour photographs (42 scenes) of Debian's
+#   plasma-workspace-wallpapers, mate-backgrounds and opencv-doc packages (sbmvtrack/data/photo/debian.py,
+#   licences there); the validation and test photos are never read (tests/data/test_debian_photos.py);
+# - the stride-8 score map of sbmvtrack_release_stride8: the preset's head_stride 8 (a 16x16 map from the
+#   64/128 px inputs, models/head.FineSearchInput).
+base: sbmvtrack_release_first.yaml
 name: sbmvtrack_release
 model: {preset: sbmvtrack_release}  # the network, stated once: sbmvtrack/foundation/config/schema.py, MODEL_PRESETS
 data:
-  datasets: []
   generators:
     - {name: dead_leaves, ratio: 0.5}
-    - {name: photo_collage, ratio: 0.5}
-  pairs_per_epoch: 16000
-  num_workers: 0
-train:
-  epochs: 16
-  lr_drop_epoch: 13
-  warmup_epochs: 0.5
-  ckpt_every_epochs: 1
-  ckpt_every_minutes: 10.0
-  keep_checkpoints: 2
-  log_every: 50
+    - {name: photo_collage_debian, ratio: 0.5}

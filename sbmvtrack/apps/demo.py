@@ -405,9 +405,12 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     tests = {f"{b}_test": data[b] / "test" for b in BENCHMARKS}
     seconds["data"] = time.perf_counter() - t
     release_ckpt, release_cfg, release = shipped_tracker()
-    # The OpenCV trackers need no network: they run in a process of their own beside the rest.
+    # The OpenCV trackers need no network: they run in a process of their own beside the rest, each sequence
+    # in one of settings.workers processes, so that they take every core once the spiking trackers are done
+    # (with one, CSRT and MIL alone kept one of two cores busy for about 170 s after the rest).
     opencv_pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-    opencv_job = opencv_pool.submit(run_opencv_trackers, settings.opencv, tests, output / "results", 1)
+    opencv_job = opencv_pool.submit(run_opencv_trackers, settings.opencv, tests, output / "results",
+                                    settings.workers)
     spiking = [RELEASE]
     reused: dict = {}
     # one pool of tracking workers for the validation sweep and the test runs: its workers import torch once

@@ -28,9 +28,9 @@ class ShippedWeights:
 
 SHIPPED: dict[str, ShippedWeights] = {
     "sbmvtrack_release": ShippedWeights(
-        "sbmvtrack_release.pt", "f761cf3c63245dcaa94be7fbba5b1533a75930b0b9289e2ce489fa7c067362db",
-        "the mean of the weights of steps 14000, 15000 and 16000 of the finished 16000-step run (2026-12-24, "
-        "AMD EPYC AVX2, 1 thread): below the release bar on photo test"),
+        "sbmvtrack_release.pt", "a4999b10f7fb0ce4a5c25cb4ccf7d641c59c30512efab0209b6eff752051094c",
+        "step 14000 of the finished 16000-step run of configs/sbmvtrack_release.yaml (2026-12-24, AMD EPYC under "
+        "the AVX2 kernels, 1 thread), the best of four candidates on validation"),
 }
 
 

@@ -19,7 +19,7 @@ from sbmvtrack.data.procedural.sprites import Sprite, place
 from sbmvtrack.foundation.config.loading import load_config
 from tests.dispatch import lower_dispatch_environ
 
-RELEASE_CONFIG = "configs/sbmvtrack_release.yaml"
+RELEASE_CONFIG = "configs/sbmvtrack_release_first.yaml"
 
 # sha256 over the frames and boxes of scenes 0..5 of each source (see _scene_digest). The release model's
 # training draws its pairs from these generators: a change here changes the data of a resumed release

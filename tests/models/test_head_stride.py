@@ -129,7 +129,7 @@ def test_fused_network_has_the_same_spikes_and_accounting(stride8):
 def test_a_training_run_and_the_online_tracker_use_the_finer_map(tmp_path):
     from sbmvtrack.tracking.api import Tracker
 
-    cfg = load_config("configs/sbmvtrack_release.yaml",
+    cfg = load_config("configs/sbmvtrack_release_first.yaml",
                       ["model.head_stride=8", "train.batch_size=2", "data.pairs_per_epoch=4", "train.epochs=1",
                        "train.log_every=1", "train.ckpt_every_minutes=0", "train.max_steps=2"])
     summary = train(cfg, tmp_path / "run")

@@ -14,7 +14,7 @@ from sbmvtrack.training.components import build_components
 from sbmvtrack.training.distributed import setup
 from sbmvtrack.training.trainer import train
 
-RELEASE = "configs/sbmvtrack_release.yaml"
+RELEASE = "configs/sbmvtrack_release_first.yaml"
 # a few small steps of the release recipe: its network, data and schedule, a smaller batch
 SHORT = ["train.batch_size=2", "data.pairs_per_epoch=6", "train.epochs=2", "train.lr_drop_epoch=1",
          "train.log_every=1", "train.ckpt_every_minutes=0"]

@@ -25,7 +25,7 @@ from sbmvtrack.foundation.timing import cpu_model
 from tests.dispatch import AVX2_DISPATCH_ENV
 
 REPO = Path(__file__).resolve().parents[2]
-RELEASE = "configs/sbmvtrack_release.yaml"
+RELEASE = "configs/sbmvtrack_release_first.yaml"
 # 4 steps of batch 4: one short epoch of the release recipe (its network, data and schedule)
 ARGS = ["--threads", "1", "--set", "train.max_steps=4", "--set", "train.batch_size=4",
         "--set", "data.pairs_per_epoch=16"]

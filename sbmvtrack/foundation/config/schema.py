@@ -98,8 +98,9 @@ MODEL_PRESETS: dict[str, dict[str, Any]] = {
                        "head_channels": 64},
 }
 # The CPU tracker this project trains and ships (docs/model_card.md): the tiny geometry with the early stages
-# of the smallest official E-SpikeFormer, [24, 48].
-MODEL_PRESETS["sbmvtrack_release"] = {**MODEL_PRESETS["sbmvtrack_tiny"], "embed_dims": [24, 48, 96, 128]}
+# of the smallest official E-SpikeFormer, [24, 48], and a stride-8 score map (16x16 from the 128 px search).
+MODEL_PRESETS["sbmvtrack_release"] = {**MODEL_PRESETS["sbmvtrack_tiny"], "embed_dims": [24, 48, 96, 128],
+                                      "head_stride": 8}
 
 
 # ----------------------------------------------------------------------------------------------
