@@ -3,7 +3,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sbmvtrack-installed
 
-.PHONY: demo demo-scratch demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model release-model-stage2 release-model-debian release-model-stride8 release-model-first release-model-seed43 ship-release save-release-run
+.PHONY: demo demo-scratch demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model release-model-stage2 release-model-debian release-model-stride8 release-model-first release-model-seed43 release-model-tune ship-release save-release-run
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -99,6 +99,14 @@ release-model-debian: $(STAMP)
 RELEASE_STRIDE8_RUN := runs/release_stride8
 release-model-stride8: $(STAMP)
 	$(call release_training,configs/sbmvtrack_release_stride8.yaml,$(RELEASE_STRIDE8_RUN),release/stride8)
+
+# A fine-tuning stage of the shipped weights (configs/sbmvtrack_release_tune.yaml, docs/model_card.md): 4000 steps at
+# the release run's last learning rate, each lever of the stage a flag away, e.g.
+#   make release-model-tune TUNE_RUN=runs/tune_neg TUNE_SET="--set data.negative_prob=0.2"
+TUNE_RUN ?= runs/release_tune
+TUNE_SET ?=
+release-model-tune: $(STAMP)
+	$(AVX2_KERNELS) $(VENV)/bin/sbmvtrack train configs/sbmvtrack_release_tune.yaml --output $(TUNE_RUN) --threads 1 --resume $(TUNE_SET)
 
 # Maintainers: a release checkpoint as the shipped weights (sbmvtrack/weights/sbmvtrack_release.pt):
 # SHIP=<checkpoint>, the one chosen on validation (docs/model_card.md), by default the newest; then pin the

@@ -29,3 +29,18 @@ def test_a_release_variant_differs_from_the_first_recipe_only_by_its_lever(varia
     differs = {key for key in first if first[key] != changed[key]} - {"name"}
     assert differs == set(VARIANTS[variant])
     assert {key: changed[key] for key in differs} == VARIANTS[variant]
+
+
+TUNE_STAGE = {"data.pairs_per_epoch": 8000, "train.init_from": "sbmvtrack/weights/sbmvtrack_release.pt",
+              "train.epochs": 8, "train.lr_head": 2.0e-4, "train.lr_backbone": 2.0e-4, "train.warmup_epochs": 0.1,
+              "train.lr_drop_epoch": 8, "train.keep_checkpoints": 0}
+
+
+def test_the_tuning_stage_is_the_shipped_recipe_at_its_last_rate_from_the_shipped_weights():
+    """configs/sbmvtrack_release_tune.yaml changes the stage (start, length, rate) and no data or network key, so
+    each of its levers is the one --set that a branch adds."""
+    shipped, tune = _keys("configs/sbmvtrack_release.yaml"), _keys("configs/sbmvtrack_release_tune.yaml")
+    differs = {key for key in shipped if shipped[key] != tune[key]} - {"name"}
+    assert {key: tune[key] for key in differs} == TUNE_STAGE
+    # the last rate of the release run: its rate after the x0.1 drop
+    assert tune["train.lr_head"] == pytest.approx(shipped["train.lr_head"] * 0.1)

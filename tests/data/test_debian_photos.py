@@ -19,7 +19,7 @@ from sbmvtrack.foundation.config.loading import load_config
 from tests.dispatch import lower_dispatch_environ
 
 DEBIAN_CONFIGS = ("configs/sbmvtrack_release_stage2.yaml", "configs/sbmvtrack_release_debian.yaml",
-                  "configs/sbmvtrack_release.yaml")
+                  "configs/sbmvtrack_release.yaml", "configs/sbmvtrack_release_tune.yaml")
 
 
 @pytest.fixture

@@ -1,0 +1,23 @@
+# sbmvtrack_release_tune: a fine-tuning stage of the shipped release weights (`make release-model-tune`;
+# docs/model_card.md, thirteenth session). The shipped file (step 14000 of configs/sbmvtrack_release.yaml)
+# trained on at the last phase's learning rate (2e-4, a fresh optimizer, train.init_from), with the release
+# data and schedule otherwise. Issue 33's fit target is not met because in one frame in five the score map's
+# peak leaves a barely moving target for a distractor or a texture; the levers this stage measures, each alone
+# and a flag away (`--set`):
+# - data.negative_prob: DaSiamRPN's negative pairs (templates of another scene, an all-background score target),
+#   so an object scores only where it matches the template;
+# - data.center_jitter: the search crop's offset from the target (3.0 in the release recipe, up to +-1.5 target
+#   sizes), against about 0.1 target sizes between two tracked frames.
+# The validation and test photos are never read (tests/data/test_debian_photos.py).
+base: sbmvtrack_release.yaml
+name: sbmvtrack_release_tune
+data:
+  pairs_per_epoch: 8000  # 500 steps an epoch: a checkpoint, and a candidate, every 500 steps
+train:
+  init_from: sbmvtrack/weights/sbmvtrack_release.pt
+  epochs: 8
+  lr_head: 2.0e-4
+  lr_backbone: 2.0e-4
+  warmup_epochs: 0.1
+  lr_drop_epoch: 8  # none: the stage stays at the rate the release run ended at
+  keep_checkpoints: 0
