@@ -106,7 +106,7 @@ release-model-stride8: $(STAMP)
 TUNE_RUN ?= runs/release_tune
 TUNE_SET ?=
 release-model-tune: $(STAMP)
-	$(AVX2_KERNELS) $(VENV)/bin/sbmvtrack train configs/sbmvtrack_release_tune.yaml --output $(TUNE_RUN) --threads 1 --resume $(TUNE_SET)
+	$(call release_training,configs/sbmvtrack_release_tune.yaml $(TUNE_SET),$(TUNE_RUN),release/tune)
 
 # Maintainers: a release checkpoint as the shipped weights (sbmvtrack/weights/sbmvtrack_release.pt):
 # SHIP=<checkpoint>, the one chosen on validation (docs/model_card.md), by default the newest; then pin the

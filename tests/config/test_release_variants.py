@@ -23,12 +23,15 @@ def _keys(path: str) -> dict:
     return flatten(to_dict(load_config(path)))
 
 
+def _changed(base: str, path: str) -> dict:
+    """The keys of ``path``'s config that differ from ``base``'s (its name aside), with their new values."""
+    before, after = _keys(base), _keys(path)
+    return {key: after[key] for key in before if before[key] != after[key] and key != "name"}
+
+
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_a_release_variant_differs_from_the_first_recipe_only_by_its_lever(variant):
-    first, changed = _keys(FIRST), _keys(variant)
-    differs = {key for key in first if first[key] != changed[key]} - {"name"}
-    assert differs == set(VARIANTS[variant])
-    assert {key: changed[key] for key in differs} == VARIANTS[variant]
+    assert _changed(FIRST, variant) == VARIANTS[variant]
 
 
 TUNE_STAGE = {"data.pairs_per_epoch": 8000, "train.init_from": "sbmvtrack/weights/sbmvtrack_release.pt",
@@ -39,8 +42,6 @@ TUNE_STAGE = {"data.pairs_per_epoch": 8000, "train.init_from": "sbmvtrack/weight
 def test_the_tuning_stage_is_the_shipped_recipe_at_its_last_rate_from_the_shipped_weights():
     """configs/sbmvtrack_release_tune.yaml changes the stage (start, length, rate) and no data or network key, so
     each of its levers is the one --set that a branch adds."""
-    shipped, tune = _keys("configs/sbmvtrack_release.yaml"), _keys("configs/sbmvtrack_release_tune.yaml")
-    differs = {key for key in shipped if shipped[key] != tune[key]} - {"name"}
-    assert {key: tune[key] for key in differs} == TUNE_STAGE
+    assert _changed("configs/sbmvtrack_release.yaml", "configs/sbmvtrack_release_tune.yaml") == TUNE_STAGE
     # the last rate of the release run: its rate after the x0.1 drop
-    assert tune["train.lr_head"] == pytest.approx(shipped["train.lr_head"] * 0.1)
+    assert TUNE_STAGE["train.lr_head"] == pytest.approx(_keys("configs/sbmvtrack_release.yaml")["train.lr_head"] * 0.1)
