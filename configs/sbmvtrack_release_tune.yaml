@@ -7,7 +7,9 @@
 # - data.negative_prob: DaSiamRPN's negative pairs (templates of another scene, an all-background score target),
 #   so an object scores only where it matches the template;
 # - data.center_jitter: the search crop's offset from the target (3.0 in the release recipe, up to +-1.5 target
-#   sizes), against about 0.1 target sizes between two tracked frames.
+#   sizes), against about 0.1 target sizes between two tracked frames;
+# - data.near_crop_prob with data.near_center_jitter: a share of the search crops drawn near the target and
+#   the rest at the recipe's wide offset (fourteenth session: 0.5 at 1.0).
 # The validation and test photos are never read (tests/data/test_debian_photos.py).
 base: sbmvtrack_release.yaml
 name: sbmvtrack_release_tune

@@ -124,6 +124,13 @@ def jitter_box(box: np.ndarray, scale_jitter: float, center_jitter: float, rng: 
     return np.concatenate([center - 0.5 * wh, wh])
 
 
+def _center_jitter(s: DataConfig, rng: np.random.Generator) -> float:
+    """This search crop's centre jitter: the near one with probability near_crop_prob (no draw when 0)."""
+    if s.near_crop_prob > 0 and rng.random() < s.near_crop_prob:
+        return s.near_center_jitter
+    return s.center_jitter
+
+
 def flip_box_in_crop(box: np.ndarray, out_size: int) -> np.ndarray:
     """Mirror a crop-pixel box horizontally; pixel i goes to out_size - 1 - i (see box_to_crop)."""
     box = np.asarray(box, dtype=np.float64).copy()
@@ -179,7 +186,7 @@ def build_training_sample(
         if not np.isfinite(box).all() or box[2] <= 0 or box[3] <= 0:
             return None
         if view == "x":
-            size, anchor = m.search_size, jitter_box(box, s.scale_jitter, s.center_jitter, rng)
+            size, anchor = m.search_size, jitter_box(box, s.scale_jitter, _center_jitter(s, rng), rng)
             factor = m.search_factor
         else:
             size, anchor, factor = m.template_size, box, m.template_factor

@@ -69,6 +69,9 @@ def setup(device_name: str) -> DistInfo:
 
 
 def cleanup() -> None:
+    """Tear down the process group. After a run, call barrier() first, so that no rank tears down its
+    gloo pairs while a peer is still busy (rank 0 writing its results): a CI run once saw the rank that
+    left early abort at exit (SIGABRT, "terminate called without an active exception")."""
     if dist.is_available() and dist.is_initialized():
         dist.destroy_process_group()
 

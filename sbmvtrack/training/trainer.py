@@ -390,6 +390,8 @@ def train(cfg: Config, run_dir: str | Path, *, resume: bool = False, paths_file:
     """Train ``cfg`` into ``run_dir`` (joining the torchrun process group if there is one)."""
     info = ddp.setup(cfg.train.device)
     try:
-        return Trainer(cfg, run_dir, resume=resume, paths_file=paths_file, factory=factory, info=info).run()
+        summary = Trainer(cfg, run_dir, resume=resume, paths_file=paths_file, factory=factory, info=info).run()
+        ddp.barrier(info)  # leave together (distributed.cleanup)
+        return summary
     finally:
         ddp.cleanup()

@@ -159,7 +159,8 @@ S_CONFIG_BEFORE = {
 
 # Options added since, at the defaults that keep what a config trained before (no new draw, same init).
 ADDED_SINCE = {"model": {"embedding_init_std": 0.02, "head_stride": 16},
-               "data": {"channel_shuffle_prob": 0.0, "negative_prob": 0.0, "generators": []},
+               "data": {"channel_shuffle_prob": 0.0, "negative_prob": 0.0, "near_crop_prob": 0.0,
+                        "near_center_jitter": 1.0, "generators": []},
                "train": {"init_from": None}}
 
 

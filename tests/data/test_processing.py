@@ -186,6 +186,18 @@ def test_channel_shuffle_is_shared_by_the_three_views_and_off_draws_nothing():
     assert int(rng.integers(2**62)) == 2005841545345903983
 
 
+def test_near_crops_replace_the_wide_offset_in_their_share_of_search_crops():
+    def centre_offsets(settings: DataConfig, seeds: range) -> np.ndarray:
+        boxes = np.stack([sample(settings, seed)["x_box"].astype(float) for seed in seeds])
+        return np.abs(boxes[:, :2] + boxes[:, 2:] / 2 - 0.5).max(axis=1)  # in crop sides
+
+    all_near = centre_offsets(DataConfig(near_crop_prob=1.0, near_center_jitter=0.0), range(30))
+    assert all_near.max() < 0.01  # no offset: the target sits in the crop's centre, whatever its scale
+    mixed = centre_offsets(DataConfig(near_crop_prob=0.5, near_center_jitter=0.0), range(300))
+    assert 0.4 < (mixed < 0.01).mean() < 0.6
+    assert mixed.max() > 0.3  # the others keep the wide offset (up to 1.5 / 4 of the crop side)
+
+
 def test_rejection_of_degenerate_and_mostly_padded_views():
     settings = DataConfig()
     _, box = target_image()

@@ -248,6 +248,7 @@ def main() -> None:
                    "sync_bn": sync_bn(info, out / "sync"), "resume": resume(info, out / "resume", data)}
         if info.is_main:
             (out / "results.json").write_text(json.dumps(results, indent=1))
+        ddp.barrier(info)  # leave together (distributed.cleanup)
     finally:
         ddp.cleanup()
 

@@ -212,6 +212,11 @@ class DataConfig:
     # Training-pair jitter and augmentation (data/processing.py; the crop geometry is model.*_size / *_factor).
     scale_jitter: float = checked(0.25, at_least(0))  # search box w, h *= exp(N(0, 1) * scale_jitter), per axis
     center_jitter: float = checked(3.0, at_least(0))  # offset = sqrt(w' h') * center_jitter * (U(0,1) - 0.5)
+    # A share of search crops drawn nearer the target, with near_center_jitter in place of center_jitter:
+    # the small offsets of two tracked frames (about 0.1 target sizes) beside the wide ones that teach the
+    # head to find a target far off centre. 0: never drawn, so a recipe without it keeps its pairs.
+    near_crop_prob: float = checked(0.0, between(0, 1))
+    near_center_jitter: float = checked(1.0, at_least(0))
     gray_prob: float = checked(0.05, between(0, 1))  # shared by the three views
     # a random order of the colour channels, shared by the three views (0: never drawn); the target's
     # colours then say nothing about which object it is, only its match with the template does
