@@ -10,6 +10,8 @@ multi-node job is the same code with ``--nnodes``/``--rdzv-endpoint``. Checkpoin
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -69,11 +71,22 @@ def setup(device_name: str) -> DistInfo:
 
 
 def cleanup() -> None:
-    """Tear down the process group. After a run, call barrier() first, so that no rank tears down its
-    gloo pairs while a peer is still busy (rank 0 writing its results): a CI run once saw the rank that
-    left early abort at exit (SIGABRT, "terminate called without an active exception")."""
     if dist.is_available() and dist.is_initialized():
         dist.destroy_process_group()
+
+
+@contextmanager
+def process_group(device_name: str) -> Iterator[DistInfo]:
+    """:func:`setup` for the body, then the teardown. When the body finishes, the ranks first meet at a
+    barrier, so that none tears down its gloo pairs while a peer is still busy (rank 0 writing its
+    results): a CI run once saw the rank that left early abort at exit (SIGABRT, "terminate called without
+    an active exception"). When it raises, no barrier: a peer may be gone."""
+    info = setup(device_name)
+    try:
+        yield info
+        barrier(info)
+    finally:
+        cleanup()
 
 
 def wrap_ddp(module: nn.Module, info: DistInfo, find_unused_parameters: bool) -> nn.Module:

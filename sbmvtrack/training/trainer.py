@@ -388,10 +388,5 @@ class Trainer:
 def train(cfg: Config, run_dir: str | Path, *, resume: bool = False, paths_file: str | None = None,
           factory: ComponentsFactory = build_components) -> dict:
     """Train ``cfg`` into ``run_dir`` (joining the torchrun process group if there is one)."""
-    info = ddp.setup(cfg.train.device)
-    try:
-        summary = Trainer(cfg, run_dir, resume=resume, paths_file=paths_file, factory=factory, info=info).run()
-        ddp.barrier(info)  # leave together (distributed.cleanup)
-        return summary
-    finally:
-        ddp.cleanup()
+    with ddp.process_group(cfg.train.device) as info:
+        return Trainer(cfg, run_dir, resume=resume, paths_file=paths_file, factory=factory, info=info).run()

@@ -242,15 +242,11 @@ def resume(info: ddp.DistInfo, out: Path, data: str) -> dict:
 def main() -> None:
     out, data = Path(sys.argv[1]), sys.argv[2]
     torch.set_num_threads(1)
-    info = ddp.setup("cpu")
-    try:
+    with ddp.process_group("cpu") as info:
         results = {"world_size": info.world_size, "accumulation": accumulation(info, out / "accum"),
                    "sync_bn": sync_bn(info, out / "sync"), "resume": resume(info, out / "resume", data)}
         if info.is_main:
             (out / "results.json").write_text(json.dumps(results, indent=1))
-        ddp.barrier(info)  # leave together (distributed.cleanup)
-    finally:
-        ddp.cleanup()
 
 
 if __name__ == "__main__":
