@@ -12,7 +12,12 @@ the demo's photo training split, copied as a split of their own), for the traini
 ``--large-val`` tracks only the larger validation splits (experiments.LARGE_VAL: 64 photo and 32 synthetic sequences
 of the same generators and seed, the demo's 16 and 8 among them), and prints each checkpoint's paired
 difference to the best one (mean +- standard error over sequences): the demo's validation splits are too
-small to tell the release run's checkpoints apart.
+small to tell the release run's checkpoints apart. ``--val-set fresh`` does the same on experiments.FRESH_VAL
+(128 photo and 64 synthetic sequences of seed 1, none of them tracked for an earlier choice).
+
+``--fit`` prints the one-step figures on a larger sample than the curves' (every photo training sequence of
+the demo, not the first TRAIN_SEQUENCES, and the photo validation split of ``--val-set``), with staying put on
+the same frame pairs.
 
 Which split is which: the photo *train* split is made of the training photos (the release data draws its
 collages from the same photos); *val* is where settings are chosen; *test* is reported, never chosen on.
@@ -30,6 +35,7 @@ from sbmvtrack.apps.demo import make_data
 from sbmvtrack.apps.experiments import (
     FULL,
     MANIFEST_NAMES,
+    VALIDATION_SETS,
     data_manifest,
     json_cache,
     large_val_roots,
@@ -62,8 +68,8 @@ def row_identity(ckpt: Path, data: object, **extra: object) -> dict:
     return {"checkpoint_sha256": file_sha256(ckpt), "data": data, "kernels": kernel_stamp(), **extra}
 
 
-def large_val_split(bench: str) -> str:
-    return f"large_{bench}_val"
+def large_val_split(bench: str, val_set: str = "large") -> str:
+    return f"{val_set}_{bench}_val"
 
 
 def _split_root(data: dict[str, Path], bench: str, split: str) -> Path:
@@ -124,27 +130,28 @@ def train_auc_rows(ckpts: list[Path], photo: Path, out: Path) -> list[dict]:
     return rows
 
 
-def large_val_row(ckpt: Path, roots: dict[str, Path], out: Path) -> dict:
-    """Success AUC (%) of ``ckpt`` on each large validation split, in all and per sequence."""
+def large_val_row(ckpt: Path, roots: dict[str, Path], out: Path, val_set: str = "large") -> dict:
+    """Success AUC (%) of ``ckpt`` on each validation split of ``val_set``, in all and per sequence."""
     cfg = checkpoint_config(ckpt)
     row: dict = {"checkpoint": ckpt.name, "success_auc": {}, "per_sequence": {}}
     for bench, root in roots.items():
-        ev = split_evaluation(cfg, ckpt, root / "val", results_dir(out, ckpt, large_val_split(bench)))
+        ev = split_evaluation(cfg, ckpt, root / "val", results_dir(out, ckpt, large_val_split(bench, val_set)))
         row["success_auc"][bench] = round(100.0 * ev.summary.success_auc, 2)
         row["per_sequence"][bench] = {n: round(100.0 * s.success_auc, 3) for n, s in ev.sequences.items()}
     row["success_auc"]["mean"] = round(sum(row["success_auc"][b] for b in roots) / len(roots), 2)
     return row
 
 
-def large_val_rows(ckpts: list[Path], data_dir: Path, out: Path) -> dict:
-    """Every checkpoint's large-validation row, the best by mean AUC, and each one's paired difference to it."""
-    roots = large_val_roots(data_dir)
+def large_val_rows(ckpts: list[Path], data_dir: Path, out: Path, val_set: str = "large") -> dict:
+    """Every checkpoint's row on the validation set ``val_set`` (VALIDATION_SETS), the best by mean AUC, and
+    each one's paired difference to it."""
+    roots = large_val_roots(data_dir, VALIDATION_SETS[val_set])
     manifests = {b: data_manifest(root) for b, root in roots.items()}
     rows = []
     for ckpt in ckpts:
         identity = row_identity(ckpt, manifests)
-        row, _ = json_cache(out / f"{ckpt.stem}.large_val.json", identity, f"large-val row {ckpt.name}",
-                            lambda c=ckpt: large_val_row(c, roots, out))
+        row, _ = json_cache(out / f"{ckpt.stem}.{val_set}_val.json", identity, f"{val_set}-val row {ckpt.name}",
+                            lambda c=ckpt: large_val_row(c, roots, out, val_set))
         rows.append(row)
     best = max(rows, key=lambda r: r["success_auc"]["mean"])
     for row in rows:
@@ -153,6 +160,24 @@ def large_val_rows(ckpts: list[Path], data_dir: Path, out: Path) -> dict:
             mean, se = paired_difference(row["per_sequence"][b], best["per_sequence"][b])
             row["minus_best"][b] = {"mean": round(mean, 2), "se": round(se, 2)}
     return {"best": best["checkpoint"], "rows": rows}
+
+
+def fit_rows(ckpts: list[Path], photo: Path, val_photo: Path, out: Path, val_set: str) -> list[dict]:
+    """Each checkpoint's one-step figures (stride 10) on every photo training sequence in ``photo`` and on
+    the photo validation split ``val_photo``, with staying put on the same pairs."""
+    splits = {"photo_train_all": (photo, "synthetic_train"), f"{val_set}_photo_val": (val_photo / "val", "synthetic")}
+    manifests = {"photo": data_manifest(photo), "val_photo": data_manifest(val_photo)}
+    rows = []
+    for ckpt in ckpts:
+        def row(c: Path = ckpt) -> dict:
+            model, cfg = load_inference_model(c)
+            return {"checkpoint": c.name, "one_step": {
+                name: one_step_tracking(model, cfg, list(build_dataset(reader, root)), stride=10).to_dict()
+                for name, (root, reader) in splits.items()}}
+
+        identity = row_identity(ckpt, manifests, stride=10)
+        rows.append(json_cache(out / f"{ckpt.stem}.{val_set}_fit.json", identity, f"fit row {ckpt.name}", row)[0])
+    return rows
 
 
 def cache_clash(ckpts: list[Path], out: Path) -> str | None:
@@ -183,8 +208,12 @@ def main() -> int:
     p.add_argument("--auc", default=",".join(AUC), help=f"comma-separated splits to track ({', '.join(AUC)})")
     p.add_argument("--large-val", action="store_true",
                    help="track only the larger validation splits (experiments.LARGE_VAL), to choose a checkpoint")
-    p.add_argument("--large-val-data", type=Path, default=Path("runs/release_eval/large_val"),
-                   help="where the larger validation splits are made (reused when the same)")
+    p.add_argument("--val-set", choices=sorted(VALIDATION_SETS), default="large",
+                   help="the validation set of --large-val and --fit (experiments.VALIDATION_SETS)")
+    p.add_argument("--large-val-data", type=Path, default=None,
+                   help="where the validation set is made, reused when the same (default runs/release_eval/<set>_val)")
+    p.add_argument("--fit", action="store_true",
+                   help="only the one-step figures on every photo training sequence and on --val-set's photo split")
     p.add_argument("--train-auc", action="store_true",
                    help=f"track only the {TRAIN_SEQUENCES} photo training sequences of the one-step figure")
     args = p.parse_args()
@@ -199,10 +228,16 @@ def main() -> int:
     clash = cache_clash(ckpts, out)
     if clash:
         p.error(clash)
+    val_data = args.large_val_data or Path(f"runs/release_eval/{args.val_set}_val")
     if args.large_val:
-        print(json.dumps({"host": host_stamp(), **large_val_rows(ckpts, args.large_val_data, out)}, indent=1))
+        print(json.dumps({"host": host_stamp(), **large_val_rows(ckpts, val_data, out, args.val_set)}, indent=1))
         return 0
     data, _ = make_data(args.data, FULL)  # announces "reused" or "new" itself
+    if args.fit:
+        val_photo = large_val_roots(val_data, VALIDATION_SETS[args.val_set])["photo"]
+        rows = fit_rows(ckpts, data["photo"], val_photo, out, args.val_set)
+        print(json.dumps({"host": host_stamp(), "rows": rows}, indent=1))
+        return 0
     if args.train_auc:
         print(json.dumps({"host": host_stamp(), "rows": train_auc_rows(ckpts, data["photo"], out)}, indent=1))
         return 0

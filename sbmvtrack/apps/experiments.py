@@ -241,6 +241,14 @@ SMOKE = DemoSettings(photo=SyntheticData(BenchmarkPlan(n_train=3, n_val=2, n_tes
 # tests/data/test_synthetic.py); lengths as there.
 LARGE_VAL = {"photo": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=64, val_frames=150), "photo"),
              "synthetic": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=32, val_frames=250))}
+# A second, larger draw never used for a choice before (seed 1: spawn keys [1, stream, index], disjoint from
+# every split of seed 0), for a choice that LARGE_VAL, read many times over, can no longer make afresh.
+FRESH_VAL = {"photo": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=128, val_frames=150, seed=1), "photo"),
+             "synthetic": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=64, val_frames=250, seed=1))}
+# A third draw (seed 2) of LARGE_VAL's sizes, to confirm on new sequences a choice made on FRESH_VAL.
+CONFIRM_VAL = {"photo": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=64, val_frames=150, seed=2), "photo"),
+               "synthetic": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=32, val_frames=250, seed=2))}
+VALIDATION_SETS = {"large": LARGE_VAL, "fresh": FRESH_VAL, "confirm": CONFIRM_VAL}
 
 
 def _generate(out: Path, spec: SyntheticData, workers: int | None) -> None:
@@ -265,10 +273,10 @@ def synthetic_data(out: Path, spec: SyntheticData, workers: int | None = None) -
     return out, announce(CacheCheck(f"{spec.generator} data", str(out), why))
 
 
-def large_val_roots(data_dir: Path) -> dict[str, Path]:
-    """Each LARGE_VAL benchmark's folder under ``data_dir`` (its validation split in ``val/``), made if
-    missing and reused when the same."""
-    return {bench: synthetic_data(Path(data_dir) / bench, spec)[0] for bench, spec in LARGE_VAL.items()}
+def large_val_roots(data_dir: Path, specs: dict[str, SyntheticData] = LARGE_VAL) -> dict[str, Path]:
+    """Each benchmark's folder of ``specs`` (LARGE_VAL or FRESH_VAL) under ``data_dir`` (its validation split
+    in ``val/``), made if missing and reused when the same."""
+    return {bench: synthetic_data(Path(data_dir) / bench, spec)[0] for bench, spec in specs.items()}
 
 
 @dataclass(frozen=True)

@@ -130,22 +130,57 @@ class OneStep:
     stay_iou: float  # the same two for "the box stays where it was" (the previous frame's GT box)
     stay_centre_hits: float
     frames: int
+    # standard error of iou - stay_iou, clustered by sequence (the pairs of one sequence are not independent)
+    gain_se: float = float("nan")
 
-    def to_dict(self) -> dict[str, float | int]:
-        return {k: round(v, 4) if isinstance(v, float) else v for k, v in self.__dict__.items()}
+    def to_dict(self) -> dict[str, float | int | None]:
+        """Rounded, and JSON-safe: an undefined standard error (one sequence) is None, not NaN."""
+        return {k: (None if np.isnan(v) else round(v, 4)) if isinstance(v, float) else v
+                for k, v in self.__dict__.items()}
 
 
 def _centre_hits(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
     return np.all(np.abs(pred[:, :2] + 0.5 * pred[:, 2:] - gt[:, :2] - 0.5 * gt[:, 2:]) <= 0.5 * gt[:, 2:], axis=1)
 
 
-def one_step_tracking(model: nn.Module, cfg: Config, sequences: list[Sequence], stride: int = 5) -> OneStep:
-    """Every ``stride``-th frame tracked from the previous frame's ground truth (templates from frame 0).
+def clustered_se(values: np.ndarray, groups: np.ndarray) -> float:
+    """Standard error of ``values.mean()`` with the values of one group correlated (cluster-robust):
+    sqrt(sum over groups of the squared sum of deviations) / n; nan for fewer than two groups."""
+    labels = np.unique(groups)
+    if len(labels) < 2:
+        return float("nan")
+    dev = values - values.mean()
+    sums = np.array([dev[groups == g].sum() for g in labels])
+    return float(np.sqrt((sums**2).sum() * len(labels) / (len(labels) - 1)) / len(values))
 
-    Free of the feedback loop, this says whether the network moves the box towards the target or away
-    from it: a tracker that does worse than ``stay_*`` loses a target that it had in view."""
-    preds, gts, previous = [], [], []
-    for seq in sequences:
+
+@dataclass(frozen=True)
+class OneStepPairs:
+    """The frame pairs of :func:`one_step_pairs`, one row each (boxes x, y, w, h in pixels)."""
+
+    pred: np.ndarray  # the tracker's box on frame k
+    gt: np.ndarray  # the true box on frame k
+    stay: np.ndarray  # the true box on frame k - 1, where the search was centred
+    owner: np.ndarray  # index of the pair's sequence
+
+    def ious(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per pair: the IoU of the tracker's box and that of staying put, against the true box."""
+        return _iou_xywh(self.pred, self.gt), _iou_xywh(self.stay, self.gt)
+
+    def centres_held(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per pair: whether the tracker's box and the box that stays put hold the true centre (see OneStep)."""
+        return _centre_hits(self.pred, self.gt), _centre_hits(self.stay, self.gt)
+
+    def summary(self) -> OneStep:
+        (iou, stay_iou), (hits, stay_hits) = self.ious(), self.centres_held()
+        return OneStep(float(iou.mean()), float(hits.mean()), float(stay_iou.mean()), float(stay_hits.mean()),
+                       len(self.pred), clustered_se(iou - stay_iou, self.owner))
+
+
+def one_step_pairs(model: nn.Module, cfg: Config, sequences: list[Sequence], stride: int = 5) -> OneStepPairs:
+    """Every ``stride``-th frame tracked from the previous frame's ground truth (templates from frame 0)."""
+    preds, gts, previous, owners = [], [], [], []
+    for index, seq in enumerate(sequences):
         tracker = OnlineTracker(model, cfg.tracker, cfg.model, record_rates=False)
         tracker.init(read_image_rgb(seq.frames[0]), seq.boxes[0])
         for k in range(1, len(seq), stride):
@@ -155,8 +190,16 @@ def one_step_tracking(model: nn.Module, cfg: Config, sequences: list[Sequence], 
             preds.append(tracker.track(read_image_rgb(seq.frames[k]))[0])
             gts.append(seq.boxes[k])
             previous.append(seq.boxes[k - 1])
+            owners.append(index)
     if not preds:
         raise ValueError("no pair of visible frames to track one step on")
     pred, gt, stay = (np.asarray(a, dtype=np.float64) for a in (preds, gts, previous))
-    return OneStep(float(_iou_xywh(pred, gt).mean()), float(_centre_hits(pred, gt).mean()),
-                   float(_iou_xywh(stay, gt).mean()), float(_centre_hits(stay, gt).mean()), len(pred))
+    return OneStepPairs(pred, gt, stay, np.asarray(owners))
+
+
+def one_step_tracking(model: nn.Module, cfg: Config, sequences: list[Sequence], stride: int = 5) -> OneStep:
+    """The summary of :func:`one_step_pairs`.
+
+    Free of the feedback loop, this says whether the network moves the box towards the target or away
+    from it: a tracker that does worse than ``stay_*`` loses a target that it had in view."""
+    return one_step_pairs(model, cfg, sequences, stride).summary()

@@ -3,21 +3,11 @@ file of the same name is refused, never let overwrite the first one's results.""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 from sbmvtrack.apps.experiments import LARGE_VAL
 from sbmvtrack.models.pretrained import file_sha256
-
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "release_curve.py"
-
-
-def _release_curve():
-    spec = importlib.util.spec_from_file_location("release_curve", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _file(path: Path, text: str) -> Path:
@@ -26,8 +16,8 @@ def _file(path: Path, text: str) -> Path:
     return path
 
 
-def test_a_second_checkpoint_of_the_same_name_is_refused(tmp_path):
-    rc = _release_curve()
+def test_a_second_checkpoint_of_the_same_name_is_refused(tmp_path, benchmark_script):
+    rc = benchmark_script("release_curve")
     out = tmp_path / "curve"
     first = _file(tmp_path / "run1" / "ckpt_e0002_s000002000.pt", "first")
     other = _file(tmp_path / "run2" / "ckpt_e0002_s000002000.pt", "second")
@@ -39,10 +29,10 @@ def test_a_second_checkpoint_of_the_same_name_is_refused(tmp_path):
     assert rc.cache_clash([other], tmp_path / "empty") is None
 
 
-def test_every_split_tracked_for_a_checkpoint_has_its_own_results_folder(tmp_path):
+def test_every_split_tracked_for_a_checkpoint_has_its_own_results_folder(tmp_path, benchmark_script):
     """A results folder is rebuilt when its split changes: the demo's photo_val (16 sequences) and the larger
     validation split's (64) in one folder would re-track each other's sequences on every call."""
-    rc = _release_curve()
+    rc = benchmark_script("release_curve")
     ckpt = tmp_path / "ckpt_e0002_s000002000.pt"
     names = [*rc.AUC, "photo_train", *(rc.large_val_split(bench) for bench in LARGE_VAL)]
     folders = [rc.results_dir(tmp_path, ckpt, name) for name in names]
