@@ -1,6 +1,7 @@
-# sbmvtrack_release_tune: a fine-tuning stage of the shipped release weights (`make release-model-tune`;
-# docs/model_card.md, thirteenth session). The shipped file (step 14000 of configs/sbmvtrack_release.yaml)
-# trained on at the last phase's learning rate (2e-4, a fresh optimizer, train.init_from), with the release
+# sbmvtrack_release_tune: a fine-tuning stage of the release run's step 14000 (`make release-model-tune`;
+# docs/model_card.md, thirteenth session). Step 14000 of configs/sbmvtrack_release.yaml (the file shipped until
+# the sixteenth session, kept as release/tune/start_s14000.pt; the shipped file now averages it with two
+# branches of this stage) trained on at the last phase's learning rate (2e-4, a fresh optimizer, train.init_from), with the release
 # data and schedule otherwise. Issue 33's fit target is not met because in one frame in five the score map's
 # peak leaves a barely moving target for a distractor or a texture; the levers this stage measures, each alone
 # and a flag away (`--set`):
@@ -16,7 +17,7 @@ name: sbmvtrack_release_tune
 data:
   pairs_per_epoch: 8000  # 500 steps an epoch: a checkpoint, and a candidate, every 500 steps
 train:
-  init_from: sbmvtrack/weights/sbmvtrack_release.pt
+  init_from: release/tune/start_s14000.pt
   epochs: 8
   lr_head: 2.0e-4
   lr_backbone: 2.0e-4

@@ -28,9 +28,10 @@ class ShippedWeights:
 
 SHIPPED: dict[str, ShippedWeights] = {
     "sbmvtrack_release": ShippedWeights(
-        "sbmvtrack_release.pt", "a4999b10f7fb0ce4a5c25cb4ccf7d641c59c30512efab0209b6eff752051094c",
-        "step 14000 of the finished 16000-step run of configs/sbmvtrack_release.yaml (2026-12-24, AMD EPYC under "
-        "the AVX2 kernels, 1 thread), the best of four candidates on validation"),
+        "sbmvtrack_release.pt", "b9c729be386d78c907690dd21a09101562ff1b069a5fd4d42aa22ba1845d4aa7",
+        "the mean of the weights of step 14000 of configs/sbmvtrack_release.yaml and two 2000-step fine-tunes of "
+        "it (configs/sbmvtrack_release_tune.yaml, half the search crops near the target, seeds 42 and 43; AMD "
+        "EPYC under the AVX2 kernels, 1 thread), chosen and confirmed on two fresh validation draws"),
 }
 
 

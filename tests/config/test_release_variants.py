@@ -34,7 +34,7 @@ def test_a_release_variant_differs_from_the_first_recipe_only_by_its_lever(varia
     assert _changed(FIRST, variant) == VARIANTS[variant]
 
 
-TUNE_STAGE = {"data.pairs_per_epoch": 8000, "train.init_from": "sbmvtrack/weights/sbmvtrack_release.pt",
+TUNE_STAGE = {"data.pairs_per_epoch": 8000, "train.init_from": "release/tune/start_s14000.pt",
               "train.epochs": 8, "train.lr_head": 2.0e-4, "train.lr_backbone": 2.0e-4, "train.warmup_epochs": 0.1,
               "train.lr_drop_epoch": 8, "train.keep_checkpoints": 0}
 
