@@ -6,6 +6,8 @@ splits the IoU gain over staying put (mean +- s.e. clustered by sequence) into:
   (the peak went to something else), and their share of the gain;
 - *boxes*: on pairs where both hold the centre, the tracker's IoU against staying put's, and the size error
   (mean log of predicted over true area);
+- the tracker's confidence (the windowed peak) on jumps and on the other pairs (quartiles), and the gain
+  by confidence terciles: whether a low peak marks a jump;
 - the gain by how far the target moved (terciles of staying put's IoU), by its size (terciles of
   sqrt(area)), and by each sequence attribute that some sequences have and others lack (validation only).
 
@@ -38,6 +40,10 @@ def _gain(gains: np.ndarray, owner: np.ndarray, mask: np.ndarray) -> dict:
             "se": None if np.isnan(se) else round(se, 4)}
 
 
+def _quartiles(values: np.ndarray) -> list[float] | None:
+    return [round(float(q), 4) for q in np.quantile(values, [0.25, 0.5, 0.75])] if len(values) else None
+
+
 def _terciles(values: np.ndarray, gains: np.ndarray, owner: np.ndarray) -> list[dict]:
     """Thirds of the pairs by rank of ``values`` (ties split by position, so no third is empty)."""
     rows = []
@@ -62,6 +68,8 @@ def breakdown(pairs: OneStepPairs, attributes: list[dict[str, bool]] | None = No
                   "stay_iou": round(float(stay_iou[both].mean()), 4),
                   "log_area_ratio": round(float(area[both].mean()), 4),
                   "gain_from_boxes": round(float(gains[both].sum() / n), 4)},
+        "confidence": {"jumps": _quartiles(pairs.score[jumps]), "others": _quartiles(pairs.score[~jumps])},
+        "by_confidence": _terciles(pairs.score, gains, owner),
         "by_motion_stay_iou": _terciles(stay_iou, gains, owner),
         "by_size_sqrt_area": _terciles(np.sqrt(pairs.gt[:, 2] * pairs.gt[:, 3]), gains, owner),
     }

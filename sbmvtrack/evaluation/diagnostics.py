@@ -162,6 +162,7 @@ class OneStepPairs:
     gt: np.ndarray  # the true box on frame k
     stay: np.ndarray  # the true box on frame k - 1, where the search was centred
     owner: np.ndarray  # index of the pair's sequence
+    score: np.ndarray  # the tracker's confidence on frame k (the windowed peak of its score map)
 
     def ious(self) -> tuple[np.ndarray, np.ndarray]:
         """Per pair: the IoU of the tracker's box and that of staying put, against the true box."""
@@ -179,7 +180,7 @@ class OneStepPairs:
 
 def one_step_pairs(model: nn.Module, cfg: Config, sequences: list[Sequence], stride: int = 5) -> OneStepPairs:
     """Every ``stride``-th frame tracked from the previous frame's ground truth (templates from frame 0)."""
-    preds, gts, previous, owners = [], [], [], []
+    preds, gts, previous, owners, scores = [], [], [], [], []
     for index, seq in enumerate(sequences):
         tracker = OnlineTracker(model, cfg.tracker, cfg.model, record_rates=False)
         tracker.init(read_image_rgb(seq.frames[0]), seq.boxes[0])
@@ -187,14 +188,16 @@ def one_step_pairs(model: nn.Module, cfg: Config, sequences: list[Sequence], str
             if not (_valid(seq.boxes[k]) and _valid(seq.boxes[k - 1])):
                 continue
             tracker.state = np.asarray(seq.boxes[k - 1], dtype=np.float64).copy()
-            preds.append(tracker.track(read_image_rgb(seq.frames[k]))[0])
+            box, score = tracker.track(read_image_rgb(seq.frames[k]))
+            preds.append(box)
+            scores.append(score)
             gts.append(seq.boxes[k])
             previous.append(seq.boxes[k - 1])
             owners.append(index)
     if not preds:
         raise ValueError("no pair of visible frames to track one step on")
     pred, gt, stay = (np.asarray(a, dtype=np.float64) for a in (preds, gts, previous))
-    return OneStepPairs(pred, gt, stay, np.asarray(owners))
+    return OneStepPairs(pred, gt, stay, np.asarray(owners), np.asarray(scores, dtype=np.float64))
 
 
 def one_step_tracking(model: nn.Module, cfg: Config, sequences: list[Sequence], stride: int = 5) -> OneStep:

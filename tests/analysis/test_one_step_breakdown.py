@@ -15,7 +15,8 @@ def _pairs() -> OneStepPairs:
     pred[0] += [60, 0, 0, 0]  # a jump to something else
     pred[1] += [0, 0, 20, 20]  # the centre held, the box twice as wide and tall
     pred[3] += [40, 40, 0, 0]  # another jump
-    return OneStepPairs(pred, gt, stay, np.array([0, 0, 0, 1, 1, 1]))
+    score = np.array([0.1, 0.5, 0.6, 0.2, 0.7, 0.8])  # the jumps (pairs 0 and 3) have the low peaks
+    return OneStepPairs(pred, gt, stay, np.array([0, 0, 0, 1, 1, 1]), score)
 
 
 def test_the_gain_splits_into_jumps_and_boxes(benchmark_script):
@@ -32,3 +33,8 @@ def test_the_gain_splits_into_jumps_and_boxes(benchmark_script):
     assert set(bd["by_attribute"]) == {"FOC"}  # SV flags both sequences: nothing to compare it with
     assert bd["by_attribute"]["FOC"]["with"]["pairs"] == 3
     assert sum(t["pairs"] for t in bd["by_motion_stay_iou"]) == 6
+    assert bd["confidence"]["jumps"] == pytest.approx([0.125, 0.15, 0.175])
+    assert bd["confidence"]["others"][1] == pytest.approx(0.65)
+    low = bd["by_confidence"][0]  # the two lowest peaks: both jumps
+    assert low["pairs"] == 2 and low["to"] == pytest.approx(0.2)
+    assert low["gain"] == pytest.approx((gains[0] + gains[3]) / 2, abs=1e-4)

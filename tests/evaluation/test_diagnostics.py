@@ -8,7 +8,7 @@ import pytest
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.synthetic import generate_synthetic
 from sbmvtrack.data.synthetic.writer import BenchmarkPlan
-from sbmvtrack.evaluation.diagnostics import clustered_se, one_step_tracking
+from sbmvtrack.evaluation.diagnostics import clustered_se, one_step_pairs, one_step_tracking
 
 
 @pytest.fixture(scope="module")
@@ -36,6 +36,9 @@ def test_one_step_counts_frames_and_scores_staying_put_from_the_ground_truth(tin
     assert 0.0 <= result.iou <= 1.0 and 0.0 <= result.centre_hits <= 1.0
     assert set(result.to_dict()) == {"iou", "centre_hits", "stay_iou", "stay_centre_hits", "frames", "gain_se"}
     assert 0.0 < result.gain_se < 1.0  # two sequences: a clustered standard error exists
+    pairs = one_step_pairs(model, cfg, test_split, stride=3)
+    assert pairs.summary() == result and len(pairs.score) == result.frames
+    assert np.all((pairs.score >= 0.0) & (pairs.score <= 1.0))  # the windowed peak of a sigmoid map
     alone = one_step_tracking(model, cfg, test_split[:1], stride=3).to_dict()
     assert alone["gain_se"] is None  # one sequence: no standard error, and no NaN in the JSON
 
