@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from sbmvtrack.apps.demo import make_data
-from sbmvtrack.apps.experiments import FULL, VALIDATION_SETS, large_val_roots
+from sbmvtrack.apps.experiments import FULL, VALIDATION_SETS, validation_set_roots
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.evaluation.diagnostics import OneStepPairs, clustered_se, one_step_pairs
 from sbmvtrack.foundation.runtime import set_threads
@@ -35,7 +35,7 @@ from sbmvtrack.models.pretrained import file_sha256
 
 
 def _gain(gains: np.ndarray, owner: np.ndarray, mask: np.ndarray) -> dict:
-    se = clustered_se(gains[mask], owner[mask]) if mask.sum() > 1 else float("nan")
+    se = clustered_se(gains[mask], owner[mask])  # nan under two sequences, none at all included
     return {"pairs": int(mask.sum()), "gain": round(float(gains[mask].mean()), 4) if mask.any() else None,
             "se": None if np.isnan(se) else round(se, 4)}
 
@@ -93,8 +93,7 @@ def main() -> int:
     p.add_argument("--stride", type=int, default=10)
     args = p.parse_args()
     data, _ = make_data(args.data, FULL)
-    val_root = large_val_roots(args.val_data or Path(f"runs/release_eval/{args.val_set}_val"),
-                               VALIDATION_SETS[args.val_set])["photo"] / "val"
+    val_root = validation_set_roots(args.val_set, args.val_data)["photo"] / "val"
     train = list(build_dataset("synthetic_train", data["photo"]))
     val = list(build_dataset("synthetic", val_root))
     rows = []

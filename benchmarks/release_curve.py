@@ -38,9 +38,9 @@ from sbmvtrack.apps.experiments import (
     VALIDATION_SETS,
     data_manifest,
     json_cache,
-    large_val_roots,
     split_evaluation,
     split_success_auc,
+    validation_set_roots,
 )
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.evaluation.diagnostics import one_step_tracking
@@ -142,10 +142,9 @@ def large_val_row(ckpt: Path, roots: dict[str, Path], out: Path, val_set: str = 
     return row
 
 
-def large_val_rows(ckpts: list[Path], data_dir: Path, out: Path, val_set: str = "large") -> dict:
-    """Every checkpoint's row on the validation set ``val_set`` (VALIDATION_SETS), the best by mean AUC, and
-    each one's paired difference to it."""
-    roots = large_val_roots(data_dir, VALIDATION_SETS[val_set])
+def large_val_rows(ckpts: list[Path], roots: dict[str, Path], out: Path, val_set: str = "large") -> dict:
+    """Every checkpoint's row on the validation set ``val_set`` (its folders ``roots``), the best by mean AUC,
+    and each one's paired difference to it."""
     manifests = {b: data_manifest(root) for b, root in roots.items()}
     rows = []
     for ckpt in ckpts:
@@ -228,13 +227,13 @@ def main() -> int:
     clash = cache_clash(ckpts, out)
     if clash:
         p.error(clash)
-    val_data = args.large_val_data or Path(f"runs/release_eval/{args.val_set}_val")
     if args.large_val:
-        print(json.dumps({"host": host_stamp(), **large_val_rows(ckpts, val_data, out, args.val_set)}, indent=1))
+        roots = validation_set_roots(args.val_set, args.large_val_data)
+        print(json.dumps({"host": host_stamp(), **large_val_rows(ckpts, roots, out, args.val_set)}, indent=1))
         return 0
     data, _ = make_data(args.data, FULL)  # announces "reused" or "new" itself
     if args.fit:
-        val_photo = large_val_roots(val_data, VALIDATION_SETS[args.val_set])["photo"]
+        val_photo = validation_set_roots(args.val_set, args.large_val_data)["photo"]
         rows = fit_rows(ckpts, data["photo"], val_photo, out, args.val_set)
         print(json.dumps({"host": host_stamp(), "rows": rows}, indent=1))
         return 0

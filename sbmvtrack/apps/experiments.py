@@ -274,9 +274,15 @@ def synthetic_data(out: Path, spec: SyntheticData, workers: int | None = None) -
 
 
 def large_val_roots(data_dir: Path, specs: dict[str, SyntheticData] = LARGE_VAL) -> dict[str, Path]:
-    """Each benchmark's folder of ``specs`` (LARGE_VAL or FRESH_VAL) under ``data_dir`` (its validation split
+    """Each benchmark's folder of ``specs`` (one of VALIDATION_SETS) under ``data_dir`` (its validation split
     in ``val/``), made if missing and reused when the same."""
     return {bench: synthetic_data(Path(data_dir) / bench, spec)[0] for bench, spec in specs.items()}
+
+
+def validation_set_roots(name: str, data_dir: Path | None = None) -> dict[str, Path]:
+    """:func:`large_val_roots` of the validation set ``name`` (a key of VALIDATION_SETS), under ``data_dir`` or
+    by default ``runs/release_eval/<name>_val``."""
+    return large_val_roots(data_dir or Path(f"runs/release_eval/{name}_val"), VALIDATION_SETS[name])
 
 
 @dataclass(frozen=True)
