@@ -3,7 +3,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.sbmvtrack-installed
 
-.PHONY: demo demo-scratch demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model release-model-stage2 release-model-debian release-model-stride8 release-model-first release-model-seed43 release-model-tune ship-release save-release-run
+.PHONY: demo demo-scratch demo-long readme-demo study publish-study test test-lowisa lint bench clean release-model release-model-stage2 release-model-debian release-model-stride8 release-model-first release-model-seed43 release-model-tune release-photo-data release-model-tune-photo ship-release save-release-run
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -107,6 +107,18 @@ TUNE_RUN ?= runs/release_tune
 TUNE_SET ?=
 release-model-tune: $(STAMP)
 	$(call release_training,configs/sbmvtrack_release_tune.yaml $(TUNE_SET),$(TUNE_RUN),release/tune)
+
+# The tune stage with the photo benchmark's own training sequences as a third source
+# (configs/sbmvtrack_release_tune_photo.yaml, seventeenth session), e.g.
+#   make release-model-tune-photo TUNE_RUN=runs/tune_photo42 TUNE_SET="--set train.seed=42"
+# release-photo-data writes those sequences: the demo's photo split (experiments.FULL.photo: 200 training
+# sequences of the seven training photos), reused when already made.
+RELEASE_PHOTO_DATA := runs/release_data/photo
+release-photo-data: $(STAMP)
+	$(PY) -c 'import sys, pathlib; from sbmvtrack.apps.experiments import FULL, synthetic_data; \
+		synthetic_data(pathlib.Path(sys.argv[1]), FULL.photo)' $(RELEASE_PHOTO_DATA)
+release-model-tune-photo: release-photo-data
+	$(call release_training,configs/sbmvtrack_release_tune_photo.yaml $(TUNE_SET),$(TUNE_RUN),release/tune_photo)
 
 # Maintainers: a release checkpoint as the shipped weights (sbmvtrack/weights/sbmvtrack_release.pt):
 # SHIP=<checkpoint>, the one chosen on validation (docs/model_card.md), by default the newest; then pin the

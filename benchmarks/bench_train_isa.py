@@ -105,25 +105,27 @@ def run_child(config: Path, run_dir: Path, warmup: int) -> dict:
     from sbmvtrack.apps.experiments import FINAL_MODEL, TRAIN_THREADS
     from sbmvtrack.foundation.config.loading import load_config
     from sbmvtrack.foundation.runtime import threads_for
+    from sbmvtrack.training import distributed as ddp
     from sbmvtrack.training.logger import LOG_NAME, read_log
     from sbmvtrack.training.trainer import Trainer
 
     cfg = load_config(config)
-    trainer = Trainer(cfg, run_dir)
-    step, cpu_s = trainer._train_step, []
+    with ddp.process_group(cfg.train.device) as info:  # one process: torchrun's variables unset
+        trainer = Trainer(cfg, run_dir, info=info)
+        step, cpu_s = trainer._train_step, []
 
-    def timed(*args: object, **kwargs: object) -> None:
-        # CPU time of the one training thread: barely moved by other processes on a shared host, unlike wall time
-        start = time.process_time()
-        try:
-            step(*args, **kwargs)
-        finally:
-            cpu_s.append(time.process_time() - start)
+        def timed(*args: object, **kwargs: object) -> None:
+            # CPU time of the one training thread: barely moved by other processes on a shared host, unlike wall time
+            start = time.process_time()
+            try:
+                step(*args, **kwargs)
+            finally:
+                cpu_s.append(time.process_time() - start)
 
-    trainer._train_step = timed
-    with threads_for(TRAIN_THREADS):
-        summary = trainer.run()
-        threads = torch.get_num_threads()
+        trainer._train_step = timed
+        with threads_for(TRAIN_THREADS):
+            summary = trainer.run()
+            threads = torch.get_num_threads()
     records = read_log(run_dir / LOG_NAME)
     wall = [r["step_s"] for r in records if r["step"] > warmup]
     state = load_checkpoint(run_dir / FINAL_MODEL)["model"]

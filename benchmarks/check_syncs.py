@@ -19,6 +19,7 @@ import torch
 
 from sbmvtrack.foundation.config.loading import load_config
 from sbmvtrack.foundation.timing import hardware_stamp
+from sbmvtrack.training import distributed as ddp
 from sbmvtrack.training.trainer import Trainer
 
 
@@ -32,13 +33,13 @@ def main() -> None:
     args = p.parse_args()
     if not torch.cuda.is_available():
         raise SystemExit("check_syncs needs CUDA")
-    with tempfile.TemporaryDirectory(prefix="check_syncs_") as tmp:
+    with tempfile.TemporaryDirectory(prefix="check_syncs_") as tmp, ddp.process_group("cuda") as info:
         cfg = load_config(args.config, [
             f"data.datasets=[{{name: got10k, root: '{args.data}', split: train}}]", "train.batch_size=8",
             f"data.pairs_per_epoch={8 * args.steps}", "train.epochs=1", f"train.max_steps={args.steps}",
             f"train.log_every={args.log_every}", "train.ckpt_every_epochs=0", "train.ckpt_every_minutes=0",
             "train.device=cuda", f"train.amp='{args.amp}'", "data.num_workers=2"])
-        trainer = Trainer(cfg, Path(tmp) / "run")
+        trainer = Trainer(cfg, Path(tmp) / "run", info=info)
         syncs: dict[int, list[str]] = {}
 
         def counted(method, offset):

@@ -25,12 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from sbmvtrack.apps.demo import make_data
-from sbmvtrack.apps.experiments import FULL, VALIDATION_SETS, validation_set_roots
+from sbmvtrack.apps.experiments import FULL, VALIDATION_SETS, one_step_pairs_cached, validation_set_roots
 from sbmvtrack.data.datasets import build_dataset
-from sbmvtrack.evaluation.diagnostics import OneStepPairs, clustered_se, one_step_pairs
+from sbmvtrack.evaluation.diagnostics import OneStepPairs, clustered_se
 from sbmvtrack.foundation.runtime import set_threads
 from sbmvtrack.foundation.timing import host_stamp
-from sbmvtrack.models.checkpoint import load_inference_model
 from sbmvtrack.models.pretrained import file_sha256
 
 
@@ -91,18 +90,19 @@ def main() -> int:
     p.add_argument("--val-set", choices=sorted(VALIDATION_SETS), default="fresh")
     p.add_argument("--val-data", type=Path, default=None, help="default runs/release_eval/<set>_val")
     p.add_argument("--stride", type=int, default=10)
+    p.add_argument("--out", type=Path, default=Path("runs/release_eval/curve"),
+                   help="where the tracked pairs are cached (release_curve.py --fit's --out)")
     args = p.parse_args()
     data, _ = make_data(args.data, FULL)
     val_root = validation_set_roots(args.val_set, args.val_data)["photo"] / "val"
-    train = list(build_dataset("synthetic_train", data["photo"]))
-    val = list(build_dataset("synthetic", val_root))
+    attributes = [s.attributes for s in build_dataset("synthetic", val_root)]
+    val_split = f"{args.val_set}_photo_val"
     rows = []
-    for ckpt in args.checkpoint:
-        model, cfg = load_inference_model(ckpt)
-        rows.append({"checkpoint": str(ckpt), "sha256": file_sha256(ckpt),
-                     "photo_train_all": breakdown(one_step_pairs(model, cfg, train, args.stride)),
-                     f"{args.val_set}_photo_val": breakdown(one_step_pairs(model, cfg, val, args.stride),
-                                                            [s.attributes for s in val])})
+    for ckpt in args.checkpoint:  # the pairs of release_curve.py --fit, reused from --out when tracked there
+        train = one_step_pairs_cached(ckpt, data["photo"], "synthetic_train", args.out, "photo_train_all", args.stride)
+        val = one_step_pairs_cached(ckpt, val_root, "synthetic", args.out, val_split, args.stride)
+        rows.append({"checkpoint": str(ckpt), "sha256": file_sha256(ckpt), "photo_train_all": breakdown(train),
+                     val_split: breakdown(val, attributes)})
     print(json.dumps({"host": host_stamp(), "stride": args.stride, "rows": rows}, indent=1))
     return 0
 

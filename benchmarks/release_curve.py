@@ -38,6 +38,7 @@ from sbmvtrack.apps.experiments import (
     VALIDATION_SETS,
     data_manifest,
     json_cache,
+    one_step_pairs_cached,
     split_evaluation,
     split_success_auc,
     validation_set_roots,
@@ -53,6 +54,7 @@ ONE_STEP = {"photo_train": ("photo", "train"), "photo_val": ("photo", "val"), "s
 AUC = {"photo_val": ("photo", "val"), "photo_test": ("photo", "test"),
        "synthetic_val": ("synthetic", "val"), "synthetic_test": ("synthetic", "test")}
 TRAIN_SEQUENCES = 24  # photo training sequences in the one-step figure (of 200)
+FIT_STRIDE = 10  # every 10th frame pair in --fit's one-step figures
 
 
 def results_dir(out: Path, ckpt: Path, split: str) -> Path:
@@ -168,13 +170,12 @@ def fit_rows(ckpts: list[Path], photo: Path, val_photo: Path, out: Path, val_set
     manifests = {"photo": data_manifest(photo), "val_photo": data_manifest(val_photo)}
     rows = []
     for ckpt in ckpts:
-        def row(c: Path = ckpt) -> dict:
-            model, cfg = load_inference_model(c)
+        def row(c: Path = ckpt) -> dict:  # the pairs are kept for one_step_breakdown.py, which splits the same gain
             return {"checkpoint": c.name, "one_step": {
-                name: one_step_tracking(model, cfg, list(build_dataset(reader, root)), stride=10).to_dict()
+                name: one_step_pairs_cached(c, root, reader, out, name, FIT_STRIDE).summary().to_dict()
                 for name, (root, reader) in splits.items()}}
 
-        identity = row_identity(ckpt, manifests, stride=10)
+        identity = row_identity(ckpt, manifests, stride=FIT_STRIDE)
         rows.append(json_cache(out / f"{ckpt.stem}.{val_set}_fit.json", identity, f"fit row {ckpt.name}", row)[0])
     return rows
 

@@ -114,3 +114,27 @@ def test_synthetic_data_is_reused_only_for_the_same_generation(tmp_path, capsys)
     assert synthetic_data(out, longer, workers=1)[1].status == "rebuilt: plan.test_frames changed"
     assert len(list(next((out / "test" / "data_seq").rglob("synth_001")).glob("*.jpg"))) == 5
     assert "[cache] synthetic data: rebuilt: plan.test_frames changed" in capsys.readouterr().err
+
+
+def _make_data(out: str, plan_kw: dict, queue) -> None:
+    spec = SyntheticData(BenchmarkPlan(**plan_kw))
+    queue.put(synthetic_data(out, spec, workers=1)[1].status)
+
+
+def test_two_processes_asking_for_one_data_folder_make_it_once(tmp_path):
+    """The second waits on the folder's lock and reuses what the first made, instead of deleting the frames
+    the first is writing (two evaluation jobs of one session crashed so)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    plan_kw = {"n_train": 2, "n_val": 1, "n_test": 1, "train_frames": 6, "test_frames": 6}
+    jobs = [ctx.Process(target=_make_data, args=(str(tmp_path / "data"), plan_kw, queue)) for _ in range(2)]
+    for job in jobs:
+        job.start()
+    for job in jobs:
+        job.join(timeout=120)
+    assert [job.exitcode for job in jobs] == [0, 0]
+    assert sorted(queue.get(timeout=5) for _ in jobs) == ["new", "reused"]
+    manifest = json.loads((tmp_path / "data" / "synthetic.json").read_text())
+    assert len(manifest["sequences"]) == 4

@@ -31,11 +31,12 @@ from sbmvtrack.analysis.scoring import UAV_TAG_DATASETS, evaluate_results_dir
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.data.synthetic import MANIFEST, generate_synthetic
 from sbmvtrack.data.synthetic.writer import BenchmarkPlan
+from sbmvtrack.evaluation.diagnostics import OneStepPairs, one_step_pairs
 from sbmvtrack.evaluation.results import is_finished
 from sbmvtrack.evaluation.runner import TrackingPool, begin_run, make_run_spec, run_benchmark, tracks_serially
 from sbmvtrack.foundation.config.coerce import to_dict
 from sbmvtrack.foundation.config.schema import Config
-from sbmvtrack.foundation.fileio import write_text_atomic
+from sbmvtrack.foundation.fileio import exclusive_lock, write_text_atomic
 from sbmvtrack.foundation.identity import (
     as_stored,
     file_sha256,
@@ -53,6 +54,7 @@ from sbmvtrack.training.trainer import train
 # thread count).
 TRAIN_THREADS = 1
 IDENTITY = "identity.json"
+DATA_LOCK = ".identity.lock"  # held while a data folder is checked and made (synthetic_data)
 FINAL_MODEL = "model_final.pt"
 MANIFEST_NAMES = ("synthetic.json",)  # data manifests looked for in a data root and the folders above it
 _SHOWN_CHANGES = 6
@@ -153,6 +155,24 @@ def json_cache(path: Path, identity: dict, what: str, build: Callable[[], dict])
     return json.loads(text), announce(CacheCheck(what, str(path), why))
 
 
+def one_step_pairs_cached(ckpt: Path, root: Path, reader: str, out: Path, split: str, stride: int) -> OneStepPairs:
+    """:func:`~sbmvtrack.evaluation.diagnostics.one_step_pairs` of checkpoint ``ckpt`` on dataset ``reader``
+    at ``root`` (named ``split``), kept as ``out/<ckpt stem>.<split>_s<stride>.pairs.json`` under the weights',
+    the data's and the kernels' identity: the analyses of the same pairs (release_curve.py --fit,
+    one_step_breakdown.py) track them once."""
+    from sbmvtrack.models.checkpoint import load_inference_model
+
+    def build() -> dict:
+        model, cfg = load_inference_model(ckpt)
+        return one_step_pairs(model, cfg, list(build_dataset(reader, root)), stride=stride).to_dict()
+
+    identity = {"checkpoint_sha256": file_sha256(ckpt), "data": data_manifest(root), "reader": reader,
+                "stride": stride, "kernels": kernel_stamp()}
+    path = Path(out) / f"{Path(ckpt).stem}.{split}_s{stride}.pairs.json"
+    value, _ = json_cache(path, identity, f"{split} pairs {Path(ckpt).name}", build)
+    return OneStepPairs.from_dict(value)
+
+
 # ----------------------------------------------------------------------------------------------
 # Identities
 # ----------------------------------------------------------------------------------------------
@@ -248,7 +268,11 @@ FRESH_VAL = {"photo": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=128
 # A third draw (seed 2) of LARGE_VAL's sizes, to confirm on new sequences a choice made on FRESH_VAL.
 CONFIRM_VAL = {"photo": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=64, val_frames=150, seed=2), "photo"),
                "synthetic": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=32, val_frames=250, seed=2))}
-VALIDATION_SETS = {"large": LARGE_VAL, "fresh": FRESH_VAL, "confirm": CONFIRM_VAL}
+# A fourth draw (seed 3), the same sizes, for the seventeenth session's choice (FRESH_VAL and CONFIRM_VAL had
+# been read for one).
+THIRD_VAL = {"photo": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=64, val_frames=150, seed=3), "photo"),
+             "synthetic": SyntheticData(BenchmarkPlan(n_train=0, n_test=0, n_val=32, val_frames=250, seed=3))}
+VALIDATION_SETS = {"large": LARGE_VAL, "fresh": FRESH_VAL, "confirm": CONFIRM_VAL, "third": THIRD_VAL}
 
 
 def _generate(out: Path, spec: SyntheticData, workers: int | None) -> None:
@@ -264,12 +288,14 @@ def synthetic_data(out: Path, spec: SyntheticData, workers: int | None = None) -
     out = Path(out)
     identity = {"version": package_version(), **dataclasses.asdict(spec)}
     id_path = out / IDENTITY
-    why = _why_rebuilt(read_identity(id_path), identity, (out / MANIFEST).is_file())
-    if why is None:
-        return out, announce(CacheCheck(f"{spec.generator} data", str(out), "reused"))
-    id_path.unlink(missing_ok=True)
-    _generate(out, spec, workers)
-    write_identity(id_path, identity)
+    # Two processes asking for one folder at once: the second waits here, then finds it made and reuses it.
+    with exclusive_lock(out / DATA_LOCK):
+        why = _why_rebuilt(read_identity(id_path), identity, (out / MANIFEST).is_file())
+        if why is None:
+            return out, announce(CacheCheck(f"{spec.generator} data", str(out), "reused"))
+        id_path.unlink(missing_ok=True)
+        _generate(out, spec, workers)
+        write_identity(id_path, identity)
     return out, announce(CacheCheck(f"{spec.generator} data", str(out), why))
 
 

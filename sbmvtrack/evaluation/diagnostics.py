@@ -172,6 +172,15 @@ class OneStepPairs:
         """Per pair: whether the tracker's box and the box that stays put hold the true centre (see OneStep)."""
         return _centre_hits(self.pred, self.gt), _centre_hits(self.stay, self.gt)
 
+    def to_dict(self) -> dict:
+        """JSON-ready lists (floats written in full, so :meth:`from_dict` gives back the same arrays)."""
+        return {name: getattr(self, name).tolist() for name in ("pred", "gt", "stay", "owner", "score")}
+
+    @classmethod
+    def from_dict(cls, value: dict) -> OneStepPairs:
+        boxes = (np.asarray(value[k], dtype=np.float64).reshape(-1, 4) for k in ("pred", "gt", "stay"))
+        return cls(*boxes, np.asarray(value["owner"], dtype=np.int64), np.asarray(value["score"], dtype=np.float64))
+
     def summary(self) -> OneStep:
         (iou, stay_iou), (hits, stay_hits) = self.ious(), self.centres_held()
         return OneStep(float(iou.mean()), float(hits.mean()), float(stay_iou.mean()), float(stay_hits.mean()),
@@ -197,7 +206,7 @@ def one_step_pairs(model: nn.Module, cfg: Config, sequences: list[Sequence], str
     if not preds:
         raise ValueError("no pair of visible frames to track one step on")
     pred, gt, stay = (np.asarray(a, dtype=np.float64) for a in (preds, gts, previous))
-    return OneStepPairs(pred, gt, stay, np.asarray(owners), np.asarray(scores, dtype=np.float64))
+    return OneStepPairs(pred, gt, stay, np.asarray(owners, dtype=np.int64), np.asarray(scores, dtype=np.float64))
 
 
 def one_step_tracking(model: nn.Module, cfg: Config, sequences: list[Sequence], stride: int = 5) -> OneStep:

@@ -10,6 +10,7 @@ is a library that hides the OS error behind its own (``torch.save`` reports a fu
 from __future__ import annotations
 
 import errno
+import fcntl
 import os
 import tempfile
 from collections.abc import Iterator
@@ -138,6 +139,21 @@ _REASONS = {
     errno.EMFILE: "too many open files",
     errno.EIO: "input/output error (a failing disk or network file system)",
 }
+
+
+@contextmanager
+def exclusive_lock(lock_file: str | os.PathLike) -> Iterator[None]:
+    """Hold an exclusive advisory lock on ``lock_file`` (created if missing) for the block: another process
+    asking for the same lock waits until this one leaves. The lock dies with its process, so a killed
+    writer never leaves it held. Not reentrant: a process must not take the same lock twice."""
+    lock_file = Path(lock_file)
+    lock_file.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock_file, "a+b") as handle:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
 
 
 def os_error_reason(err: OSError) -> str:

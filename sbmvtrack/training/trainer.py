@@ -117,12 +117,15 @@ class StopSignals:
 
 
 class Trainer:
-    """One training run in ``run_dir``; :meth:`run` trains to the end (or ``max_steps``)."""
+    """One training run in ``run_dir``; :meth:`run` trains to the end (or ``max_steps``).
 
-    def __init__(self, cfg: Config, run_dir: str | Path, *, resume: bool = False, paths_file: str | None = None,
-                 factory: ComponentsFactory = build_components, info: ddp.DistInfo | None = None) -> None:
+    ``info`` is the process group the caller set up and tears down (:func:`train` holds it in
+    ``ddp.process_group``), so a Trainer never joins a group that nothing would leave."""
+
+    def __init__(self, cfg: Config, run_dir: str | Path, *, info: ddp.DistInfo, resume: bool = False,
+                 paths_file: str | None = None, factory: ComponentsFactory = build_components) -> None:
         self.cfg, self.tc, self.run_dir = cfg, cfg.train, Path(run_dir)
-        self.info = info or ddp.setup(self.tc.device)
+        self.info = info
         self.device = self.info.device
         prepare.check_settings(cfg, self.info)
         self.plan = scale.plan_batches(self.tc, cfg.data.pairs_per_epoch, self.info.world_size)

@@ -5,6 +5,7 @@ test photo)."""
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
+from sbmvtrack.data.images import ImageReader
 from sbmvtrack.data.loader import build_train_dataset
 from sbmvtrack.data.photo import debian, sources
 from sbmvtrack.foundation.config.loading import load_config
@@ -96,3 +98,35 @@ def test_the_debian_runs_read_only_training_and_package_photos(config, package_r
     assert train <= set(opened) and package <= set(opened)  # the collage pool holds both
     assert set(opened) <= train | package
     assert not set(opened) & held_out
+
+
+def test_the_photo_tune_stage_reads_only_the_training_split_of_the_photo_benchmark(package_root, opened_image_files,
+                                                                                 tmp_path, monkeypatch):
+    """configs/sbmvtrack_release_tune_photo.yaml adds the photo benchmark's training sequences (the demo's split,
+    made by `make release-photo-data` from the training photos alone, tests/data/test_photo.py): its pairs open
+    frames of that split's folder and the collages' training and package photos, never a held-out photo."""
+    from sbmvtrack.apps.experiments import FULL, synthetic_data
+    from sbmvtrack.data.synthetic.writer import BenchmarkPlan
+
+    cfg = load_config("configs/sbmvtrack_release_tune_photo.yaml")
+    (spec,) = cfg.data.datasets
+    assert (spec.name, spec.split, spec.root) == ("synthetic_train", "train", "runs/release_data/photo")
+    makefile = Path("Makefile").read_text(encoding="utf-8")
+    assert f"RELEASE_PHOTO_DATA := {spec.root}\n" in makefile and "FULL.photo" in makefile
+    small = dataclasses.replace(FULL.photo, plan=BenchmarkPlan(n_train=2, n_val=1, n_test=1, train_frames=6,
+                                                               test_frames=6))
+    synthetic_data(tmp_path / spec.root, small, workers=1)
+    opened_image_files.clear()  # the generation above reads every split's photos; the pairs below must not
+    sources.load_photo.cache_clear()
+    frames: list[str] = []
+    real_read = ImageReader.read
+    monkeypatch.setattr(ImageReader, "read", lambda self, path: frames.append(path) or real_read(self, path))
+    monkeypatch.chdir(tmp_path)
+    dataset = build_train_dataset(cfg.data, cfg.model, seed=0)
+    for i in range(24):
+        dataset[i]
+    assert frames, "no pair drew from the photo benchmark's training split"
+    assert all(Path(f).is_relative_to(Path(spec.root) / "train") for f in frames)
+    train = {str(sources.photo_path(p)) for p in sources.split_photos("train")}
+    package = {str(package_root / p.path) for p in debian.DEBIAN_PHOTOS}
+    assert set(opened_image_files) & train and set(opened_image_files) <= train | package

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from sbmvtrack.data.boxtext import format_boxes
-from sbmvtrack.foundation.fileio import write_text_atomic
+from sbmvtrack.foundation.fileio import exclusive_lock, write_text_atomic
 from sbmvtrack.foundation.lifetime import die_with_parent
 
 from .sequence import FrameWriter, SequenceTask, render_sequence
@@ -29,6 +29,7 @@ DEFAULT_TEST_FRAMES = 250
 JPEG_QUALITY = 82
 MANIFEST = "synthetic.json"
 PARTIAL = ".synthetic-partial"  # present while a run writes: the folder's content is ours to replace
+WRITE_LOCK = ".synthetic-write.lock"  # held while a process writes the folder (foundation.fileio.exclusive_lock)
 EVAL_SPLITS = ("val", "test")  # UAV123 layout, evaluated with the test split's generator settings
 
 
@@ -167,11 +168,15 @@ def generate_synthetic(out: Path, plan: BenchmarkPlan, kind: Generator = SYNTHET
     (this package's by default; :mod:`sbmvtrack.data.photo` writes the same layouts from real photos).
     """
     out = Path(out)
-    n_train, n_test, n_val, seed = plan.n_train, plan.n_test, plan.n_val, plan.seed
-    test_frames, train_frames = plan.test_frames, plan.train_frames
-    val_frames = plan.val_length
-    if min(n_train, n_test, n_val) < 0 or min(test_frames, train_frames, val_frames) < 2:
+    if min(plan.n_train, plan.n_test, plan.n_val) < 0 or min(plan.test_frames, plan.train_frames, plan.val_length) < 2:
         raise ValueError("need n_train, n_val, n_test >= 0 and at least 2 frames per sequence")
+    with exclusive_lock(out / WRITE_LOCK):  # a second writer of this folder waits, not deletes what this one writes
+        return _write_benchmark(out, plan, kind, workers)
+
+
+def _write_benchmark(out: Path, plan: BenchmarkPlan, kind: Generator, workers: int | None) -> dict:
+    n_train, n_test, n_val, seed = plan.n_train, plan.n_test, plan.n_val, plan.seed
+    test_frames, train_frames, val_frames = plan.test_frames, plan.train_frames, plan.val_length
     _prepare_out(out)
     tasks = [_make_task(out, "train", i, seed, train_frames, kind.prefix) for i in range(n_train)]
     tasks += [_make_task(out, "val", i, seed, val_frames, kind.prefix) for i in range(n_val)]
