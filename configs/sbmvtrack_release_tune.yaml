@@ -1,9 +1,10 @@
 # sbmvtrack_release_tune: a fine-tuning stage of the release run's step 14000 (`make release-model-tune`;
 # docs/model_card.md, thirteenth session). Step 14000 of configs/sbmvtrack_release.yaml (the file shipped until
-# the sixteenth session, kept as release/tune/start_s14000.pt; the shipped file now averages it with two
-# branches of this stage) trained on at the last phase's learning rate (2e-4, a fresh optimizer,
-# train.init_from), with the release data and schedule otherwise. Issue 33's fit target is not met because in
-# one frame in five the score map's peak leaves a barely moving target for a distractor or a texture; the levers
+# the sixteenth session, kept as release/tune/start_s14000.pt; the file shipped since the seventeenth is a
+# branch of it, configs/sbmvtrack_release_tune_photo.yaml) trained on at the last phase's learning rate (2e-4,
+# a fresh optimizer, train.init_from), with the release data and schedule otherwise. Issue 33's fit target was
+# not met because in one frame in five the score map's peak left a barely moving target for a distractor or a
+# texture (the photo branch met it); the levers
 # this stage measures, each alone and a flag away (`--set`):
 # - data.negative_prob: DaSiamRPN's negative pairs (templates of another scene, an all-background score target),
 #   so an object scores only where it matches the template;

@@ -28,10 +28,10 @@ class ShippedWeights:
 
 SHIPPED: dict[str, ShippedWeights] = {
     "sbmvtrack_release": ShippedWeights(
-        "sbmvtrack_release.pt", "b9c729be386d78c907690dd21a09101562ff1b069a5fd4d42aa22ba1845d4aa7",
-        "the mean of the weights of step 14000 of configs/sbmvtrack_release.yaml and two 2000-step fine-tunes of "
-        "it (configs/sbmvtrack_release_tune.yaml, half the search crops near the target, seeds 42 and 43; AMD "
-        "EPYC under the AVX2 kernels, 1 thread), chosen and confirmed on two fresh validation draws"),
+        "sbmvtrack_release.pt", "8e391529916c7e88d6edafecefd03194dbdf1b31073c40d26a3dc3291c2067da",
+        "step 14000 of configs/sbmvtrack_release.yaml fine-tuned for 2000 steps with the photo benchmark's "
+        "training sequences as a third source (configs/sbmvtrack_release_tune_photo.yaml, seed 42; AMD EPYC "
+        "under the AVX2 kernels, 1 thread), chosen on a fresh validation draw (THIRD_VAL)"),
 }
 
 

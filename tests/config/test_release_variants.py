@@ -45,3 +45,17 @@ def test_the_tuning_stage_is_the_shipped_recipe_at_its_last_rate_from_the_shippe
     assert _changed("configs/sbmvtrack_release.yaml", "configs/sbmvtrack_release_tune.yaml") == TUNE_STAGE
     # the last rate of the release run: its rate after the x0.1 drop
     assert TUNE_STAGE["train.lr_head"] == pytest.approx(_keys("configs/sbmvtrack_release.yaml")["train.lr_head"] * 0.1)
+
+
+PHOTO_STAGE = {"data.datasets": [{"name": "synthetic_train", "root": "runs/release_data/photo", "split": "train",
+                                  "ratio": 1.0, "chunks": None}],
+               "data.generators": [{"name": "dead_leaves", "ratio": 1.0},
+                                   {"name": "photo_collage_debian", "ratio": 1.0}],
+               "data.near_crop_prob": 0.5}  # near_center_jitter 1.0 is the default
+
+
+def test_the_photo_tuning_stage_adds_the_photo_sequences_to_the_near_crop_mix():
+    """configs/sbmvtrack_release_tune_photo.yaml (the shipped file since the seventeenth session) is the tuning
+    stage with the near-crop mix of the branches before it and the photo benchmark's training split as a third
+    source, a third of the pairs each; nothing of the network or the schedule changes."""
+    assert _changed("configs/sbmvtrack_release_tune.yaml", "configs/sbmvtrack_release_tune_photo.yaml") == PHOTO_STAGE
