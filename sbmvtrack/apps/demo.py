@@ -95,18 +95,30 @@ def make_data(data_dir: Path, settings: DemoSettings) -> tuple[dict[str, Path], 
     return {b: root for b, (root, _) in made.items()}, [check for _, check in made.values()]
 
 
+def _benchmark_roots(cfg: Config, data: dict[str, Path]) -> dict[str, str]:
+    """``data.datasets.<i>.root`` -> the demo's folder, for each dataset whose root is named after one of the
+    benchmarks: its training split (``data/photo`` in configs/demo.yaml, ``runs/release_data/photo`` in the
+    shipped weights' config; `make release-photo-data` writes the demo's photo split there)."""
+    return {f"data.datasets.{i}.root": str(data[Path(d.root).name])
+            for i, d in enumerate(cfg.data.datasets) if Path(d.root).name in data}
+
+
+def on_demo_data(cfg: Config, data: dict[str, Path]) -> Config:
+    """``cfg`` with its benchmark datasets read from the demo's data (:func:`_benchmark_roots`)."""
+    roots = _benchmark_roots(cfg, data)
+    return derive(cfg, roots) if roots else cfg
+
+
 def training_config(cfg_path: Path, data: dict[str, Path], s: DemoSettings) -> Config:
     """The config trained on the demo's data for its full schedule (no wall-clock limit). Its datasets are
     the benchmarks' training splits in the config's order (``data/photo``, ``data/synthetic`` roots)."""
     base = load_config(cfg_path)
-    roots = []
+    roots = _benchmark_roots(base, data)
     for i, d in enumerate(base.data.datasets):
-        name = Path(d.root).name
-        if name not in data:
+        if f"data.datasets.{i}.root" not in roots:
             raise ValueError(f"{cfg_path}: data.datasets.{i}.root '{d.root}' is none of the demo's benchmarks "
                              f"({', '.join(BENCHMARKS)})")
-        roots.append(f"data.datasets.{i}.root={data[name]}")
-    return load_config(cfg_path, [*roots, "train.max_minutes=null", *s.overrides])
+    return load_config(cfg_path, [*(f"{k}={v}" for k, v in roots.items()), "train.max_minutes=null", *s.overrides])
 
 
 def with_size_rate(cfg: Config, rate: float) -> Config:
@@ -451,7 +463,9 @@ def run_demo(output: Path, settings: DemoSettings, config: Path, readme: Path | 
     write_text_atomic(report / "metrics.json", json_text(metrics))
     if not from_scratch:
         save_config(chosen, report / "chosen_config.yaml")
-    bias, one_step = one_step_diagnostics(chosen, checkpoint, tests)
+    # the size bias on training pairs reads the weights' training sources; a benchmark's training split among
+    # them (the shipped file's photo sequences) is the demo's own, so a fresh clone has it
+    bias, one_step = one_step_diagnostics(on_demo_data(chosen, data), checkpoint, tests)
     annotated_video(report / "chosen_config.yaml", checkpoint, tests["photo_test"], report)
     seconds["total"] = time.perf_counter() - start
     if reused:

@@ -20,6 +20,7 @@ from sbmvtrack.apps.demo import (
     bar_text,
     default_config_path,
     make_data,
+    on_demo_data,
     publish_readme,
     run_demo,
     training_config,
@@ -29,6 +30,7 @@ from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.evaluation.baselines import track_opencv
 from sbmvtrack.evaluation.results import is_finished, read_boxes
 from sbmvtrack.foundation.config.loading import load_config, with_overrides
+from sbmvtrack.models.checkpoint import checkpoint_config
 from sbmvtrack.models.pretrained import DEFAULT_TRACKER, SHIPPED, file_sha256, pretrained_path
 
 SPLITS = ("photo_test", "synthetic_test")
@@ -230,3 +232,16 @@ def test_the_bar_line_gives_the_gap_to_csrt_and_its_paired_standard_error():
     trackers[RELEASE] = tracker(14.0, 30.0, 7.0)
     assert bar_text(trackers, RELEASE) == "NOT met (-3.0 AUC; paired per-sequence s.e. 1.7, 3 sequences)"
     assert bar_text({RELEASE: trackers[RELEASE]}, RELEASE) == "NOT met (no opencv_csrt result)"
+
+
+def test_the_shipped_weights_photo_sequences_are_read_from_the_demo_data(tmp_path):
+    """The shipped file's config trains on the photo benchmark's training split (runs/release_data/photo, which
+    `make release-photo-data` writes and a fresh clone lacks); the demo's training-pair diagnostic reads the
+    demo's own photo split in its place, and leaves the procedural sources and every other key alone."""
+    cfg = checkpoint_config(pretrained_path(DEFAULT_TRACKER))
+    assert [Path(d.root).name for d in cfg.data.datasets] == ["photo"]
+    data = {"photo": tmp_path / "photo", "synthetic": tmp_path / "synthetic"}
+    moved = on_demo_data(cfg, data)
+    assert [d.root for d in moved.data.datasets] == [str(tmp_path / "photo")]
+    assert dataclasses.replace(moved.data, datasets=cfg.data.datasets) == cfg.data and moved.model == cfg.model
+    assert on_demo_data(moved, data) == moved
