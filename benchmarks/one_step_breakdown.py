@@ -25,7 +25,13 @@ from pathlib import Path
 import numpy as np
 
 from sbmvtrack.apps.demo import make_data
-from sbmvtrack.apps.experiments import FULL, VALIDATION_SETS, one_step_pairs_cached, validation_set_roots
+from sbmvtrack.apps.experiments import (
+    FULL,
+    ONE_STEP_STRIDE,
+    VALIDATION_SETS,
+    one_step_pairs_cached,
+    validation_set_roots,
+)
 from sbmvtrack.data.datasets import build_dataset
 from sbmvtrack.evaluation.diagnostics import OneStepPairs, clustered_se
 from sbmvtrack.foundation.runtime import set_threads
@@ -89,7 +95,7 @@ def main() -> int:
     p.add_argument("--data", type=Path, default=Path("runs/demo/data"), help="the demo's benchmarks (made if missing)")
     p.add_argument("--val-set", choices=sorted(VALIDATION_SETS), default="fresh")
     p.add_argument("--val-data", type=Path, default=None, help="default runs/release_eval/<set>_val")
-    p.add_argument("--stride", type=int, default=10)
+    p.add_argument("--stride", type=int, default=ONE_STEP_STRIDE)
     p.add_argument("--out", type=Path, default=Path("runs/release_eval/curve"),
                    help="where the tracked pairs are cached (release_curve.py --fit's --out)")
     args = p.parse_args()

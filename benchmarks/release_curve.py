@@ -35,6 +35,7 @@ from sbmvtrack.apps.demo import make_data
 from sbmvtrack.apps.experiments import (
     FULL,
     MANIFEST_NAMES,
+    ONE_STEP_STRIDE,
     VALIDATION_SETS,
     data_manifest,
     json_cache,
@@ -54,7 +55,6 @@ ONE_STEP = {"photo_train": ("photo", "train"), "photo_val": ("photo", "val"), "s
 AUC = {"photo_val": ("photo", "val"), "photo_test": ("photo", "test"),
        "synthetic_val": ("synthetic", "val"), "synthetic_test": ("synthetic", "test")}
 TRAIN_SEQUENCES = 24  # photo training sequences in the one-step figure (of 200)
-FIT_STRIDE = 10  # every 10th frame pair in --fit's one-step figures
 
 
 def results_dir(out: Path, ckpt: Path, split: str) -> Path:
@@ -86,7 +86,7 @@ def checkpoint_row(ckpt: Path, data: dict[str, Path], out: Path, auc_splits: lis
             sequences = list(build_dataset("synthetic_train", data[bench]))[:TRAIN_SEQUENCES]
         else:
             sequences = list(build_dataset("synthetic", _split_root(data, bench, split)))
-        row["one_step"][name] = one_step_tracking(model, cfg, sequences, stride=10).to_dict()
+        row["one_step"][name] = one_step_tracking(model, cfg, sequences, stride=ONE_STEP_STRIDE).to_dict()
     for name in auc_splits:
         bench, split = AUC[name]
         root = _split_root(data, bench, split)
@@ -164,18 +164,18 @@ def large_val_rows(ckpts: list[Path], roots: dict[str, Path], out: Path, val_set
 
 
 def fit_rows(ckpts: list[Path], photo: Path, val_photo: Path, out: Path, val_set: str) -> list[dict]:
-    """Each checkpoint's one-step figures (stride 10) on every photo training sequence in ``photo`` and on
-    the photo validation split ``val_photo``, with staying put on the same pairs."""
+    """Each checkpoint's one-step figures (every ONE_STEP_STRIDE-th pair) on every photo training sequence in
+    ``photo`` and on the photo validation split ``val_photo``, with staying put on the same pairs."""
     splits = {"photo_train_all": (photo, "synthetic_train"), f"{val_set}_photo_val": (val_photo / "val", "synthetic")}
     manifests = {"photo": data_manifest(photo), "val_photo": data_manifest(val_photo)}
     rows = []
     for ckpt in ckpts:
         def row(c: Path = ckpt) -> dict:  # the pairs are kept for one_step_breakdown.py, which splits the same gain
             return {"checkpoint": c.name, "one_step": {
-                name: one_step_pairs_cached(c, root, reader, out, name, FIT_STRIDE).summary().to_dict()
+                name: one_step_pairs_cached(c, root, reader, out, name, ONE_STEP_STRIDE).summary().to_dict()
                 for name, (root, reader) in splits.items()}}
 
-        identity = row_identity(ckpt, manifests, stride=FIT_STRIDE)
+        identity = row_identity(ckpt, manifests, stride=ONE_STEP_STRIDE)
         rows.append(json_cache(out / f"{ckpt.stem}.{val_set}_fit.json", identity, f"fit row {ckpt.name}", row)[0])
     return rows
 

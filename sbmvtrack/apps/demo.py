@@ -42,6 +42,7 @@ from sbmvtrack.analysis.metrics import paired_difference
 from sbmvtrack.analysis.plots import write_energy_plots
 from sbmvtrack.analysis.report import to_json, write_plots
 from sbmvtrack.apps.experiments import (
+    ONE_STEP_STRIDE,
     CacheCheck,
     DemoSettings,
     Trained,
@@ -105,8 +106,7 @@ def _benchmark_roots(cfg: Config, data: dict[str, Path]) -> dict[str, str]:
 
 def on_demo_data(cfg: Config, data: dict[str, Path]) -> Config:
     """``cfg`` with its benchmark datasets read from the demo's data (:func:`_benchmark_roots`)."""
-    roots = _benchmark_roots(cfg, data)
-    return derive(cfg, roots) if roots else cfg
+    return derive(cfg, _benchmark_roots(cfg, data))
 
 
 def training_config(cfg_path: Path, data: dict[str, Path], s: DemoSettings) -> Config:
@@ -198,7 +198,7 @@ def one_step_diagnostics(cfg: Config, checkpoint: Path, test_roots: dict[str, Pa
     for split, root in test_roots.items():
         sequences = list(build_dataset("synthetic", root))
         bias[f"gt_crops_{split}"] = bias_on_gt_crops(model, cfg, sequences).to_dict()
-        steps[split] = one_step_tracking(model, cfg, sequences, stride=10).to_dict()
+        steps[split] = one_step_tracking(model, cfg, sequences, stride=ONE_STEP_STRIDE).to_dict()
     return bias, steps
 
 

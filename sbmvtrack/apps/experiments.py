@@ -54,6 +54,9 @@ from sbmvtrack.training.trainer import train
 # thread count).
 TRAIN_THREADS = 1
 IDENTITY = "identity.json"
+# every 10th frame pair in the one-step figures (the demo's, release_curve.py's, one_step_breakdown.py's); the
+# cached pairs are named by it, so the scripts that share them share it
+ONE_STEP_STRIDE = 10
 DATA_LOCK = ".identity.lock"  # held while a data folder is checked and made (synthetic_data)
 FINAL_MODEL = "model_final.pt"
 MANIFEST_NAMES = ("synthetic.json",)  # data manifests looked for in a data root and the folders above it
